@@ -1,0 +1,3 @@
+"""hrlctf: hierarchical multi-agent reinforcement learning for Capture the Flag."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,200 @@
+"""The batched engine: seeding, reset, step and the pure interaction function over :class:`GameState`.
+
+``Engine`` holds what does not change between steps (the rules from a :class:`GameConfig`, the map
+pool, scratch buffers); the state is a plain :class:`GameState` that ``reset`` and ``step`` update in
+place (like EnvPool) so that a step allocates nothing. ``GameState.copy()`` gives a snapshot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import kernels
+from .config import ConfigError, GameConfig
+from .maps import MapBank, load_bank
+from .rng import ENGINE_STREAM, seed_states
+from .state import GameState, StepResult, new_state
+
+__all__ = ["MapPool", "Engine", "interact", "check_actions", "PARALLEL_THRESHOLD"]
+
+#: Batches at least this large use the ``prange`` kernel (numba ``parallel=True``) by default.
+PARALLEL_THRESHOLD = 1024
+
+
+@dataclass(frozen=True)
+class MapPool:
+    """A map bank in the flat layout the kernels read (spawn cells as flat indices per team)."""
+
+    bank: MapBank
+    spawn_cells: np.ndarray  # (M, 2, K) int32, flat index r * W + c
+    spawn_count: np.ndarray  # (M, 2) int32
+
+    @classmethod
+    def from_bank(cls, bank: MapBank) -> MapPool:
+        """Flatten ``bank``'s spawn masks into per-team cell lists."""
+        m, _, h, w = bank.spawn.shape
+        flat = bank.spawn.reshape(m, 2, h * w)
+        count = flat.sum(axis=2).astype(np.int32)
+        k = max(int(count.max()), 1)
+        cells = np.zeros((m, 2, k), np.int32)
+        for i in range(m):
+            for t in range(2):
+                idx = np.flatnonzero(flat[i, t])
+                cells[i, t, : idx.size] = idx
+        return cls(bank=bank, spawn_cells=cells, spawn_count=count)
+
+    def __len__(self) -> int:
+        return len(self.bank)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Map size (H, W)."""
+        return int(self.bank.obstacles.shape[1]), int(self.bank.obstacles.shape[2])
+
+
+def _min_spawn(cfg: GameConfig) -> int:
+    return max(cfg.blue.n_ground, cfg.red.n_ground, cfg.blue.n_air, cfg.red.n_air, 1)
+
+
+def check_actions(actions: np.ndarray, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
+    """Validate an action array (integers in 0..4 of exactly ``shape``) and return it as int8."""
+    a = np.asarray(actions)
+    if a.shape != shape:
+        raise ValueError(f"{name} has shape {a.shape}; expected {shape} (games, units)")
+    if a.dtype.kind not in "iu":
+        raise ValueError(f"{name} has dtype {a.dtype}; expected an integer dtype with values 0..4")
+    if a.size and (a.min() < 0 or a.max() > 4):
+        bad = a[(a < 0) | (a > 4)].ravel()[0]
+        raise ValueError(f"{name} contains {int(bad)}; allowed actions are 0..4 (stay, up, right, down, left)")
+    return a.astype(np.int8, copy=False)
+
+
+class Engine:
+    """The rules of one :class:`GameConfig` applied to batches of games."""
+
+    def __init__(self, cfg: GameConfig, pool: MapPool | MapBank | None = None, parallel: bool | None = None):
+        self.cfg = cfg
+        if pool is None:
+            pool = load_bank(cfg.map, min_spawn=_min_spawn(cfg))
+        self.set_pool(pool)
+        r = cfg.rewards
+        self.weights = np.array(
+            [r.capture, r.flag_lost, r.kill, r.death, r.step, r.team_weight, r.individual_weight], np.float64
+        )
+        self.parallel = parallel
+        self._scratch: dict[int, tuple[np.ndarray, ...]] = {}
+
+    # ---------------------------------------------------------------- map pool
+    def set_pool(self, pool: MapPool | MapBank) -> None:
+        """Use ``pool`` for future resets (the adaptation knob "change the map pool")."""
+        if isinstance(pool, MapBank):
+            pool = MapPool.from_bank(pool)
+        h, w = pool.shape
+        if (h, w) != (self.cfg.map.height, self.cfg.map.width):
+            raise ConfigError(
+                f"map pool is {h}x{w} but map.height x map.width = {self.cfg.map.height}x{self.cfg.map.width}"
+            )
+        need = _min_spawn(self.cfg)
+        if int(pool.spawn_count.min()) < need:
+            raise ConfigError(f"a map in the pool has {int(pool.spawn_count.min())} spawn cells; {need} needed")
+        self.pool = pool
+
+    # ---------------------------------------------------------------- state
+    def new_state(self, n: int, seeds: np.ndarray | int | None = None) -> GameState:
+        """``n`` freshly reset games; game ``i`` is seeded with ``seeds[i]`` (an int ``s`` means s, s+1, ...)."""
+        if n < 1:
+            raise ValueError(f"n = {n} is not allowed; expected at least 1 game")
+        state = new_state(self.cfg, n)
+        self.seed(state, seeds)
+        self.reset(state)
+        return state
+
+    def seed(self, state: GameState, seeds: np.ndarray | int | None, mask: np.ndarray | None = None) -> None:
+        """Reseed games: a game's future depends only on its seed and the actions it is given."""
+        n = state.n_games
+        if seeds is None:
+            seeds = np.random.SeedSequence().generate_state(1, np.uint64)[0] % (2**62)
+        if np.isscalar(seeds):
+            seeds = int(seeds) + np.arange(n, dtype=np.int64)
+        seeds = np.asarray(seeds)
+        if seeds.shape != (n,):
+            raise ValueError(f"seeds has shape {seeds.shape}; expected ({n},) or one integer")
+        st = seed_states(seeds.astype(np.uint64), ENGINE_STREAM)
+        if mask is None:
+            state.rng[:] = st
+        else:
+            state.rng[mask] = st[mask]
+
+    def reset(self, state: GameState, mask: np.ndarray | None = None, map_ids: np.ndarray | None = None) -> None:
+        """Start new episodes in the games of ``mask`` (all if None), on maps ``map_ids`` (-1: draw one)."""
+        n = state.n_games
+        mask = np.ones(n, np.bool_) if mask is None else np.asarray(mask, np.bool_)
+        if map_ids is None:
+            map_ids = np.full(n, -1, np.int64)
+        else:
+            map_ids = np.broadcast_to(np.asarray(map_ids, np.int64), (n,)).copy()
+            if map_ids.max(initial=-1) >= len(self.pool):
+                raise ValueError(f"map_ids must be in -1..{len(self.pool) - 1}")
+        scratch = np.empty((n, self.pool.spawn_cells.shape[2]), np.int32)
+        b = self.pool.bank
+        kernels.reset_games(
+            mask, map_ids, b.obstacles, b.territory, b.flags, self.pool.spawn_cells, self.pool.spawn_count,
+            state.obstacles, state.territory, state.flags, state.map_id, state.pos, state.alive,
+            state.layout.team, state.layout.is_air, state.t, state.done, state.winner, state.reason,
+            state.rng, state.episode, scratch,
+        )
+
+    def _buffers(self, n: int, u: int) -> tuple[np.ndarray, ...]:
+        key = n
+        if key not in self._scratch:
+            self._scratch[key] = (
+                np.zeros((n, u), np.int8),
+                np.zeros((n, u), np.int16),
+                np.zeros((n, u), np.int16),
+                np.zeros((n, u), np.bool_),
+            )
+        return self._scratch[key]
+
+    def step(self, state: GameState, actions: np.ndarray, out: StepResult | None = None,
+             validate: bool = True) -> StepResult:
+        """Advance every running game one step with world-frame ``actions`` of shape (N, U).
+
+        Finished games are left untouched (zero rewards) until :meth:`reset`. Returns ``out``
+        (allocated if None) filled with this step's rewards and events.
+        """
+        n, u = state.n_games, state.layout.n_units
+        if validate:
+            actions = check_actions(actions, (n, u))
+        if out is None:
+            out = StepResult.empty(n, u)
+        status, tr, tc, stopped = self._buffers(n, u)
+        par = self.parallel if self.parallel is not None else n >= PARALLEL_THRESHOLD
+        fn = kernels.step_parallel if par else kernels.step_serial
+        c = self.cfg
+        fn(
+            state.obstacles, state.territory, state.flags, state.pos, state.alive, state.layout.team,
+            state.layout.is_air, state.speed, state.period, state.strength, state.attack_range, state.t,
+            state.done, state.winner, state.reason, state.rng, actions, float(c.territory_bias), c.max_steps,
+            c.end_on_elimination, c.move_conflict == "random", c.blue.n_ground, c.red.n_ground, self.weights,
+            status, tr, tc, stopped, out.team_reward, out.agent_reward, out.died, out.killers, out.captured_by,
+            out.terminated, out.truncated,
+        )
+        return out
+
+
+def interact(state: GameState, territory_bias: float) -> tuple[GameState, StepResult]:
+    """The interaction phase alone (combat, then capture) on a copy of ``state``.
+
+    Pure: ``state`` is not modified. Positions may come from outside (e.g. robots localised onto
+    the grid); the random draws come from ``state.rng`` (advanced in the returned copy). Returns the
+    new state and a :class:`StepResult` whose ``died``, ``killers`` and ``captured_by`` are filled.
+    """
+    s = state.copy()
+    res = StepResult.empty(s.n_games, s.layout.n_units)
+    kernels.interact_serial(
+        s.territory, s.flags, s.pos, s.alive, s.layout.team, s.layout.is_air, s.strength, s.attack_range,
+        float(territory_bias), s.rng, res.died, res.killers, res.captured_by,
+    )
+    return s, res

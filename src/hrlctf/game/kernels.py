@@ -1,0 +1,371 @@
+"""Numba kernels: simultaneous moves, combat (thesis eq. 3.1), capture, game end, rewards, reset.
+
+Each ``_*_game`` function works on game ``i`` of the batched arrays and allocates nothing (scratch
+rows are passed in); the drivers at the bottom loop over games serially or with ``prange``.
+
+Rules implemented here (documented in docs/rules.md):
+
+* Moves are simultaneous. A unit with speed ``s`` moves up to ``s`` single-cell sub-steps in its
+  chosen direction; all units resolve sub-step ``k`` together. A move into the map edge (or, for
+  ground units, an obstacle) fails. Several units of one layer (ground / air) claiming one cell:
+  under ``move_conflict="stay"`` all of them stay; under ``"random"`` one seeded-random claimant
+  wins. A unit may enter a cell that is being vacated in the same sub-step, but two units never
+  swap through each other (nor rotate in a cycle): they stay. A unit whose move fails stops for
+  the rest of the step. Ground units and UAVs never block each other.
+* Combat, once after all moves, over alive ground units, on the pre-combat positions and
+  survivors: for unit ``j``, ``F`` sums the strengths of friendly ground units ``i != j`` and ``E``
+  those of enemy ground units with ``dist(i, j) < attack_range[i]``. If ``E > 0`` the territory
+  bias is added to ``F`` when ``j`` stands on its own territory (its own flag included), otherwise
+  to ``E``; ``j`` survives with probability ``F / (F + E)``.
+* Capture: an alive enemy ground unit on a team's flag after combat. One capture wins; two at once
+  is a draw. Otherwise, with ``end_on_elimination``, a team that started with ground units and has
+  none alive loses (both at once: draw). Reaching ``max_steps`` truncates the game as a draw.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from .rng import randint, uniform
+
+DR = np.array([0, -1, 0, 1, 0], dtype=np.int64)
+DC = np.array([0, 0, 1, 0, -1], dtype=np.int64)
+
+# reward weight vector layout
+W_CAPTURE, W_FLAG_LOST, W_KILL, W_DEATH, W_STEP, W_TEAM, W_INDIV = range(7)
+
+_PENDING, _IDLE, _MOVED, _FAILED = 1, 0, 2, 3
+
+
+@njit(cache=True, inline="always")
+def _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
+               status, tr, tc, stopped):
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    maxs = 0
+    for u in range(nu):
+        st = (not alive[i, u]) or actions[i, u] == 0 or (t[i] % period[i, u] != 0)
+        stopped[i, u] = st
+        if not st and speed[i, u] > maxs:
+            maxs = speed[i, u]
+    for sub in range(maxs):
+        any_pending = False
+        for u in range(nu):
+            status[i, u] = _IDLE
+            if stopped[i, u] or speed[i, u] <= sub:
+                continue
+            a = actions[i, u]
+            r = pos[i, u, 0] + DR[a]
+            c = pos[i, u, 1] + DC[a]
+            if r < 0 or r >= h or c < 0 or c >= w or ((not is_air[u]) and obstacles[i, r, c] != 0):
+                stopped[i, u] = True
+                continue
+            tr[i, u] = r
+            tc[i, u] = c
+            status[i, u] = _PENDING
+            any_pending = True
+        if not any_pending:
+            break
+        # contested target cells
+        for u in range(nu):
+            if status[i, u] != _PENDING:
+                continue
+            n = 0
+            for v in range(u, nu):
+                if (status[i, v] == _PENDING and is_air[v] == is_air[u]
+                        and tr[i, v] == tr[i, u] and tc[i, v] == tc[i, u]):
+                    n += 1
+            if n <= 1:
+                continue
+            win = randint(rng, i, n) if conflict_random else -1
+            k = 0
+            r0 = tr[i, u]
+            c0 = tc[i, u]
+            for v in range(u, nu):
+                if status[i, v] == _PENDING and is_air[v] == is_air[u] and tr[i, v] == r0 and tc[i, v] == c0:
+                    if k != win:
+                        status[i, v] = _FAILED
+                    else:
+                        status[i, v] = 4  # winner: decided, still pending the vacate check
+                    k += 1
+        for u in range(nu):
+            if status[i, u] == 4:
+                status[i, u] = _PENDING
+        # vacate loop: move into free cells, fail on blocked ones, wait on pending occupants
+        changed = True
+        while changed:
+            changed = False
+            for u in range(nu):
+                if status[i, u] != _PENDING:
+                    continue
+                occ = -1
+                for v in range(nu):
+                    if (v != u and alive[i, v] and is_air[v] == is_air[u]
+                            and pos[i, v, 0] == tr[i, u] and pos[i, v, 1] == tc[i, u]):
+                        occ = v
+                        break
+                if occ < 0:
+                    pos[i, u, 0] = tr[i, u]
+                    pos[i, u, 1] = tc[i, u]
+                    status[i, u] = _MOVED
+                    changed = True
+                elif status[i, occ] != _PENDING:
+                    status[i, u] = _FAILED
+                    changed = True
+        for u in range(nu):
+            if status[i, u] == _PENDING or status[i, u] == _FAILED:
+                stopped[i, u] = True
+
+
+@njit(cache=True, inline="always")
+def _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers):
+    """Eq. 3.1 for game ``i``: fills ``died[i]`` and ``killers[i]`` and clears ``alive`` of the dead."""
+    nu = pos.shape[1]
+    for j in range(nu):
+        died[i, j] = False
+        killers[i, j] = np.uint64(0)
+    for j in range(nu):
+        if is_air[j] or not alive[i, j]:
+            continue
+        f = 0.0
+        e = 0.0
+        mask = np.uint64(0)
+        rj = pos[i, j, 0]
+        cj = pos[i, j, 1]
+        for k in range(nu):
+            if k == j or is_air[k] or not alive[i, k]:
+                continue
+            dr = float(pos[i, k, 0] - rj)
+            dc = float(pos[i, k, 1] - cj)
+            rr = arange[i, k]
+            if dr * dr + dc * dc < rr * rr:
+                if team[k] == team[j]:
+                    f += strength[i, k]
+                else:
+                    e += strength[i, k]
+                    mask |= np.uint64(1) << np.uint64(k)
+        if mask == np.uint64(0):
+            continue
+        if territory[i, rj, cj] == team[j]:
+            f += bias
+        else:
+            e += bias
+        tot = f + e
+        p = f / tot if tot > 0.0 else 0.0
+        if uniform(rng, i) >= p:
+            died[i, j] = True
+            killers[i, j] = mask
+    for j in range(nu):
+        if died[i, j]:
+            alive[i, j] = False
+
+
+@njit(cache=True, inline="always")
+def _capture_game(i, flags, pos, alive, team, is_air, captured_by):
+    nu = pos.shape[1]
+    for t in range(2):
+        captured_by[i, t] = -1
+        fr = flags[i, t, 0]
+        fc = flags[i, t, 1]
+        for k in range(nu):
+            if alive[i, k] and not is_air[k] and team[k] != t and pos[i, k, 0] == fr and pos[i, k, 1] == fc:
+                captured_by[i, t] = k
+                break
+
+
+@njit(cache=True, inline="always")
+def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
+              t, done, winner, reason, terminated, truncated):
+    cap_blue = captured_by[i, 1] >= 0  # blue took red's flag
+    cap_red = captured_by[i, 0] >= 0
+    term = False
+    if cap_blue or cap_red:
+        term = True
+        reason[i] = 1
+        if cap_blue and cap_red:
+            winner[i] = 2
+        elif cap_blue:
+            winner[i] = 0
+        else:
+            winner[i] = 1
+    elif end_on_elim:
+        nb = 0
+        nr = 0
+        for k in range(alive.shape[1]):
+            if alive[i, k] and not is_air[k]:
+                if team[k] == 0:
+                    nb += 1
+                else:
+                    nr += 1
+        blue_out = n_ground_blue > 0 and nb == 0
+        red_out = n_ground_red > 0 and nr == 0
+        if blue_out or red_out:
+            term = True
+            reason[i] = 2
+            if blue_out and red_out:
+                winner[i] = 2
+            elif red_out:
+                winner[i] = 0
+            else:
+                winner[i] = 1
+    t[i] += 1
+    trunc = (not term) and t[i] >= max_steps
+    if trunc:
+        winner[i] = 2
+        reason[i] = 3
+    terminated[i] = term
+    truncated[i] = trunc
+    done[i] = term or trunc
+
+
+@njit(cache=True, inline="always")
+def _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward):
+    nu = team.shape[0]
+    for tt in range(2):
+        r = weights[W_STEP]
+        if captured_by[i, 1 - tt] >= 0:
+            r += weights[W_CAPTURE]
+        if captured_by[i, tt] >= 0:
+            r += weights[W_FLAG_LOST]
+        for k in range(nu):
+            if died[i, k]:
+                if team[k] == tt:
+                    r += weights[W_DEATH]
+                else:
+                    r += weights[W_KILL]
+        team_reward[i, tt] = r
+    wt = weights[W_TEAM]
+    wi = weights[W_INDIV]
+    for k in range(nu):
+        agent_reward[i, k] = wt * team_reward[i, team[k]]
+    if wi != 0.0:
+        for tt in range(2):
+            cap = captured_by[i, tt]
+            if cap >= 0:
+                agent_reward[i, cap] += wi * weights[W_CAPTURE]
+        for k in range(nu):
+            if died[i, k]:
+                agent_reward[i, k] += wi * weights[W_DEATH]
+                m = killers[i, k]
+                n = 0
+                for q in range(nu):
+                    if (m >> np.uint64(q)) & np.uint64(1):
+                        n += 1
+                for q in range(nu):
+                    if (m >> np.uint64(q)) & np.uint64(1):
+                        agent_reward[i, q] += wi * weights[W_KILL] / n
+
+
+@njit(cache=True)
+def _step_game(i, obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
+               t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
+               n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+               team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
+    if done[i]:
+        for k in range(pos.shape[1]):
+            died[i, k] = False
+            killers[i, k] = np.uint64(0)
+            agent_reward[i, k] = 0.0
+        team_reward[i, 0] = 0.0
+        team_reward[i, 1] = 0.0
+        captured_by[i, 0] = -1
+        captured_by[i, 1] = -1
+        terminated[i] = False
+        truncated[i] = False
+    else:
+        _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
+                   status, tr, tc, stopped)
+        _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        _capture_game(i, flags, pos, alive, team, is_air, captured_by)
+        _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
+                  t, done, winner, reason, terminated, truncated)
+        _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward)
+
+
+@njit(cache=True)
+def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
+                t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
+                n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+                team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
+    """One step of every game, one game after the other."""
+    for i in range(pos.shape[0]):
+        _step_game(i, obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
+                   t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
+                   n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+                   team_reward, agent_reward, died, killers, captured_by, terminated, truncated)
+
+
+@njit(cache=True, parallel=True)
+def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
+                  t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
+                  n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+                  team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
+    """One step of every game, games spread over numba's threads."""
+    for i in prange(pos.shape[0]):
+        _step_game(i, obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
+                   t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
+                   n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+                   team_reward, agent_reward, died, killers, captured_by, terminated, truncated)
+
+
+@njit(cache=True)
+def interact_serial(territory, flags, pos, alive, team, is_air, strength, arange, bias, rng,
+                    died, killers, captured_by):
+    """Combat and capture only (no moves, no clock), for states localised from outside."""
+    for i in range(pos.shape[0]):
+        _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        _capture_game(i, flags, pos, alive, team, is_air, captured_by)
+
+
+@njit(cache=True)
+def _reset_game(i, m, bank_obst, bank_terr, bank_flags, spawn_cells, spawn_count, obstacles, territory,
+                flags, map_id, pos, alive, team, is_air, t, done, winner, reason, rng, episode, scratch):
+    if m < 0:
+        m = randint(rng, i, bank_obst.shape[0])
+    map_id[i] = m
+    h = bank_obst.shape[1]
+    w = bank_obst.shape[2]
+    for r in range(h):
+        for c in range(w):
+            obstacles[i, r, c] = bank_obst[m, r, c]
+            territory[i, r, c] = bank_terr[m, r, c]
+    for tt in range(2):
+        flags[i, tt, 0] = bank_flags[m, tt, 0]
+        flags[i, tt, 1] = bank_flags[m, tt, 1]
+    nu = pos.shape[1]
+    for tt in range(2):
+        for layer in range(2):
+            k_cells = spawn_count[m, tt]
+            for q in range(k_cells):
+                scratch[i, q] = spawn_cells[m, tt, q]
+            j = 0
+            for u in range(nu):
+                if team[u] != tt or int(is_air[u]) != layer:
+                    continue
+                q = j + randint(rng, i, k_cells - j)
+                cell = scratch[i, q]
+                scratch[i, q] = scratch[i, j]
+                scratch[i, j] = cell
+                pos[i, u, 0] = cell // w
+                pos[i, u, 1] = cell % w
+                alive[i, u] = True
+                j += 1
+    t[i] = 0
+    done[i] = False
+    winner[i] = -1
+    reason[i] = 0
+    episode[i] += 1
+
+
+@njit(cache=True)
+def reset_games(mask, map_ids, bank_obst, bank_terr, bank_flags, spawn_cells, spawn_count, obstacles,
+                territory, flags, map_id, pos, alive, team, is_air, t, done, winner, reason, rng, episode,
+                scratch):
+    """Start a new episode in every game ``i`` with ``mask[i]``; ``map_ids[i] < 0`` draws a map."""
+    for i in range(pos.shape[0]):
+        if mask[i]:
+            _reset_game(i, map_ids[i], bank_obst, bank_terr, bank_flags, spawn_cells, spawn_count,
+                        obstacles, territory, flags, map_id, pos, alive, team, is_air, t, done, winner,
+                        reason, rng, episode, scratch)
