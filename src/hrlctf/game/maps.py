@@ -32,14 +32,16 @@ to the blue half, never dropped at an edge) and copies each onto the red half wi
 After each rectangle the free cells outside the largest symmetric component (one holding a blue cell
 together with its red image) are filled with obstacles, so no walled-off pocket remains; a rectangle
 that would push the cover above the target (by more than ``max(1, 2 %)`` of the cells) or leave too
-few free cells is rejected. Rectangles are added until the cover (obstacle cells / all cells) is
-within one cell of ``obstacle_density``. Blue's flag is drawn among the free blue cells of the
-leftmost columns (the back), red's is its image, and the spawn zone of a team is every free cell of
-its territory except its flag (all of them reach both flags). A layout that fails is resampled with
-a derived seed, at most :data:`MAX_TRIES` times, then :class:`MapError` says why; requests that can
-never succeed (``min_spawn`` larger than a territory can hold) fail before any sampling. Map ``i``
-of a bank uses ``SeedSequence([bank_seed, i])`` (retry ``k``: ``[bank_seed, i, k]``), so a bank
-of ``n`` maps is a prefix of a bank of ``n + k``; no global random state is used.
+few free cells is rejected. Rectangles (shrunk to the remaining need) are added until the cover
+(obstacle cells / all cells) is within one cell of ``obstacle_density``; a layout that ends more
+than ``max(1, 2 %)`` of the cells short of it is resampled. Blue's flag is drawn among the free blue
+cells of the leftmost columns (the back), red's is its image, and the spawn zone of a team is every
+free cell of its territory except its flag (all of them reach both flags). A layout that fails is
+resampled with a derived seed, at most :data:`MAX_TRIES` times, then :class:`MapError` says why;
+requests that can never succeed (``min_spawn`` larger than a territory can hold) fail before any
+sampling. Map ``i`` of a bank uses ``SeedSequence([bank_seed, i])`` (retry ``k``:
+``[bank_seed, i, k]``), so a bank of ``n`` maps is a prefix of a bank of ``n + k``; no global random
+state is used.
 
 Text format
 -----------
