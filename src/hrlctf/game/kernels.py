@@ -94,8 +94,12 @@ def _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conf
             if status[i, u] == 4:
                 status[i, u] = _PENDING
         # vacate loop: move into free cells, fail on blocked ones, wait on pending occupants
+        n_pending = 0
+        for u in range(nu):
+            if status[i, u] == _PENDING:
+                n_pending += 1
         changed = True
-        while changed:
+        while changed and n_pending > 0:
             changed = False
             for u in range(nu):
                 if status[i, u] != _PENDING:
@@ -111,9 +115,11 @@ def _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conf
                     pos[i, u, 1] = tc[i, u]
                     status[i, u] = _MOVED
                     changed = True
+                    n_pending -= 1
                 elif status[i, occ] != _PENDING:
                     status[i, u] = _FAILED
                     changed = True
+                    n_pending -= 1
         for u in range(nu):
             if status[i, u] == _PENDING or status[i, u] == _FAILED:
                 stopped[i, u] = True
@@ -258,23 +264,32 @@ def _reward_game(i, team, is_air, died, killers, captured_by, weights, team_rewa
                         agent_reward[i, q] += wi * weights[W_KILL] / n
 
 
+@njit(cache=True, inline="always")
+def _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated):
+    for k in range(died.shape[1]):
+        died[i, k] = False
+        killers[i, k] = np.uint64(0)
+        agent_reward[i, k] = 0.0
+    team_reward[i, 0] = 0.0
+    team_reward[i, 1] = 0.0
+    captured_by[i, 0] = -1
+    captured_by[i, 1] = -1
+    terminated[i] = False
+    truncated[i] = False
+
+
+# The two drivers below share their body line for line (numba cannot inline a function that itself
+# inlines others, and an out-of-line per-game call with ~36 array arguments costs ~30 % of a step).
 @njit(cache=True)
-def _step_game(i, obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
-               t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
-               n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
-               team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
-    if done[i]:
-        for k in range(pos.shape[1]):
-            died[i, k] = False
-            killers[i, k] = np.uint64(0)
-            agent_reward[i, k] = 0.0
-        team_reward[i, 0] = 0.0
-        team_reward[i, 1] = 0.0
-        captured_by[i, 0] = -1
-        captured_by[i, 1] = -1
-        terminated[i] = False
-        truncated[i] = False
-    else:
+def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
+                t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
+                n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+                team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
+    """One step of every game, one game after the other. Finished games get zero rewards."""
+    for i in range(pos.shape[0]):
+        if done[i]:
+            _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
+            continue
         _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
                    status, tr, tc, stopped)
         _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
@@ -284,30 +299,23 @@ def _step_game(i, obstacles, territory, flags, pos, alive, team, is_air, speed, 
         _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward)
 
 
-@njit(cache=True)
-def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
-                t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
-                n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
-                team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
-    """One step of every game, one game after the other."""
-    for i in range(pos.shape[0]):
-        _step_game(i, obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
-                   t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
-                   n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
-                   team_reward, agent_reward, died, killers, captured_by, terminated, truncated)
-
-
 @njit(cache=True, parallel=True)
 def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                   t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
                   n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
                   team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
-    """One step of every game, games spread over numba's threads."""
+    """One step of every game, games spread over numba's threads (same body as :func:`step_serial`)."""
     for i in prange(pos.shape[0]):
-        _step_game(i, obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
-                   t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
-                   n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
-                   team_reward, agent_reward, died, killers, captured_by, terminated, truncated)
+        if done[i]:
+            _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
+            continue
+        _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
+                   status, tr, tc, stopped)
+        _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        _capture_game(i, flags, pos, alive, team, is_air, captured_by)
+        _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
+                  t, done, winner, reason, terminated, truncated)
+        _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward)
 
 
 @njit(cache=True)
