@@ -8,13 +8,13 @@ import pytest
 from hrlctf.game.config import GameConfig, MapConfig, ObsConfig, TeamConfig, preset
 from hrlctf.game.engine import Engine
 from hrlctf.game.observe import (
+    EN_F,
     EN_G,
     N_CHANNELS,
     OBST,
     OWN_A,
     OWN_F,
     OWN_G,
-    EN_F,
     TERR,
     VIS,
     Observer,

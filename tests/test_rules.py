@@ -301,7 +301,7 @@ def test_invariants_under_random_play(seed, conflict, air, speed):
         assert s.alive[:, s.layout.is_air].all()
         if s.done.any():
             mask = s.done & ~was_done
-            assert ((s.winner[mask] >= 0)).all()
+            assert (s.winner[mask] >= 0).all()
             eng.reset(s, s.done)
 
 
@@ -326,7 +326,7 @@ def test_trajectory_depends_only_on_seed_and_actions():
     a = Engine(cfg, parallel=False).new_state(64, seeds=3)
     b = Engine(cfg, parallel=True).new_state(64, seeds=3)
     ea, eb = Engine(cfg, parallel=False), Engine(cfg, parallel=True)
-    for k in range(40):
+    for _ in range(40):
         act = rng.integers(0, 5, (64, 8))
         ea.step(a, act)
         eb.step(b, act)

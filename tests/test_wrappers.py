@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hrlctf.envs.vector import CTFVectorEnv
-from hrlctf.envs.wrappers import AdaptationSchedule, EpisodeStatistics, FrameStack, Fog, SensorNoise
+from hrlctf.envs.wrappers import AdaptationSchedule, EpisodeStatistics, Fog, FrameStack, SensorNoise
 from hrlctf.game.observe import EN_A, EN_G, N_CHANNELS, VIS
 
 SMALL = ["map.bank_size=16"]

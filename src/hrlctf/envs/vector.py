@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..game.config import ConfigError, GameConfig, MapConfig, apply_overrides, preset
-from ..game.engine import Engine, MapPool, check_actions
+from ..game.engine import Engine, MapPool, check_actions, min_spawn_cells
 from ..game.maps import MapBank, load_bank
 from ..game.observe import Observer, to_world_actions
 from ..game.state import REASONS, GameState
@@ -294,10 +294,8 @@ class CTFVectorEnv:
     def set_map_pool(self, pool: MapBank | MapConfig) -> None:
         """Play future episodes on ``pool`` (a :class:`MapBank`, or a :class:`MapConfig` to build one)."""
         if isinstance(pool, MapConfig):
-            from ..game.engine import _min_spawn
-
             new_cfg = self.config.replace(map=pool)
-            bank = load_bank(pool, min_spawn=_min_spawn(new_cfg))
+            bank = load_bank(pool, min_spawn=min_spawn_cells(new_cfg))
             self.engine.set_pool(MapPool.from_bank(bank))
             self.config = new_cfg
         else:

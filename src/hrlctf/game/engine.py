@@ -17,7 +17,7 @@ from .maps import MapBank, load_bank
 from .rng import ENGINE_STREAM, seed_states
 from .state import GameState, StepResult, new_state
 
-__all__ = ["MapPool", "Engine", "interact", "check_actions", "PARALLEL_THRESHOLD"]
+__all__ = ["MapPool", "Engine", "min_spawn_cells", "interact", "check_actions", "PARALLEL_THRESHOLD"]
 
 #: Batches at least this large use the ``prange`` kernel (numba ``parallel=True``) by default.
 PARALLEL_THRESHOLD = 1024
@@ -54,7 +54,8 @@ class MapPool:
         return int(self.bank.obstacles.shape[1]), int(self.bank.obstacles.shape[2])
 
 
-def _min_spawn(cfg: GameConfig) -> int:
+def min_spawn_cells(cfg: GameConfig) -> int:
+    """Spawn cells each team needs on every map of ``cfg``: its largest unit layer."""
     return max(cfg.blue.n_ground, cfg.red.n_ground, cfg.blue.n_air, cfg.red.n_air, 1)
 
 
@@ -77,7 +78,7 @@ class Engine:
     def __init__(self, cfg: GameConfig, pool: MapPool | MapBank | None = None, parallel: bool | None = None):
         self.cfg = cfg
         if pool is None:
-            pool = load_bank(cfg.map, min_spawn=_min_spawn(cfg))
+            pool = load_bank(cfg.map, min_spawn=min_spawn_cells(cfg))
         self.set_pool(pool)
         r = cfg.rewards
         self.weights = np.array(
@@ -96,7 +97,7 @@ class Engine:
             raise ConfigError(
                 f"map pool is {h}x{w} but map.height x map.width = {self.cfg.map.height}x{self.cfg.map.width}"
             )
-        need = _min_spawn(self.cfg)
+        need = min_spawn_cells(self.cfg)
         if int(pool.spawn_count.min()) < need:
             raise ConfigError(f"a map in the pool has {int(pool.spawn_count.min())} spawn cells; {need} needed")
         self.pool = pool

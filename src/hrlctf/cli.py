@@ -1,0 +1,472 @@
+"""The ``hrlctf`` command line.
+
+Commands::
+
+    hrlctf play --blue astar --red patrol --seed 0 --out match.gif   # watch two policies play
+    hrlctf maps --n 16 --out maps.png                                # a sheet of the map bank
+    hrlctf config --preset scouts --set max_steps=100                # the resolved config as TOML
+    hrlctf --version
+
+Every command takes ``--preset NAME`` (default ``thesis``) or ``--config FILE.toml``, plus any number
+of ``--set key=value`` overrides. Bad input (config errors, unknown policies, bad values) prints one
+line to stderr and exits with code 2.
+
+Policies for ``play`` are looked up by name through :data:`POLICY_SOURCES`, a list of resolvers;
+the built-in one knows the heuristic opponents of :mod:`hrlctf.envs.opponents`. Later sources (e.g.
+trained runs such as ``runs/ppo-1``) are added with :func:`register_policy_source`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from . import __version__
+from .game.config import PRESETS, ConfigError, GameConfig, apply_overrides, dump_toml, load_toml, preset
+from .game.engine import min_spawn_cells
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .game.maps import MapBank
+    from .game.state import GameState
+
+__all__ = [
+    "main",
+    "build_parser",
+    "PolicySource",
+    "PolicyResolver",
+    "POLICY_SOURCES",
+    "register_policy_source",
+    "known_policies",
+    "resolve_policy",
+    "resolve_cli_config",
+    "play_match",
+    "MatchResult",
+]
+
+TEAM_NAMES = ("blue", "red")
+
+
+# --------------------------------------------------------------------------------------------
+# Policy sources
+
+
+class PolicySource(Protocol):
+    """What ``play`` needs from a policy: the interface of :class:`hrlctf.envs.opponents.Opponent`.
+
+    ``act`` returns world-frame actions (N, units of its team) int8 for the team it was made for.
+    """
+
+    def seed(self, seeds: np.ndarray) -> None: ...
+
+    def reset(self, state: GameState, mask: np.ndarray) -> None: ...
+
+    def act(self, state: GameState) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class PolicyResolver:
+    """One kind of policy source.
+
+    ``resolve(name, cfg, team)`` returns a :class:`PolicySource` for ``name`` or None when the name is
+    not of this kind; ``names()`` lists the names (or forms, e.g. ``"runs/<run>"``) it accepts and
+    ``hint`` says more about them, for error messages.
+    """
+
+    kind: str
+    resolve: Callable[[str, GameConfig, int], PolicySource | None]
+    names: Callable[[], Iterable[str]]
+    hint: str = ""
+
+
+def _heuristic(name: str, cfg: GameConfig, team: int) -> PolicySource | None:
+    """A heuristic opponent by name, or a comma-separated mixture (``random,patrol:2``)."""
+    from .envs import opponents
+
+    aliases = getattr(opponents, "_ALIASES", {})
+    tokens = [t for t in name.split(",") if t.strip()]
+    if not tokens:
+        return None
+    for tok in tokens:
+        base = tok.strip().partition(":")[0].strip().lower()
+        if aliases.get(base, base) not in opponents.OPPONENTS:
+            return None
+    return opponents.make_opponent(name, cfg, team)
+
+
+def _heuristic_names() -> list[str]:
+    from .envs.opponents import OPPONENTS
+
+    return list(OPPONENTS)
+
+
+#: Resolvers tried in order by :func:`resolve_policy`.
+POLICY_SOURCES: list[PolicyResolver] = [
+    PolicyResolver(
+        "heuristic", _heuristic, _heuristic_names, hint="or a comma-separated mixture such as random,patrol:2"
+    )
+]
+
+
+def register_policy_source(resolver: PolicyResolver, first: bool = False) -> None:
+    """Add a kind of policy source (e.g. trained runs); ``first`` makes it win over earlier ones."""
+    if first:
+        POLICY_SOURCES.insert(0, resolver)
+    else:
+        POLICY_SOURCES.append(resolver)
+
+
+def known_policies() -> list[str]:
+    """All policy names (or name forms) the registered sources accept."""
+    out: list[str] = []
+    for r in POLICY_SOURCES:
+        out += [n for n in r.names() if n not in out]
+    return out
+
+
+def resolve_policy(name: str, cfg: GameConfig, team: int) -> PolicySource:
+    """The policy called ``name`` playing ``team`` (0 blue, 1 red) under ``cfg``.
+
+    Raises ``ValueError`` listing the known names when no source knows ``name``.
+    """
+    for r in POLICY_SOURCES:
+        p = r.resolve(name, cfg, team)
+        if p is not None:
+            return p
+    known = ", ".join(known_policies()) + "".join(f" ({r.hint})" for r in POLICY_SOURCES if r.hint)
+    raise ValueError(f"unknown policy {name!r} for --{TEAM_NAMES[team]}; known policies: {known}")
+
+
+# --------------------------------------------------------------------------------------------
+# Config
+
+
+def resolve_cli_config(
+    preset_name: str | None = None, config: str | None = None, overrides: Iterable[str] = ()
+) -> GameConfig:
+    """The config from ``--preset`` (default ``thesis``) or ``--config FILE``, then ``--set`` overrides."""
+    if config is not None:
+        if preset_name is not None:
+            raise ValueError("give either --preset or --config, not both")
+        cfg = load_toml(config)
+    else:
+        cfg = preset(preset_name or "thesis")
+    overrides = list(overrides)
+    return apply_overrides(cfg, overrides) if overrides else cfg
+
+
+def _args_config(args: argparse.Namespace) -> GameConfig:
+    return resolve_cli_config(args.preset, args.config, args.set or ())
+
+
+# --------------------------------------------------------------------------------------------
+# play
+
+
+@dataclass
+class MatchResult:
+    """The outcome of :func:`play_match`."""
+
+    winner: int  # 0 blue, 1 red, 2 draw
+    reason: str  # "capture", "elimination" or "time limit"
+    steps: int
+    ground_left: tuple[int, int]  # alive ground units of blue and red at the end
+    kills: tuple[int, int]  # enemy units killed by blue and by red
+    frames: list[np.ndarray]
+
+    def summary(self, blue: str, red: str) -> str:
+        """One line, e.g.
+
+        ``blue (astar) won by capture at step 37 — 3 blue and 1 red ground units left; kills: blue 3, red 1``.
+        """
+        names = (blue, red)
+        if self.winner in (0, 1):
+            head = (
+                f"{TEAM_NAMES[self.winner]} ({names[self.winner]}) won by {self.reason} at step {self.steps}"
+            )
+        else:
+            head = f"draw ({blue} vs {red}) by {self.reason} at step {self.steps}"
+        b, r = self.ground_left
+        return (
+            f"{head} — {b} blue and {r} red ground units left; "
+            f"kills: blue {self.kills[0]}, red {self.kills[1]}"
+        )
+
+
+def _policy_seed(seed: int, team: int) -> np.ndarray:
+    """Independent (N=1,) int64 seeds for the two sides of a match."""
+    s = np.random.SeedSequence([seed, 1 + team]).generate_state(1, np.uint64)[0] >> np.uint64(2)
+    return np.array([int(s)], np.int64)
+
+
+def play_match(
+    cfg: GameConfig,
+    blue: PolicySource,
+    red: PolicySource,
+    seed: int = 0,
+    render: bool = True,
+    team_view: int | None = 0,
+    cell: int = 24,
+) -> MatchResult:
+    """Play one game of ``blue`` against ``red`` on an :class:`~hrlctf.game.engine.Engine` (N = 1).
+
+    With ``render``, every state (the initial one and one per step) is drawn with
+    :func:`~hrlctf.game.render.render_frame` (``team_view``'s observation beside the map).
+    """
+    from .game.engine import Engine
+    from .game.render import render_frame
+    from .game.state import REASONS
+
+    if seed < 0:
+        raise ValueError(f"seed = {seed} is not allowed; expected an integer >= 0")
+    engine = Engine(cfg)
+    state = engine.new_state(1, seeds=seed)
+    lay = state.layout
+    sides = (lay.team_slice(0), lay.team_slice(1))
+    policies = (blue, red)
+    mask = np.ones(1, np.bool_)
+    for t, p in enumerate(policies):
+        p.seed(_policy_seed(seed, t))
+        p.reset(state, mask)
+    actions = np.zeros((1, lay.n_units), np.int8)
+    frames = [render_frame(state, 0, team_view, cfg, cell)] if render else []
+    kills = [0, 0]
+    for _ in range(cfg.max_steps + 1):
+        if state.done[0]:
+            break
+        for t, p in enumerate(policies):
+            a = np.asarray(p.act(state))
+            n_side = sides[t].stop - sides[t].start
+            if a.shape != (1, n_side):
+                raise ValueError(
+                    f"the {TEAM_NAMES[t]} policy returned actions of shape {a.shape}; expected (1, {n_side})"
+                )
+            actions[:, sides[t]] = a
+        res = engine.step(state, actions)
+        kills[0] += int(res.died[0, sides[1]].sum())
+        kills[1] += int(res.died[0, sides[0]].sum())
+        if render:
+            frames.append(render_frame(state, 0, team_view, cfg, cell, events=res))
+    ground = state.alive[0] & ~lay.is_air
+    return MatchResult(
+        winner=int(state.winner[0]),
+        reason=REASONS[int(state.reason[0])],
+        steps=int(state.t[0]),
+        ground_left=(int(ground[sides[0]].sum()), int(ground[sides[1]].sum())),
+        kills=(kills[0], kills[1]),
+        frames=frames,
+    )
+
+
+def _cmd_play(args: argparse.Namespace) -> int:
+    from .game.render import save_animation
+
+    cfg = _args_config(args)
+    if args.max_steps is not None:
+        cfg = cfg.replace(max_steps=args.max_steps)
+    if args.fps <= 0:
+        raise ValueError(f"--fps {args.fps} is not allowed; expected a number > 0")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"--out {args.out!r} is not allowed; expected a .gif or .mp4 file name")
+    blue = resolve_policy(args.blue, cfg, 0)
+    red = resolve_policy(args.red, cfg, 1)
+    result = play_match(cfg, blue, red, seed=args.seed, team_view=None if args.no_obs else 0, cell=args.cell)
+    print(result.summary(args.blue, args.red))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        files = save_animation(result.frames, out, fps=args.fps)
+    for w in caught:
+        print(f"note: {w.message}", file=sys.stderr)
+    for f in files:
+        print(f"wrote {f} ({len(result.frames)} frames)")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# maps
+
+
+def _simple_stats(bank: MapBank) -> dict[str, Any]:
+    m = len(bank.obstacles)
+    cover = bank.obstacles.reshape(m, -1).mean(axis=1)
+    free = bank.obstacles == 0
+    fb = (free & (bank.territory == 0)).sum(axis=(1, 2))
+    fr = (free & (bank.territory == 1)).sum(axis=(1, 2))
+    diff = np.abs(fb - fr) / np.maximum(1, fb + fr)
+    return {
+        "n_maps": m,
+        "cover_mean": float(cover.mean()),
+        "cover_min": float(cover.min()),
+        "cover_max": float(cover.max()),
+        "free_diff_mean": float(diff.mean()),
+        "free_diff_max": float(diff.max()),
+    }
+
+
+def _stats_lines(stats: dict[str, Any]) -> list[str]:
+    s = stats
+    lines = [
+        f"obstacle cover: mean {s['cover_mean']:.3f}, min {s['cover_min']:.3f}, max {s['cover_max']:.3f}",
+        f"free-cell difference between territories: mean {s['free_diff_mean']:.4f}, "
+        f"max {s['free_diff_max']:.4f} (fraction of free territory cells)",
+    ]
+    if "spawn_min" in s:
+        lines.append(f"spawn cells per team: min {s['spawn_min']}, mean {s['spawn_mean']:.1f}")
+    if "flag_distance_mean" in s:
+        lines.append(
+            f"flag-to-flag path length: mean {s['flag_distance_mean']:.1f}, min {s['flag_distance_min']}, "
+            f"max {s['flag_distance_max']}; maps with disconnected flags: {s.get('flags_disconnected', 0)}"
+        )
+    if "spawn_distance_diff_mean" in s:
+        lines.append(
+            "spawn-to-enemy-flag distance difference between teams: "
+            f"mean {s['spawn_distance_diff_mean']:.3f}, max {s['spawn_distance_diff_max']:.3f}"
+        )
+    return lines
+
+
+def _cmd_maps(args: argparse.Namespace) -> int:
+    from PIL import Image
+
+    from .game import maps as maps_mod
+    from .game.render import map_sheet
+
+    cfg = _args_config(args)
+    if args.seed is not None:
+        cfg = apply_overrides(cfg, [f"map.bank_seed={args.seed}"])
+    if args.n < 1:
+        raise ValueError(f"--n {args.n} is not allowed; expected at least 1 map")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".webp"):
+        raise ValueError(f"--out {args.out!r} is not allowed; expected an image file name such as maps.png")
+    bank = maps_mod.load_bank(cfg.map, min_spawn=min_spawn_cells(cfg))
+    sheet = map_sheet(bank, args.n, cols=args.cols, cell=args.cell)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(sheet).save(out)
+    stats_fn = getattr(maps_mod, "map_stats", None)
+    stats = stats_fn(bank) if stats_fn is not None else _simple_stats(bank)
+    shown = min(args.n, len(bank))
+    print(
+        f"{shown} of {len(bank)} maps ({bank.obstacles.shape[1]}x{bank.obstacles.shape[2]}, {bank.symmetry})"
+    )
+    for line in _stats_lines(stats):
+        print(line)
+    print(f"wrote {out}")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# config
+
+
+def _cmd_config(args: argparse.Namespace) -> int:
+    print(dump_toml(_args_config(args)), end="")
+    return 0
+
+
+# --------------------------------------------------------------------------------------------
+# Parser and entry point
+
+
+def _config_parent() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(add_help=False)
+    g = p.add_argument_group("game config")
+    ex = g.add_mutually_exclusive_group()
+    ex.add_argument(
+        "--preset", choices=list(PRESETS), default=None, help="start from a preset (default: thesis)"
+    )
+    ex.add_argument("--config", metavar="FILE.toml", default=None, help="start from a TOML config file")
+    g.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        default=[],
+        help="override a config value, e.g. --set max_steps=100 --set red.n_ground=3 (repeatable)",
+    )
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``hrlctf`` command."""
+    parser = argparse.ArgumentParser(
+        prog="hrlctf",
+        description="Batched grid Capture-the-Flag for multi-agent RL.",
+        epilog="Run 'hrlctf COMMAND --help' for the options of a command.",
+    )
+    parser.add_argument("--version", action="version", version=f"hrlctf {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parent = _config_parent()
+
+    p = sub.add_parser(
+        "play",
+        parents=[parent],
+        help="play one match of two policies and save it as a GIF",
+        description="Play one match of two policies (heuristic opponents by name) and save it as a GIF.",
+        epilog="example: hrlctf play --blue astar --red patrol --seed 0 --out match.gif",
+    )
+    p.add_argument("--blue", default="astar", help="blue's policy (default: astar)")
+    p.add_argument("--red", default="patrol", help="red's policy (default: patrol)")
+    p.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    p.add_argument("--out", default="match.gif", help="animation file, .gif or .mp4 (default: match.gif)")
+    p.add_argument("--fps", type=float, default=4, help="frames per second (default: 4)")
+    p.add_argument("--max-steps", type=int, default=None, help="override the config's step limit")
+    p.add_argument("--cell", type=int, default=24, help="pixels per grid cell (default: 24)")
+    p.add_argument("--no-obs", action="store_true", help="do not draw blue's observation beside the map")
+    p.set_defaults(func=_cmd_play)
+
+    p = sub.add_parser(
+        "maps",
+        parents=[parent],
+        help="draw the first maps of the map bank and print its statistics",
+        description="Draw a sheet of the first N maps of the config's map bank and print bank statistics.",
+    )
+    p.add_argument("--n", type=int, default=16, help="number of maps to draw (default: 16)")
+    p.add_argument("--out", default="maps.png", help="image file (default: maps.png)")
+    p.add_argument("--seed", type=int, default=None, help="map bank seed (sets map.bank_seed)")
+    p.add_argument("--cols", type=int, default=None, help="maps per row (default: about sqrt(n))")
+    p.add_argument("--cell", type=int, default=8, help="pixels per grid cell (default: 8)")
+    p.set_defaults(func=_cmd_maps)
+
+    p = sub.add_parser(
+        "config",
+        parents=[parent],
+        help="print the resolved game config as TOML",
+        description="Print the resolved game config (preset or file, then --set overrides) as TOML.",
+    )
+    p.set_defaults(func=_cmd_config)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``hrlctf`` command with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, usage errors (argparse prints them)
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    if getattr(args, "func", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args))
+    except (ConfigError, ValueError) as e:
+        msg = " ".join(str(e).split("\n"))
+        print(f"hrlctf {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"hrlctf {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
