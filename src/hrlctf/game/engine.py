@@ -86,6 +86,7 @@ class Engine:
         )
         self.parallel = parallel
         self._scratch: dict[int, tuple[np.ndarray, ...]] = {}
+        self._reset_scratch: np.ndarray | None = None
 
     # ---------------------------------------------------------------- map pool
     def set_pool(self, pool: MapPool | MapBank) -> None:
@@ -138,7 +139,10 @@ class Engine:
             map_ids = np.broadcast_to(np.asarray(map_ids, np.int64), (n,)).copy()
             if map_ids.max(initial=-1) >= len(self.pool):
                 raise ValueError(f"map_ids must be in -1..{len(self.pool) - 1}")
-        scratch = np.empty((n, self.pool.spawn_cells.shape[2]), np.int32)
+        k = self.pool.spawn_cells.shape[2]
+        scratch = self._reset_scratch
+        if scratch is None or scratch.shape[0] < n or scratch.shape[1] < k:
+            scratch = self._reset_scratch = np.empty((n, k), np.int32)
         b = self.pool.bank
         kernels.reset_games(
             mask, map_ids, b.obstacles, b.territory, b.flags, self.pool.spawn_cells, self.pool.spawn_count,

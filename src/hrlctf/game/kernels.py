@@ -46,7 +46,7 @@ def _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conf
     nu = pos.shape[1]
     maxs = 0
     for u in range(nu):
-        st = (not alive[i, u]) or actions[i, u] == 0 or (t[i] % period[i, u] != 0)
+        st = (not alive[i, u]) or actions[i, u] == 0 or (period[i, u] > 1 and t[i] % period[i, u] != 0)
         stopped[i, u] = st
         if not st and speed[i, u] > maxs:
             maxs = speed[i, u]
@@ -163,9 +163,12 @@ def _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias,
         if uniform(rng, i) >= p:
             died[i, j] = True
             killers[i, j] = mask
+    n_dead = 0
     for j in range(nu):
         if died[i, j]:
             alive[i, j] = False
+            n_dead += 1
+    return n_dead
 
 
 @njit(cache=True, inline="always")
@@ -183,7 +186,7 @@ def _capture_game(i, flags, pos, alive, team, is_air, captured_by):
 
 @njit(cache=True, inline="always")
 def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
-              t, done, winner, reason, terminated, truncated):
+              t, done, winner, reason, terminated, truncated, n_dead):
     cap_blue = captured_by[i, 1] >= 0  # blue took red's flag
     cap_red = captured_by[i, 0] >= 0
     term = False
@@ -196,7 +199,7 @@ def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, 
             winner[i] = 0
         else:
             winner[i] = 1
-    elif end_on_elim:
+    elif end_on_elim and n_dead > 0:  # elimination can only happen in a step with deaths
         nb = 0
         nr = 0
         for k in range(alive.shape[1]):
@@ -227,8 +230,15 @@ def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, 
 
 
 @njit(cache=True, inline="always")
-def _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward):
+def _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead):
     nu = team.shape[0]
+    if n_dead == 0 and captured_by[i, 0] < 0 and captured_by[i, 1] < 0:  # fast path: only the step reward
+        r = weights[W_STEP]
+        team_reward[i, 0] = r
+        team_reward[i, 1] = r
+        for k in range(nu):
+            agent_reward[i, k] = weights[W_TEAM] * r
+        return
     for tt in range(2):
         r = weights[W_STEP]
         if captured_by[i, 1 - tt] >= 0:
@@ -292,11 +302,11 @@ def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, pe
             continue
         _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
                    status, tr, tc, stopped)
-        _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
-                  t, done, winner, reason, terminated, truncated)
-        _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward)
+                  t, done, winner, reason, terminated, truncated, n_dead)
+        _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead)
 
 
 @njit(cache=True, parallel=True)
@@ -311,11 +321,11 @@ def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, 
             continue
         _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
                    status, tr, tc, stopped)
-        _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
-                  t, done, winner, reason, terminated, truncated)
-        _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward)
+                  t, done, winner, reason, terminated, truncated, n_dead)
+        _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead)
 
 
 @njit(cache=True)
