@@ -22,7 +22,7 @@ from ..game.observe import Observer, to_world_actions
 from ..game.state import REASONS, GameState
 from .opponents import Opponent, make_opponent
 
-__all__ = ["CTFVectorEnv", "resolve_config", "TEAMS"]
+__all__ = ["CTFVectorEnv", "resolve_config", "team_index", "TEAMS"]
 
 TEAMS = ("blue", "red")
 _UNIT_FIELDS = ("speed", "period", "strength", "vision", "attack_range")
@@ -45,7 +45,7 @@ def resolve_config(config: GameConfig | str | None, overrides: tuple[str, ...] |
     return apply_overrides(cfg, list(overrides)) if overrides else cfg
 
 
-def _team_index(team: int | str) -> int:
+def team_index(team: int | str) -> int:
     if team in (0, "blue"):
         return 0
     if team in (1, "red"):
@@ -82,7 +82,7 @@ class CTFVectorEnv:
             raise ValueError(f"num_envs = {num_envs!r} is not allowed; expected an integer >= 1")
         self.config = resolve_config(config, overrides)
         self.num_envs = num_envs
-        self.team = _team_index(team)
+        self.team = team_index(team)
         self.copy = copy
         self.parallel = parallel
         self._opponent_spec = opponent
@@ -222,7 +222,7 @@ class CTFVectorEnv:
         ``when="now"`` applies mid-episode (to ``games``, default all); ``when="reset"`` applies to
         each game at its next episode start. Every change is reported once in ``info["adaptations"]``.
         """
-        ti = _team_index(team)
+        ti = team_index(team)
         if unit not in ("ground", "air"):
             raise ValueError(f"unit = {unit!r} is not allowed; expected 'ground' or 'air'")
         if when not in ("now", "reset"):
@@ -279,7 +279,7 @@ class CTFVectorEnv:
 
         The number of agents, and so the action space, may change: read the spaces again after reset.
         """
-        ti = _team_index(team)
+        ti = team_index(team)
         tc = self.config.team(ti)
         changes = {}
         if n_ground is not None:

@@ -162,6 +162,25 @@ class Engine:
             )
         return self._scratch[key]
 
+    def step_args(self, state: GameState, actions: np.ndarray, out: StepResult,
+                  scratch: tuple[np.ndarray, ...] | None = None) -> tuple:
+        """The argument tuple of :func:`kernels.step_serial` / ``step_parallel`` for these arrays.
+
+        Arrays are bound by reference, so a caller stepping one state many times (the single
+        Gymnasium env) can bind once and call ``kernels.step_serial(*args)`` each step.
+        """
+        n, u = state.n_games, state.layout.n_units
+        status, tr, tc, stopped = scratch if scratch is not None else self._buffers(n, u)
+        c = self.cfg
+        return (
+            state.obstacles, state.territory, state.flags, state.pos, state.alive, state.layout.team,
+            state.layout.is_air, state.speed, state.period, state.strength, state.attack_range, state.t,
+            state.done, state.winner, state.reason, state.rng, actions, float(c.territory_bias), c.max_steps,
+            c.end_on_elimination, c.move_conflict == "random", c.blue.n_ground, c.red.n_ground, self.weights,
+            status, tr, tc, stopped, out.team_reward, out.agent_reward, out.died, out.killers, out.captured_by,
+            out.terminated, out.truncated,
+        )
+
     def step(self, state: GameState, actions: np.ndarray, out: StepResult | None = None,
              validate: bool = True) -> StepResult:
         """Advance every running game one step with world-frame ``actions`` of shape (N, U).
@@ -174,18 +193,9 @@ class Engine:
             actions = check_actions(actions, (n, u))
         if out is None:
             out = StepResult.empty(n, u)
-        status, tr, tc, stopped = self._buffers(n, u)
         par = self.parallel if self.parallel is not None else n >= PARALLEL_THRESHOLD
         fn = kernels.step_parallel if par else kernels.step_serial
-        c = self.cfg
-        fn(
-            state.obstacles, state.territory, state.flags, state.pos, state.alive, state.layout.team,
-            state.layout.is_air, state.speed, state.period, state.strength, state.attack_range, state.t,
-            state.done, state.winner, state.reason, state.rng, actions, float(c.territory_bias), c.max_steps,
-            c.end_on_elimination, c.move_conflict == "random", c.blue.n_ground, c.red.n_ground, self.weights,
-            status, tr, tc, stopped, out.team_reward, out.agent_reward, out.died, out.killers, out.captured_by,
-            out.terminated, out.truncated,
-        )
+        fn(*self.step_args(state, actions, out))
         return out
 
 
