@@ -46,7 +46,7 @@ from ..game.maps import MapBank
 from ..game.observe import Observer, update_unit_channels
 from ..game.state import REASONS, GameState, StepResult
 from .opponents import Opponent, make_opponent
-from .vector import TEAMS, team_index, resolve_config
+from .vector import TEAMS, resolve_config, team_index
 
 __all__ = ["CTFEnv", "ENV_VERSION", "ENV_ID", "register_envs"]
 
