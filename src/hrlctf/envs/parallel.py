@@ -87,13 +87,9 @@ class CTFParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         pool: MapBank | None = None,
     ):
-        if config is not None and preset is not None:
-            raise ValueError("give either config= or preset=, not both")
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode = {render_mode!r} is not allowed; expected None or 'rgb_array'")
-        self.config: GameConfig = resolve_config(
-            config if config is not None else (preset or "thesis"), list(overrides)
-        )
+        self.config: GameConfig = resolve_config(config, list(overrides), preset_name=preset, default="thesis")
         self.render_mode = render_mode
         cfg = self.config
         self.engine = Engine(cfg, pool, parallel=False)

@@ -28,8 +28,17 @@ TEAMS = ("blue", "red")
 _UNIT_FIELDS = ("speed", "period", "strength", "vision", "attack_range")
 
 
-def resolve_config(config: GameConfig | str | None, overrides: tuple[str, ...] | list[str] = ()) -> GameConfig:
-    """A :class:`GameConfig` from a config, a preset name or a TOML path, with overrides applied."""
+def resolve_config(config: GameConfig | str | None, overrides: tuple[str, ...] | list[str] = (),
+                   preset_name: str | None = None, default: str | None = None) -> GameConfig:
+    """A :class:`GameConfig` from a config, a preset name or a TOML path, with overrides applied.
+
+    ``preset_name`` is the keyword form used by the Gymnasium/PettingZoo constructors (``preset=``);
+    giving both it and ``config`` is an error. ``default`` names the preset used when neither is given.
+    """
+    if config is not None and preset_name is not None:
+        raise ValueError("give either config= or preset=, not both")
+    if config is None:
+        config = preset_name if preset_name is not None else default
     if config is None:
         cfg = GameConfig()
     elif isinstance(config, GameConfig):
