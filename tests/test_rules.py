@@ -177,6 +177,23 @@ def test_edges_obstacles_speed_and_period():
     assert cols == [1, 1, 2, 2]
 
 
+def test_fast_unit_run_ends_on_the_enemy_flag():
+    fast = TeamConfig(n_ground=1, ground=UnitStats(speed=3))
+    eng, s = scenario(blue=fast, red=TeamConfig(n_ground=1))
+    place(s, [(4, 7), (0, 0)])  # one cell before red's flag at (4, 8): the run stops on it
+    res = step_all(eng, s, [RIGHT, STAY])
+    assert s.pos[0, 0].tolist() == [4, 8] and res.terminated[0] and s.winner[0] == BLUE
+    eng, s = scenario(blue=TeamConfig(n_ground=1), red=fast)
+    place(s, [(8, 8), (4, 2)])  # red runs left 3 cells but stops on blue's flag at (4, 0) after 2
+    step_all(eng, s, [STAY, LEFT])
+    assert s.pos[0, 1].tolist() == [4, 0] and s.winner[0] == RED
+    # its own flag does not stop a run
+    eng, s = scenario(blue=fast, red=TeamConfig(n_ground=1))
+    place(s, [(3, 0), (0, 8)])
+    step_all(eng, s, [DOWN, STAY])
+    assert s.pos[0, 0].tolist() == [6, 0]
+
+
 def test_uavs_fly_over_obstacles_never_die_or_capture():
     blue = TeamConfig(n_ground=1, n_air=1)  # default UAV speed: 3 cells per step
     eng, s = scenario(blue=blue, red=TeamConfig(n_ground=2), text=WALLED_9x9, n_games=200)

@@ -11,7 +11,8 @@ Rules implemented here (documented in docs/rules.md):
   under ``move_conflict="stay"`` all of them stay; under ``"random"`` one seeded-random claimant
   wins. A unit may enter a cell that is being vacated in the same sub-step, but two units never
   swap through each other (nor rotate in a cycle): they stay. A unit whose move fails stops for
-  the rest of the step. Ground units and UAVs never block each other.
+  the rest of the step, and so does a ground unit entering the enemy flag (a fast unit cannot run
+  past the flag). Ground units and UAVs never block each other.
 * Combat, once after all moves, over alive ground units, on the pre-combat positions and
   survivors: for unit ``j``, ``F`` sums the strengths of friendly ground units ``i != j`` and ``E``
   those of enemy ground units with ``dist(i, j) < attack_range[i]``. If ``E > 0`` the territory
@@ -39,7 +40,7 @@ _PENDING, _IDLE, _MOVED, _FAILED = 1, 0, 2, 3
 
 
 @njit(cache=True, inline="always")
-def _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
+def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random, rng,
                status, tr, tc, stopped):
     h = obstacles.shape[1]
     w = obstacles.shape[2]
@@ -116,6 +117,9 @@ def _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conf
                     status[i, u] = _MOVED
                     changed = True
                     n_pending -= 1
+                    et = 1 - team[u]
+                    if not is_air[u] and tr[i, u] == flags[i, et, 0] and tc[i, u] == flags[i, et, 1]:
+                        stopped[i, u] = True  # a run ends on reaching the enemy flag
                 elif status[i, occ] != _PENDING:
                     status[i, u] = _FAILED
                     changed = True
@@ -300,8 +304,8 @@ def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, pe
         if done[i]:
             _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
             continue
-        _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
-                   status, tr, tc, stopped)
+        _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
+                   rng, status, tr, tc, stopped)
         n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
@@ -319,8 +323,8 @@ def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, 
         if done[i]:
             _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
             continue
-        _move_game(i, obstacles, pos, alive, is_air, speed, period, t, actions, conflict_random, rng,
-                   status, tr, tc, stopped)
+        _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
+                   rng, status, tr, tc, stopped)
         n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,

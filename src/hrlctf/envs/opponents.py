@@ -1,0 +1,1873 @@
+"""Heuristic opponents, batched over ``N`` games (numba kernels, no Python loop over games).
+
+An opponent plays one team (0 blue, 1 red) of every game of a batch. ``act(state)`` returns the
+(N, team units) int8 **world-frame** actions (0 stay, 1 up = row-1, 2 right, 3 down, 4 left) of the
+team's units in layout order (ground first, then UAVs). Every opponent owns one random stream per
+game (SplitMix64, seeded with :func:`hrlctf.game.rng.seed_states` and ``OPPONENT_STREAM``), so game
+``k``'s actions depend only on its seed and its own states, never on the batch size or its slot.
+
+What an opponent reads: the static map (obstacles, territory, flags) and its own units freely;
+enemy units only where its team sees them when ``cfg.obs.full`` is False
+(:func:`hrlctf.game.observe.team_visibility`).
+
+Moves are judged by where they land: a unit of speed ``s`` runs up to ``s`` cells straight, so the
+path-following opponents evaluate the landing cell of each action, and the territory-bound ones
+(``patrol``, ``defend``) only take an action when every cell its run could enter is own territory.
+
+Per-game caches: at each new episode (``reset`` or a changed ``state.episode``) the opponent
+compares the game's map with the one it saw and, when it changed, recomputes the static
+(obstacle-only) BFS distance fields from both flags (``(N, 2, H, W)`` int32) and its own per-map
+data. A map edited in place in the middle of an episode is not noticed: call ``reset`` for it.
+
+Opponents (:data:`OPPONENTS`): ``random``, ``stay``, ``patrol``, ``astar``, ``defend``, ``roomba``;
+a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numba import njit, prange
+
+from ..game.config import GameConfig
+from ..game.engine import PARALLEL_THRESHOLD
+from ..game.observe import team_visibility
+from ..game.paths import bfs_distances
+from ..game.rng import OPPONENT_STREAM, randint, seed_states, uniform
+from ..game.state import GameState, UnitLayout
+
+__all__ = [
+    "Opponent",
+    "RandomOpponent",
+    "StayOpponent",
+    "PatrolOpponent",
+    "AStarOpponent",
+    "DefendOpponent",
+    "RoombaOpponent",
+    "SamplerOpponent",
+    "OPPONENTS",
+    "make_opponent",
+]
+
+_DR = np.array([0, -1, 0, 1, 0], dtype=np.int64)
+_DC = np.array([0, 0, 1, 0, -1], dtype=np.int64)
+_REV = np.array([0, 3, 4, 1, 2], dtype=np.int64)
+
+_INF = 1 << 30
+# occupancy bits of the per-game scratch grid
+_OWN_G, _OWN_A, _EN_G, _EN_A, _CLAIM_G, _CLAIM_A = 1, 2, 4, 8, 16, 32
+# the enemy flag cell: a ground unit's multi-cell run ends when it enters it (engine rule)
+_EN_FLAG = 64
+
+# patrol: cells at L1 distance <= _BAND from the territory border form the patrol band
+_BAND = 2
+_P_TURN = 0.05
+# roomba: go for the flag within this path distance; chase intruders within sqrt(_CHASE_R2);
+# flee in enemy territory from enemies closer than sqrt(_FLEE_R2)
+_FLAG_RANGE = 5
+_CHASE_R2 = 25
+_FLEE_R2 = 9
+
+
+# =============================================================================================
+# numba helpers (game i of batched arrays; nothing is allocated)
+#
+# A unit with speed ``sp`` moves up to ``sp`` cells straight in the chosen direction and stops
+# before the map edge, an obstacle (ground units) or a cell it cannot enter. The helpers below
+# judge an action by its whole run: where it is expected to land (seen units of the same layer
+# are taken to stay put) and, for territory-bound policies, whether every cell it could enter
+# (units may vacate, so only edges and obstacles surely stop it) is own territory.
+
+
+@njit(cache=True, inline="always")
+def _inb(r, c, h, w):
+    return r >= 0 and r < h and c >= 0 and c < w
+
+
+@njit(cache=True, inline="always")
+def _unit_bits(air):
+    return (_OWN_A | _EN_A) if air else (_OWN_G | _EN_G)
+
+
+@njit(cache=True, inline="always")
+def _claim_bit(air):
+    return _CLAIM_A if air else _CLAIM_G
+
+
+@njit(cache=True, inline="always")
+def _passable(i, r, c, air, obstacles):
+    """On the map and, for a ground unit, no obstacle."""
+    if not _inb(r, c, obstacles.shape[1], obstacles.shape[2]):
+        return False
+    return air or obstacles[i, r, c] == 0
+
+
+@njit(cache=True)
+def _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags):
+    """Mark own units, visible enemy units and the enemy flag in ``occ[i]`` (claims cleared)."""
+    h = occ.shape[1]
+    w = occ.shape[2]
+    for r in range(h):
+        for c in range(w):
+            occ[i, r, c] = 0
+    for u in range(pos.shape[1]):
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        own = unit_team[u] == team
+        if (not own) and (not full) and vis[i, r, c] == 0:
+            continue
+        if is_air[u]:
+            bit = _OWN_A if own else _EN_A
+        else:
+            bit = _OWN_G if own else _EN_G
+        occ[i, r, c] |= bit
+    occ[i, flags[i, 1 - team, 0], flags[i, 1 - team, 1]] |= _EN_FLAG
+
+
+@njit(cache=True)
+def _run(i, r, c, a, sp, air, obstacles, occ):
+    """Expected landing cell (row, col) of action ``a``: up to ``sp`` cells, stopping before the edge,
+    obstacles (ground) and seen units of the same layer, and (ground) on entering the enemy flag."""
+    ub = _unit_bits(air)
+    lr = r
+    lc = c
+    for _ in range(sp):
+        nr = lr + _DR[a]
+        nc = lc + _DC[a]
+        if not _passable(i, nr, nc, air, obstacles) or (occ[i, nr, nc] & ub) != 0:
+            break
+        lr = nr
+        lc = nc
+        if not air and (occ[i, nr, nc] & _EN_FLAG) != 0:
+            break
+    return lr, lc
+
+
+@njit(cache=True)
+def _stays_home(i, r, c, a, sp, air, obstacles, territory, team):
+    """Whether every cell action ``a`` could enter (edges and obstacles stop it) is own territory."""
+    for s in range(1, sp + 1):
+        nr = r + s * _DR[a]
+        nc = c + s * _DC[a]
+        if not _passable(i, nr, nc, air, obstacles):
+            return True
+        if territory[i, nr, nc] != team:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, allow_units):
+    """Judge action ``a`` (1..4): ``(row, col, tier)`` of the expected landing cell.
+
+    tier 0: a free run; 1: the first cell holds a seen unit (entered only if it vacates; allowed
+    with ``allow_units``, the landing cell is then that first cell); -1: not allowed (edge or
+    obstacle ahead, a cell outside own territory with ``terr_only``, or the landing cell claimed
+    by a teammate this step).
+    """
+    nr = r + _DR[a]
+    nc = c + _DC[a]
+    if not _passable(i, nr, nc, air, obstacles):
+        return nr, nc, -1
+    if terr_only and not _stays_home(i, r, c, a, sp, air, obstacles, territory, team):
+        return nr, nc, -1
+    cb = _claim_bit(air)
+    if occ[i, nr, nc] & _unit_bits(air):
+        if (not allow_units) or (occ[i, nr, nc] & cb) != 0:
+            return nr, nc, -1
+        return nr, nc, 1
+    lr, lc = _run(i, r, c, a, sp, air, obstacles, occ)
+    if occ[i, lr, lc] & cb:
+        return lr, lc, -1
+    return lr, lc, 0
+
+
+@njit(cache=True, inline="always")
+def _free_to_move(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ):
+    """Whether action ``a`` is a free run (see :func:`_target`, tier 0)."""
+    return _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, False)[2] == 0
+
+
+@njit(cache=True)
+def _claim(i, r, c, a, sp, air, obstacles, occ):
+    """Mark the cell action ``a`` is expected to land on as claimed, so teammates avoid it."""
+    if a == 0:
+        return
+    nr = r + _DR[a]
+    nc = c + _DC[a]
+    if not _passable(i, nr, nc, air, obstacles):
+        return
+    if occ[i, nr, nc] & _unit_bits(air):
+        occ[i, nr, nc] |= _claim_bit(air)
+        return
+    lr, lc = _run(i, r, c, a, sp, air, obstacles, occ)
+    occ[i, lr, lc] |= _claim_bit(air)
+
+
+@njit(cache=True)
+def _descend(i, r, c, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units, rng):
+    """The action whose landing cell has the smallest ``field`` value in [0, cur) (random ties).
+
+    Free runs come before runs into a unit (those only with ``allow_units``: the occupant may move
+    away); claimed landing cells are never taken. 0 when nothing qualifies.
+    """
+    best = np.int64(_INF) * 4
+    n_best = 0
+    for a in range(1, 5):
+        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, allow_units)
+        if tier < 0:
+            continue
+        v = np.int64(field[lr, lc])
+        if v < 0 or v >= cur:
+            continue
+        v += tier * _INF
+        if v < best:
+            best = v
+            n_best = 1
+        elif v == best:
+            n_best += 1
+    if n_best == 0:
+        return 0
+    pick = randint(rng, i, n_best) if n_best > 1 else 0
+    k = 0
+    for a in range(1, 5):
+        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, allow_units)
+        if tier < 0:
+            continue
+        v = np.int64(field[lr, lc])
+        if v < 0 or v >= cur:
+            continue
+        if v + tier * _INF == best:
+            if k == pick:
+                return a
+            k += 1
+    return 0  # pragma: no cover - unreachable
+
+
+@njit(cache=True)
+def _min_landing(i, r, c, sp, air, field, obstacles, occ):
+    """The smallest non-negative ``field`` value over the cells the 4 moves could land on (claims
+    ignored; a run into a unit lands on its cell); ``_INF`` if none."""
+    best = np.int64(_INF)
+    for a in range(1, 5):
+        nr = r + _DR[a]
+        nc = c + _DC[a]
+        if not _passable(i, nr, nc, air, obstacles):
+            continue
+        if occ[i, nr, nc] & _unit_bits(air):
+            lr = nr
+            lc = nc
+        else:
+            lr, lc = _run(i, r, c, a, sp, air, obstacles, occ)
+        v = np.int64(field[lr, lc])
+        if 0 <= v < best:
+            best = v
+    return best
+
+
+@njit(cache=True)
+def _greedy(i, r, c, tr, tc, sp, air, obstacles, territory, team, terr_only, occ, rng):
+    """Straight-line greedy move toward (tr, tc): along the axis with the larger gap first (random
+    on a tie), else the other axis; 0 when both are blocked or the target is reached."""
+    dr = tr - r
+    dc = tc - c
+    if dr == 0 and dc == 0:
+        return 0
+    av = 0
+    if dr > 0:
+        av = 3
+    elif dr < 0:
+        av = 1
+    ah = 0
+    if dc > 0:
+        ah = 2
+    elif dc < 0:
+        ah = 4
+    if abs(dr) > abs(dc):
+        first = av
+        second = ah
+    elif abs(dc) > abs(dr):
+        first = ah
+        second = av
+    elif randint(rng, i, 2) == 0:
+        first = av
+        second = ah
+    else:
+        first = ah
+        second = av
+    if first != 0 and _free_to_move(i, r, c, first, sp, air, obstacles, territory, team, terr_only, occ):
+        return first
+    if second != 0 and _free_to_move(i, r, c, second, sp, air, obstacles, territory, team, terr_only, occ):
+        return second
+    return 0
+
+
+@njit(cache=True)
+def _approach(i, r, c, tr, tc, sp, air, obstacles, territory, team, terr_only, occ, rng):
+    """The free move whose landing cell most reduces the squared Euclidean distance to (tr, tc)
+    (random ties); 0 if none reduces it."""
+    d0 = (tr - r) * (tr - r) + (tc - c) * (tc - c)
+    best = d0
+    n_best = 0
+    for a in range(1, 5):
+        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, False)
+        if tier != 0:
+            continue
+        d = (tr - lr) * (tr - lr) + (tc - lc) * (tc - lc)
+        if d < best:
+            best = d
+            n_best = 1
+        elif d == best and d < d0:
+            n_best += 1
+    if n_best == 0:
+        return 0
+    pick = randint(rng, i, n_best) if n_best > 1 else 0
+    k = 0
+    for a in range(1, 5):
+        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, False)
+        if tier != 0:
+            continue
+        if (tr - lr) * (tr - lr) + (tc - lc) * (tc - lc) == best:
+            if k == pick:
+                return a
+            k += 1
+    return 0  # pragma: no cover - unreachable
+
+
+@njit(cache=True, inline="always")
+def _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+    """Whether unit ``v`` is an alive, on-map enemy ground unit that ``team`` sees."""
+    if unit_team[v] == team or is_air[v] or not alive[i, v]:
+        return False
+    r = pos[i, v, 0]
+    c = pos[i, v, 1]
+    if not _inb(r, c, h, w):
+        return False
+    return full or vis[i, r, c] != 0
+
+
+@njit(cache=True)
+def _run_bfs(free, tr, tc, sp, dist, queue):
+    """Fewest actions to land on (tr, tc) for a unit that moves ``sp`` cells straight per action and
+    stops before the edge and cells with ``free != 1``, and on entering the target (the enemy flag,
+    as the engine's rule says) (-1: unreachable); nothing is allocated.
+
+    The graph of such runs differs from the 4-neighbour grid when ``sp > 1`` (a run cannot stop
+    on a cell with free space behind it), so this is not :func:`hrlctf.game.paths.bfs_distances`,
+    which is used for ``sp == 1``. BFS backwards from the target: ``Y`` lands on ``X`` in direction
+    ``a`` when the ``k`` cells up to ``X`` are free and ``k == sp`` or the cell past ``X`` is blocked.
+    """
+    h, w = free.shape
+    for r in range(h):
+        for c in range(w):
+            dist[r, c] = -1
+    if not _inb(tr, tc, h, w):
+        return
+    dist[tr, tc] = 0
+    if free[tr, tc] != 1:
+        return
+    queue[0] = tr * w + tc
+    head = 0
+    tail = 1
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        xr = cell // w
+        xc = cell - xr * w
+        d = dist[xr, xc] + 1
+        for a in range(1, 5):
+            br = xr + _DR[a]
+            bc = xc + _DC[a]
+            # a run ends on the target (the enemy flag: engine rule) or before a blocked cell
+            stop = (xr == tr and xc == tc) or not (_inb(br, bc, h, w) and free[br, bc] == 1)
+            for k in range(1, sp + 1):
+                yr = xr - k * _DR[a]
+                yc = xc - k * _DC[a]
+                if not _inb(yr, yc, h, w) or free[yr, yc] != 1:
+                    break
+                if (k == sp or stop) and dist[yr, yc] < 0:
+                    dist[yr, yc] = d
+                    queue[tail] = yr * w + yc
+                    tail += 1
+
+
+@njit(cache=True)
+def _static_run_field(i, obstacles, tr, tc, sp, free, dist, queue):
+    """:func:`_run_bfs` over the obstacle-free cells of game ``i`` into ``dist[i]`` (``free[i]`` is
+    overwritten)."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    for r in range(h):
+        for c in range(w):
+            free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
+    _run_bfs(free[i], tr, tc, sp, dist[i], queue[i])
+
+
+@njit(cache=True)
+def _heading_step(i, k, r, c, sp, air, obstacles, territory, team, occ, heading, rng):
+    """Keep the heading of unit slot ``k``; when its run is blocked turn to a random free direction
+    (the heading is updated). 0 when boxed in."""
+    h = np.int64(heading[i, k])
+    if h < 1 or h > 4:
+        h = 1 + randint(rng, i, 4)
+    if _free_to_move(i, r, c, h, sp, air, obstacles, territory, team, False, occ):
+        heading[i, k] = h
+        return h
+    n = 0
+    for a in range(1, 5):
+        if a != h and _free_to_move(i, r, c, a, sp, air, obstacles, territory, team, False, occ):
+            n += 1
+    if n == 0:
+        heading[i, k] = h
+        return 0
+    pick = randint(rng, i, n)
+    q = 0
+    for a in range(1, 5):
+        if a != h and _free_to_move(i, r, c, a, sp, air, obstacles, territory, team, False, occ):
+            if q == pick:
+                heading[i, k] = a
+                return a
+            q += 1
+    return 0  # pragma: no cover - unreachable
+
+
+# =============================================================================================
+# per-map and per-episode preparation kernels
+
+
+@njit(cache=True)
+def _check_maps(check, obstacles, territory, flags, c_obst, c_terr, c_flags, changed):
+    """For games in ``check``: does the map differ from the cached copy? Update the copy."""
+    n, h, w = obstacles.shape
+    for i in range(n):
+        changed[i] = False
+        if not check[i]:
+            continue
+        ch = False
+        for t in range(2):
+            for q in range(2):
+                if flags[i, t, q] != c_flags[i, t, q]:
+                    ch = True
+        if not ch:
+            for r in range(h):
+                for c in range(w):
+                    if obstacles[i, r, c] != c_obst[i, r, c] or territory[i, r, c] != c_terr[i, r, c]:
+                        ch = True
+                        break
+                if ch:
+                    break
+        if ch:
+            changed[i] = True
+            for t in range(2):
+                for q in range(2):
+                    c_flags[i, t, q] = flags[i, t, q]
+            for r in range(h):
+                for c in range(w):
+                    c_obst[i, r, c] = obstacles[i, r, c]
+                    c_terr[i, r, c] = territory[i, r, c]
+
+
+@njit(cache=True)
+def _static_fields(mask, obstacles, flags, free, fields, queue):
+    """Obstacle-only BFS distance fields from both flags for the games in ``mask``."""
+    n, h, w = obstacles.shape
+    for i in range(n):
+        if not mask[i]:
+            continue
+        for r in range(h):
+            for c in range(w):
+                free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
+        for t in range(2):
+            bfs_distances(free[i], flags[i, t, 0], flags[i, t, 1], fields[i, t], queue[i])
+
+
+@njit(cache=True)
+def _draw_headings(mask, rng, heading):
+    """A uniform heading 1..4 for every unit slot of the games in ``mask``."""
+    for i in range(heading.shape[0]):
+        if mask[i]:
+            for k in range(heading.shape[1]):
+                heading[i, k] = 1 + randint(rng, i, 4)
+
+
+@njit(cache=True)
+def _border_fields(mask, territory, team, border):
+    """L1 distance (ignoring obstacles) from each cell to the nearest cell not of ``team``'s
+    territory (0 on such cells), by the exact two-pass city-block distance transform."""
+    n, h, w = territory.shape
+    for i in range(n):
+        if not mask[i]:
+            continue
+        for r in range(h):
+            for c in range(w):
+                b = 0 if territory[i, r, c] != team else _INF
+                if r > 0 and border[i, r - 1, c] + 1 < b:
+                    b = border[i, r - 1, c] + 1
+                if c > 0 and border[i, r, c - 1] + 1 < b:
+                    b = border[i, r, c - 1] + 1
+                border[i, r, c] = b
+        for r in range(h - 1, -1, -1):
+            for c in range(w - 1, -1, -1):
+                b = border[i, r, c]
+                if r < h - 1 and border[i, r + 1, c] + 1 < b:
+                    b = border[i, r + 1, c] + 1
+                if c < w - 1 and border[i, r, c + 1] + 1 < b:
+                    b = border[i, r, c + 1] + 1
+                border[i, r, c] = b
+
+
+@njit(cache=True)
+def _guard_fields(mask, obstacles, territory, flags, team, fields, tfree, dist, queue, gcells, guard):
+    """Guard cells around the own flag and, per defender slot ``g``, the BFS field ``guard[i, g]`` to
+    its cell through own-territory free cells.
+
+    Guard cells are the own-territory cells nearest the flag by path through own territory (the
+    flag itself excluded), nearer the enemy flag first, then row-major; slot ``g`` takes the
+    ``g``-th (cyclically when there are fewer cells than defenders; the flag when there are none).
+    """
+    n, h, w = obstacles.shape
+    g_n = guard.shape[1]
+    hw = h * w
+    big = np.int64(hw + 1)
+    for i in range(n):
+        if not mask[i] or g_n == 0:
+            continue
+        for r in range(h):
+            for c in range(w):
+                tfree[i, r, c] = 1 if (obstacles[i, r, c] == 0 and territory[i, r, c] == team) else 0
+        fr = flags[i, team, 0]
+        fc = flags[i, team, 1]
+        bfs_distances(tfree[i], fr, fc, dist[i], queue[i])
+        last = np.int64(-1)
+        n_cand = 0
+        for g in range(g_n):
+            best = np.int64(-1)
+            for r in range(h):
+                for c in range(w):
+                    d = dist[i, r, c]
+                    if d <= 0:
+                        continue
+                    e = np.int64(fields[i, 1 - team, r, c])
+                    e = e if e >= 0 else np.int64(hw)
+                    key = (np.int64(d) * big + e) * hw + r * w + c
+                    if key > last and (best < 0 or key < best):
+                        best = key
+            if best < 0:
+                break
+            last = best
+            gcells[i, g] = best % hw
+            n_cand += 1
+        for g in range(g_n):
+            if n_cand == 0:
+                gr = np.int64(fr)
+                gc = np.int64(fc)
+            else:
+                cell = np.int64(gcells[i, g % n_cand])
+                gr = cell // w
+                gc = cell % w
+            bfs_distances(tfree[i], gr, gc, guard[i, g], queue[i])
+
+
+@njit(cache=True)
+def _draw_members(mask, rng, cum, current):
+    """Draw a member index per game in ``mask`` with cumulative weights ``cum`` (last = 1)."""
+    m = cum.shape[0]
+    for i in range(current.shape[0]):
+        if mask[i]:
+            x = uniform(rng, i)
+            k = 0
+            while k < m - 1 and x >= cum[k]:
+                k += 1
+            current[i] = k
+
+
+# =============================================================================================
+# per-game policies
+
+
+@njit(cache=True)
+def _random_game(i, alive, units, rng, out):
+    for k in range(units.shape[0]):
+        out[i, k] = randint(rng, i, 5) if alive[i, units[k]] else 0
+
+
+@njit(cache=True, inline="always")
+def _speed(i, u, speed):
+    s = np.int64(speed[i, u])
+    return s if s >= 1 else np.int64(1)
+
+
+@njit(cache=True)
+def _go_home(i, r, c, sp, air, fr, fc, obstacles, territory, team, occ, fields, rng):
+    """Toward the own flag (UAVs straight, ground units along the static field)."""
+    if air:
+        return _greedy(i, r, c, fr, fc, sp, True, obstacles, territory, team, False, occ, rng)
+    s = np.int64(fields[i, team, r, c])
+    cur = s if s >= 0 else np.int64(_INF)
+    return _descend(i, r, c, sp, False, fields[i, team], cur, obstacles, territory, team, False, occ, True, rng)
+
+
+@njit(cache=True)
+def _astar_game(
+    i,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    free,
+    dist,
+    free2,
+    dist2,
+    queue,
+    rng,
+    out,
+):
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+    et = 1 - team
+    fr = flags[i, et, 0]
+    fc = flags[i, et, 1]
+    need = False
+    for k in range(units.shape[0]):
+        u = units[k]
+        if alive[i, u] and not is_air[u]:
+            need = True
+    if need:
+        # Every seen ground unit's cell is blocked. A unit's own cell being blocked too changes
+        # nothing for it: its decreasing neighbours' shortest paths never pass through it, so one
+        # field per game equals a BFS per unit with its own cell excepted.
+        for r in range(h):
+            for c in range(w):
+                free[i, r, c] = 1 if (obstacles[i, r, c] == 0 and (occ[i, r, c] & (_OWN_G | _EN_G)) == 0) else 0
+        if _inb(fr, fc, h, w) and obstacles[i, fr, fc] == 0:
+            free[i, fr, fc] = 1
+    dyn_ok = False  # dist[i] holds the shared speed-1 dynamic field
+    stat_sp = 0  # speed (> 1) whose static run field is in dist2[i]
+    for k in range(units.shape[0]):
+        u = units[k]
+        out[i, k] = 0
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        air = is_air[u]
+        sp = _speed(i, u, speed)
+        if air:
+            a = _greedy(i, r, c, fr, fc, sp, True, obstacles, territory, team, False, occ, rng)
+        elif r == fr and c == fc:
+            a = 0
+        else:
+            if sp == 1:
+                if not dyn_ok:
+                    bfs_distances(free[i], fr, fc, dist[i], queue[i])
+                    dyn_ok = True
+                best = _min_landing(i, r, c, sp, False, dist[i], obstacles, occ)
+                cur = best + 1
+            else:
+                # runs of several cells: the shared-field shortcut does not hold (a blocked own cell
+                # would stop runs beside it), so one run-graph field per unit, own cell excepted
+                free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
+                _run_bfs(free[i], fr, fc, sp, dist[i], queue[i])
+                free[i, r, c] = 0
+                dyn_ok = False
+                cur = np.int64(dist[i, r, c])
+                best = cur - 1 if cur > 0 else np.int64(_INF)
+            if best < _INF:
+                # move onto a shortest path's next cell; wait if teammates claimed all of them
+                a = _descend(i, r, c, sp, False, dist[i], cur, obstacles, territory, team, False, occ, True, rng)
+            else:
+                # units block every path: follow the static field (into an occupied cell if need be)
+                if sp == 1:
+                    field = fields[i, et]
+                else:
+                    if stat_sp != sp:
+                        _static_run_field(i, obstacles, fr, fc, sp, free2, dist2, queue)
+                        stat_sp = sp
+                    field = dist2[i]
+                best = _min_landing(i, r, c, sp, False, field, obstacles, occ)
+                s = np.int64(field[r, c])
+                cur = min(s if s >= 0 else np.int64(_INF), best + 1)
+                a = _descend(i, r, c, sp, False, field, cur, obstacles, territory, team, False, occ, True, rng)
+        _claim(i, r, c, a, sp, air, obstacles, occ)
+        out[i, k] = a
+
+
+@njit(cache=True)
+def _defend_game(
+    i,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    guard,
+    tfree,
+    chase,
+    dist,
+    queue,
+    rng,
+    out,
+):
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+    fr = flags[i, team, 0]
+    fc = flags[i, team, 1]
+    n_intr = 0
+    for v in range(nu):
+        if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+            if territory[i, pos[i, v, 0], pos[i, v, 1]] == team:
+                n_intr += 1
+    n_def = 0
+    for k in range(units.shape[0]):
+        if alive[i, units[k]] and not is_air[units[k]]:
+            n_def += 1
+    if n_intr > 0 and n_def > 0:
+        for r in range(h):
+            for c in range(w):
+                tfree[i, r, c] = 1 if (obstacles[i, r, c] == 0 and territory[i, r, c] == team) else 0
+                chase[i, r, c] = -1
+        for v in range(nu):
+            if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                continue
+            vr = pos[i, v, 0]
+            vc = pos[i, v, 1]
+            if territory[i, vr, vc] != team:
+                continue
+            bfs_distances(tfree[i], vr, vc, dist[i], queue[i])
+            for r in range(h):
+                for c in range(w):
+                    d = dist[i, r, c]
+                    if d >= 0 and (chase[i, r, c] < 0 or d < chase[i, r, c]):
+                        chase[i, r, c] = d
+    g = 0
+    for k in range(units.shape[0]):
+        u = units[k]
+        out[i, k] = 0
+        air = is_air[u]
+        slot = g
+        if not air:
+            g += 1
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        sp = _speed(i, u, speed)
+        a = 0
+        if territory[i, r, c] != team:
+            # outside own territory (not by its own doing): head home
+            a = _go_home(i, r, c, sp, air, fr, fc, obstacles, territory, team, occ, fields, rng)
+        elif air:
+            # UAVs hover over the nearest seen intruder (vision for the team), else over the flag
+            tr = np.int64(fr)
+            tc = np.int64(fc)
+            bd = _INF
+            for v in range(nu):
+                if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                    continue
+                vr = pos[i, v, 0]
+                vc = pos[i, v, 1]
+                if territory[i, vr, vc] != team:
+                    continue
+                d = (vr - r) * (vr - r) + (vc - c) * (vc - c)
+                if d < bd:
+                    bd = d
+                    tr = vr
+                    tc = vc
+            a = _greedy(i, r, c, tr, tc, sp, True, obstacles, territory, team, True, occ, rng)
+        else:
+            engaged = False
+            for v in range(nu):
+                if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                    dr = pos[i, v, 0] - r
+                    dc = pos[i, v, 1] - c
+                    if dr * dr + dc * dc <= 2:
+                        engaged = True
+            if engaged:
+                a = 0
+            elif n_intr > 0 and chase[i, r, c] > 0:
+                a = _descend(
+                    i,
+                    r,
+                    c,
+                    sp,
+                    False,
+                    chase[i],
+                    np.int64(chase[i, r, c]),
+                    obstacles,
+                    territory,
+                    team,
+                    True,
+                    occ,
+                    False,
+                    rng,
+                )
+            elif slot < guard.shape[1] and guard[i, slot, r, c] > 0:
+                a = _descend(
+                    i,
+                    r,
+                    c,
+                    sp,
+                    False,
+                    guard[i, slot],
+                    np.int64(guard[i, slot, r, c]),
+                    obstacles,
+                    territory,
+                    team,
+                    True,
+                    occ,
+                    True,
+                    rng,
+                )
+            elif slot < guard.shape[1] and guard[i, slot, r, c] < 0:
+                s = np.int64(fields[i, team, r, c])
+                cur = s if s >= 0 else np.int64(_INF)
+                a = _descend(i, r, c, sp, False, fields[i, team], cur, obstacles, territory, team, True, occ, True, rng)
+        _claim(i, r, c, a, sp, air, obstacles, occ)
+        out[i, k] = a
+
+
+@njit(cache=True)
+def _patrol_ok(i, r, c, a, sp, air, obstacles, territory, team, occ, border, b_cur):
+    """A free run that stays in own territory and lands in the band (or nearer the border)."""
+    lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, True, occ, False)
+    if tier != 0:
+        return False
+    b = border[i, lr, lc]
+    return b <= _BAND or b < b_cur
+
+
+@njit(cache=True)
+def _patrol_game(
+    i,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    border,
+    heading,
+    rng,
+    out,
+):
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+    fr = flags[i, team, 0]
+    fc = flags[i, team, 1]
+    for k in range(units.shape[0]):
+        u = units[k]
+        out[i, k] = 0
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        air = is_air[u]
+        sp = _speed(i, u, speed)
+        a = 0
+        if territory[i, r, c] != team:
+            # outside own territory (placed there): go home
+            a = _go_home(i, r, c, sp, air, fr, fc, obstacles, territory, team, occ, fields, rng)
+            _claim(i, r, c, a, sp, air, obstacles, occ)
+            out[i, k] = a
+            continue
+        hd = np.int64(heading[i, k])
+        if hd < 1 or hd > 4 or uniform(rng, i) < _P_TURN:
+            hd = 1 + randint(rng, i, 4)
+        b_cur = border[i, r, c]
+        if _patrol_ok(i, r, c, hd, sp, air, obstacles, territory, team, occ, border, b_cur):
+            a = hd
+        else:
+            rev = _REV[hd]
+            n = 0
+            for b in range(1, 5):
+                if (
+                    b != hd
+                    and b != rev
+                    and _patrol_ok(i, r, c, b, sp, air, obstacles, territory, team, occ, border, b_cur)
+                ):
+                    n += 1
+            if n > 0:
+                pick = randint(rng, i, n)
+                q = 0
+                for b in range(1, 5):
+                    if (
+                        b != hd
+                        and b != rev
+                        and _patrol_ok(i, r, c, b, sp, air, obstacles, territory, team, occ, border, b_cur)
+                    ):
+                        if q == pick:
+                            a = b
+                        q += 1
+            elif _patrol_ok(i, r, c, rev, sp, air, obstacles, territory, team, occ, border, b_cur):
+                a = rev
+            else:
+                # nothing keeps to the band: any move inside own territory, nearest the border first
+                a = _descend(
+                    i, r, c, sp, air, border[i], np.int64(_INF) * 2, obstacles, territory, team, True, occ, False, rng
+                )
+        heading[i, k] = a if a != 0 else hd
+        _claim(i, r, c, a, sp, air, obstacles, occ)
+        out[i, k] = a
+
+
+@njit(cache=True)
+def _flee(i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, is_air, vis, full, rng):
+    """Stay or the free run whose landing cell is farthest from the nearest seen enemy ground unit."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    best = np.int64(-1)
+    n_best = 0
+    pick = 0
+    choice = 0
+    for pass_ in range(2):
+        if pass_ == 1:
+            pick = randint(rng, i, n_best) if n_best > 1 else 0
+        q = 0
+        for b in range(5):
+            lr = np.int64(r)
+            lc = np.int64(c)
+            if b != 0:
+                lr, lc, tier = _target(i, r, c, b, sp, False, obstacles, territory, team, False, occ, False)
+                if tier != 0:
+                    continue
+            m = np.int64(_INF)
+            for v in range(nu):
+                if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                    dr = pos[i, v, 0] - lr
+                    dc = pos[i, v, 1] - lc
+                    if dr * dr + dc * dc < m:
+                        m = dr * dr + dc * dc
+            if pass_ == 0:
+                if m > best:
+                    best = m
+                    n_best = 1
+                elif m == best:
+                    n_best += 1
+            elif m == best:
+                if q == pick:
+                    choice = b
+                q += 1
+    return choice
+
+
+@njit(cache=True)
+def _roomba_game(
+    i,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    free,
+    dist,
+    queue,
+    heading,
+    rng,
+    out,
+):
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+    et = 1 - team
+    run_sp = 0  # speed (> 1) whose static run field to the enemy flag is in dist[i]
+    for k in range(units.shape[0]):
+        u = units[k]
+        out[i, k] = 0
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        air = is_air[u]
+        sp = _speed(i, u, speed)
+        a = -1  # undecided
+        if not air:
+            d = np.int64(fields[i, et, r, c])
+            if 0 < d <= _FLAG_RANGE:
+                # near the enemy flag: shortest path (static field; run field for fast units) to it
+                if sp == 1:
+                    field = fields[i, et]
+                else:
+                    if run_sp != sp:
+                        _static_run_field(i, obstacles, flags[i, et, 0], flags[i, et, 1], sp, free, dist, queue)
+                        run_sp = sp
+                    field = dist[i]
+                best = _min_landing(i, r, c, sp, False, field, obstacles, occ)
+                s = np.int64(field[r, c])
+                cur = min(s if s >= 0 else np.int64(_INF), best + 1)
+                a = _descend(i, r, c, sp, False, field, cur, obstacles, territory, team, False, occ, True, rng)
+                if a == 0:
+                    a = -1
+            if a < 0:
+                here = territory[i, r, c]
+                if here == team:
+                    # at home: chase the nearest seen intruder within range
+                    bd = _CHASE_R2 + 1
+                    tr = -1
+                    tc = -1
+                    for v in range(nu):
+                        if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                            continue
+                        vr = pos[i, v, 0]
+                        vc = pos[i, v, 1]
+                        if territory[i, vr, vc] != team:
+                            continue
+                        dd = (vr - r) * (vr - r) + (vc - c) * (vc - c)
+                        if dd < bd:
+                            bd = dd
+                            tr = vr
+                            tc = vc
+                    if tr >= 0:
+                        if bd <= 2:
+                            a = 0  # engaged: hold the home cell
+                        else:
+                            a = _approach(i, r, c, tr, tc, sp, False, obstacles, territory, team, True, occ, rng)
+                            if a == 0:
+                                a = -1
+                elif here == et:
+                    # in enemy territory: flee from seen enemy ground units that come close
+                    near = False
+                    for v in range(nu):
+                        if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                            dr = pos[i, v, 0] - r
+                            dc = pos[i, v, 1] - c
+                            if dr * dr + dc * dc < _FLEE_R2:
+                                near = True
+                    if near:
+                        a = _flee(
+                            i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, is_air, vis, full, rng
+                        )
+        if a < 0:
+            a = _heading_step(i, k, r, c, sp, air, obstacles, territory, team, occ, heading, rng)
+        elif a > 0:
+            heading[i, k] = a
+        _claim(i, r, c, a, sp, air, obstacles, occ)
+        out[i, k] = a
+
+
+# =============================================================================================
+# drivers (serial and prange)
+
+
+@njit(cache=True)
+def _random_serial(active, alive, units, rng, out):
+    for i in range(active.shape[0]):
+        if active[i]:
+            _random_game(i, alive, units, rng, out)
+
+
+@njit(cache=True)
+def _astar_serial(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    free,
+    dist,
+    free2,
+    dist2,
+    queue,
+    rng,
+    out,
+):
+    for i in range(active.shape[0]):
+        if active[i]:
+            _astar_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                free,
+                dist,
+                free2,
+                dist2,
+                queue,
+                rng,
+                out,
+            )
+
+
+@njit(cache=True, parallel=True)
+def _astar_parallel(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    free,
+    dist,
+    free2,
+    dist2,
+    queue,
+    rng,
+    out,
+):
+    for i in prange(active.shape[0]):
+        if active[i]:
+            _astar_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                free,
+                dist,
+                free2,
+                dist2,
+                queue,
+                rng,
+                out,
+            )
+
+
+@njit(cache=True)
+def _defend_serial(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    guard,
+    tfree,
+    chase,
+    dist,
+    queue,
+    rng,
+    out,
+):
+    for i in range(active.shape[0]):
+        if active[i]:
+            _defend_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                guard,
+                tfree,
+                chase,
+                dist,
+                queue,
+                rng,
+                out,
+            )
+
+
+@njit(cache=True, parallel=True)
+def _defend_parallel(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    guard,
+    tfree,
+    chase,
+    dist,
+    queue,
+    rng,
+    out,
+):
+    for i in prange(active.shape[0]):
+        if active[i]:
+            _defend_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                guard,
+                tfree,
+                chase,
+                dist,
+                queue,
+                rng,
+                out,
+            )
+
+
+@njit(cache=True)
+def _patrol_serial(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    border,
+    heading,
+    rng,
+    out,
+):
+    for i in range(active.shape[0]):
+        if active[i]:
+            _patrol_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                border,
+                heading,
+                rng,
+                out,
+            )
+
+
+@njit(cache=True)
+def _roomba_serial(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    free,
+    dist,
+    queue,
+    heading,
+    rng,
+    out,
+):
+    for i in range(active.shape[0]):
+        if active[i]:
+            _roomba_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                free,
+                dist,
+                queue,
+                heading,
+                rng,
+                out,
+            )
+
+
+# =============================================================================================
+# Python classes
+
+
+def _as_mask(mask: np.ndarray | None, n: int) -> np.ndarray:
+    if mask is None:
+        return np.ones(n, np.bool_)
+    m = np.asarray(mask)
+    if m.shape != (n,):
+        raise ValueError(f"mask has shape {m.shape}; expected ({n},) booleans")
+    return np.ascontiguousarray(m, dtype=np.bool_)
+
+
+class Opponent:
+    """Base class of the batched heuristic opponents.
+
+    ``cfg`` gives the observability (``cfg.obs.full``) and the initial unit layout; the layout of
+    the states passed in is used (``state.layout.team_units(team)``), so a state with another
+    composition just reallocates the buffers. ``parallel`` forces numba's ``prange`` kernels on or
+    off (default: on from :data:`hrlctf.game.engine.PARALLEL_THRESHOLD` games, where a kernel has a
+    parallel variant).
+
+    Subclasses implement :meth:`_act` (write the actions of the games in ``active``) and, where
+    they keep memory, :meth:`_on_episode` / :meth:`_on_map`.
+    """
+
+    name: str = "opponent"
+    #: whether the opponent needs the per-game static BFS fields from the flags
+    needs_maps: bool = False
+
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None) -> None:
+        if team not in (0, 1) or isinstance(team, bool):
+            raise ValueError(f"team = {team!r} is not allowed; expected 0 (blue) or 1 (red)")
+        self.cfg = cfg
+        self.team = int(team)
+        self.parallel = parallel
+        self.full = bool(cfg.obs.full)
+        layout = UnitLayout.from_config(cfg)
+        self.units = layout.team_units(self.team).astype(np.int64)
+        self.n_units = int(self.units.size)
+        self.rng: np.ndarray | None = None
+        self._stream = OPPONENT_STREAM
+        self._n = -1
+        self._shape = (0, 0)
+        self._layout_key: tuple[bytes, bytes] | None = None
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(team={self.team})"
+
+    # ------------------------------------------------------------------ public API
+    def seed(self, seeds: np.ndarray) -> None:
+        """Seed game ``i``'s stream from ``seeds[i]`` ((N,) integers) with ``OPPONENT_STREAM``."""
+        s = np.asarray(seeds)
+        if s.ndim != 1 or s.size == 0 or s.dtype.kind not in "iu":
+            raise ValueError(f"seeds must be a non-empty 1-D integer array, got shape {s.shape} dtype {s.dtype}")
+        self.rng = seed_states(s.astype(np.int64).astype(np.uint64), self._stream)
+
+    def reset(self, state: GameState, mask: np.ndarray | None = None) -> None:
+        """Start new episodes for the games in ``mask`` (all if None): per-episode memory is reset."""
+        self._prepare(state, _as_mask(mask, state.n_games))
+
+    def act(self, state: GameState) -> np.ndarray:
+        """World-frame actions (N, n_team_units) int8 in 0..4 of this team's units (layout order)."""
+        self._prepare(state, None)
+        out = np.zeros((state.n_games, self.n_units), np.int8)
+        self._act(state, np.logical_not(state.done), out)
+        return out
+
+    # ------------------------------------------------------------------ machinery
+    def _prepare(self, state: GameState, force: np.ndarray | None) -> None:
+        """Allocate for this batch if needed, refresh per-map caches and start new episodes."""
+        n = state.n_games
+        h, w = state.shape
+        lay = state.layout
+        key = (lay.team.tobytes(), lay.is_air.tobytes())
+        if n != self._n or (h, w) != self._shape or key != self._layout_key:
+            self.units = lay.team_units(self.team).astype(np.int64)
+            self.n_units = int(self.units.size)
+            self._unit_air = lay.is_air[self.units]
+            self._layout_key = key
+            self._n = n
+            self._shape = (h, w)
+            self._episode = np.full(n, -1, np.int64)
+            if self.needs_maps:
+                self._map_id = np.full(n, -1, np.int64)
+                self._c_obst = np.zeros((n, h, w), np.uint8)
+                self._c_terr = np.zeros((n, h, w), np.int8)
+                self._c_flags = np.full((n, 2, 2), -1, np.int16)
+                self._changed = np.zeros(n, np.bool_)
+                self._fields = np.full((n, 2, h, w), -1, np.int32)
+                self._free = np.zeros((n, h, w), np.uint8)
+                self._dist = np.zeros((n, h, w), np.int32)
+                self._queue = np.zeros((n, h * w), np.int32)
+                self._occ = np.zeros((n, h, w), np.uint8)
+                self._vis = np.zeros((n, h, w) if not self.full else (1, 1, 1), np.uint8)
+            self._alloc(n, h, w)
+        if self.rng is None or self.rng.shape[0] != n:
+            self.seed(np.arange(n, dtype=np.int64))
+        new = state.episode != self._episode
+        if force is not None:
+            new |= force
+        if self.needs_maps:
+            check = new | (state.map_id != self._map_id)
+            if check.any():
+                _check_maps(
+                    check,
+                    state.obstacles,
+                    state.territory,
+                    state.flags,
+                    self._c_obst,
+                    self._c_terr,
+                    self._c_flags,
+                    self._changed,
+                )
+                changed = self._changed
+                if changed.any():
+                    _static_fields(changed, state.obstacles, state.flags, self._free, self._fields, self._queue)
+                    self._on_map(state, changed)
+                    new |= changed
+            self._map_id[:] = state.map_id
+        self._episode[:] = state.episode
+        if new.any():
+            self._on_episode(state, new)
+
+    def _visibility(self, state: GameState) -> np.ndarray:
+        if not self.full:
+            team_visibility(state, self.team, False, out=self._vis)
+        return self._vis
+
+    def _use_parallel(self, n: int) -> bool:
+        return self.parallel if self.parallel is not None else n >= PARALLEL_THRESHOLD
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        """Allocate subclass buffers for ``n`` games of ``h x w``."""
+
+    def _on_map(self, state: GameState, changed: np.ndarray) -> None:
+        """Recompute subclass per-map data for the games in ``changed``."""
+
+    def _on_episode(self, state: GameState, new: np.ndarray) -> None:
+        """Reset subclass per-episode memory for the games in ``new``."""
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        """Write the actions of the games in ``active`` into ``out`` (other rows are left alone)."""
+        raise NotImplementedError
+
+
+class StayOpponent(Opponent):
+    """Every unit stays (action 0) every step."""
+
+    name = "stay"
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        out[active] = 0
+
+
+class RandomOpponent(Opponent):
+    """Every alive unit draws a uniform action 0..4 every step from its game's stream."""
+
+    name = "random"
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        _random_serial(active, state.alive, self.units, self.rng, out)
+
+
+class _MapOpponent(Opponent):
+    """An opponent that uses the static map fields and the occupancy scratch grid."""
+
+    needs_maps = True
+
+    def _common(self, state: GameState) -> tuple:
+        return (
+            state.obstacles,
+            state.territory,
+            state.flags,
+            state.pos,
+            state.alive,
+            state.speed,
+            state.layout.team,
+            state.layout.is_air,
+            self.units,
+            self.team,
+            self._visibility(state),
+            self.full,
+            self._occ,
+            self._fields,
+        )
+
+
+class AStarOpponent(_MapOpponent):
+    """Shortest path to the enemy flag, re-planned every step.
+
+    Each step a BFS distance field from the enemy flag is computed over the free cells, with the
+    current cells of the other ground units (own, and enemies the team sees) counted as blocked
+    (the moving unit's own cell and the flag cell excepted); each ground unit steps to a neighbour
+    that decreases the distance (random tie-break from the game's stream; a neighbour a teammate
+    already claimed this step is skipped, so the unit waits a step). With uniform step costs BFS
+    gives exactly the shortest paths A* finds (A* with an admissible heuristic returns a shortest
+    path, and every shortest path is a steepest descent of the BFS field); one field per game
+    serves all speed-1 units (:func:`hrlctf.game.paths.bfs_distances`). When units block every
+    path, the static (obstacle-only) field is followed instead (stepping behind a unit that may
+    move on); when the flag is unreachable the unit stays.
+
+    A unit of speed ``s > 1`` moves ``s`` cells straight per action and cannot stop on a cell with
+    free space behind it, so it plans on that move graph instead: the fewest actions to land on
+    the flag (:func:`_run_bfs`, per unit, own cell excepted), choosing the action whose landing
+    cell lowers it. UAVs fly straight-line greedy toward the enemy flag.
+    """
+
+    name = "astar"
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        self._free2 = np.zeros((n, h, w), np.uint8)
+        self._dist2 = np.zeros((n, h, w), np.int32)
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        fn = _astar_parallel if self._use_parallel(state.n_games) else _astar_serial
+        fn(active, *self._common(state), self._free, self._dist, self._free2, self._dist2, self._queue, self.rng, out)
+
+
+class DefendOpponent(_MapOpponent):
+    """Guards the own flag and never leaves the own territory.
+
+    Ground units that see an enemy ground unit inside the own territory move toward the nearest one
+    by BFS distance through the own territory (holding still once one is within attack reach);
+    otherwise each returns to its own guard cell next to the own flag (defenders spread over
+    different cells, the enemy side first). UAVs hover over the nearest seen intruder, else over the
+    own flag. A unit found outside the own territory walks home.
+    """
+
+    name = "defend"
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        g = int((~self._unit_air).sum())
+        self._guard = np.full((n, g, h, w), -1, np.int32)
+        self._gcells = np.zeros((n, g), np.int32)
+        self._chase = np.full((n, h, w), -1, np.int32)
+        self._tfree = np.zeros((n, h, w), np.uint8)
+
+    def _on_map(self, state: GameState, changed: np.ndarray) -> None:
+        _guard_fields(
+            changed,
+            state.obstacles,
+            state.territory,
+            state.flags,
+            self.team,
+            self._fields,
+            self._tfree,
+            self._dist,
+            self._queue,
+            self._gcells,
+            self._guard,
+        )
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        fn = _defend_parallel if self._use_parallel(state.n_games) else _defend_serial
+        fn(active, *self._common(state), self._guard, self._tfree, self._chase, self._dist, self._queue, self.rng, out)
+
+
+class PatrolOpponent(_MapOpponent):
+    """Walks up and down a band along the own side of the territory border.
+
+    Each unit keeps a heading (per-episode memory) and turns (randomly, not reversing when it can)
+    when the next cell is blocked, leaves the own territory or leaves the band of cells within
+    L1 distance 2 of the border (moves toward the band are always allowed, so units first walk to
+    it); with probability 0.05 per step it draws a new heading. It never enters the enemy territory
+    on purpose (a unit placed there walks home).
+    """
+
+    name = "patrol"
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        self._border = np.zeros((n, h, w), np.int32)
+        self._heading = np.zeros((n, self.n_units), np.int8)
+
+    def _on_map(self, state: GameState, changed: np.ndarray) -> None:
+        _border_fields(changed, state.territory, self.team, self._border)
+
+    def _on_episode(self, state: GameState, new: np.ndarray) -> None:
+        _draw_headings(new, self.rng, self._heading)
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        _patrol_serial(active, *self._common(state), self._border, self._heading, self.rng, out)
+
+
+class RoombaOpponent(_MapOpponent):
+    """The old simulation's strongest heuristic, batched.
+
+    Each unit keeps a heading (per-episode memory) and turns to a random free direction when
+    blocked. Overrides, in order: within 5 cells (path distance) of the enemy flag it takes the
+    shortest path to it; at home it chases the nearest seen intruder within 5 cells (holding still
+    once adjacent); in enemy territory it flees from seen enemy ground units closer than 3 cells
+    (to the neighbour, or stay, that maximises the distance to the nearest one). UAVs only roam.
+    """
+
+    name = "roomba"
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        self._heading = np.zeros((n, self.n_units), np.int8)
+
+    def _on_episode(self, state: GameState, new: np.ndarray) -> None:
+        _draw_headings(new, self.rng, self._heading)
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        _roomba_serial(active, *self._common(state), self._free, self._dist, self._queue, self._heading, self.rng, out)
+
+
+class SamplerOpponent(Opponent):
+    """Plays one member opponent per game per episode, drawn from the game's own stream.
+
+    ``members``: opponent names or :class:`Opponent` instances of the same team; ``weights``:
+    non-negative, not all zero (default uniform). :attr:`current` (N,) gives the index into
+    :attr:`names` of the member playing each game in its current episode (-1 before the first);
+    :meth:`current_names` the names. Member ``k`` draws from its own stream
+    (``OPPONENT_STREAM + 1 + k``), the choice from ``OPPONENT_STREAM``.
+    """
+
+    name = "sampler"
+
+    def __init__(
+        self,
+        cfg: GameConfig,
+        team: int,
+        members: Sequence[str | Opponent],
+        weights: Sequence[float] | None = None,
+        parallel: bool | None = None,
+    ) -> None:
+        super().__init__(cfg, team, parallel)
+        if len(members) == 0:
+            raise ValueError(f"an opponent sampler needs at least one member; allowed: {', '.join(OPPONENTS)}")
+        self.members: list[Opponent] = [
+            m if isinstance(m, Opponent) else make_opponent(m, cfg, team, parallel=parallel) for m in members
+        ]
+        for m in self.members:
+            if m.team != self.team:
+                raise ValueError(f"member {m!r} plays team {m.team}; the sampler plays team {self.team}")
+        for k, m in enumerate(self.members):
+            m._stream = OPPONENT_STREAM + 1 + k
+        self.names: tuple[str, ...] = tuple(m.name for m in self.members)
+        if weights is None:
+            weights = [1.0] * len(self.members)
+        wts = np.asarray(weights, np.float64)
+        if wts.shape != (len(self.members),) or not np.all(np.isfinite(wts)) or (wts < 0).any() or wts.sum() <= 0:
+            raise ValueError(
+                f"weights = {list(weights)!r} is not allowed; expected {len(self.members)} non-negative "
+                "numbers, not all zero"
+            )
+        self.weights = wts / wts.sum()
+        self._cum = np.cumsum(self.weights)
+        self._cum[-1] = 1.0
+        self.current = np.full(0, -1, np.int64)
+
+    def __repr__(self) -> str:
+        return f"SamplerOpponent(team={self.team}, members={list(self.names)})"
+
+    def seed(self, seeds: np.ndarray) -> None:
+        """Seed the choice stream and every member's stream from the per-game ``seeds``."""
+        super().seed(seeds)
+        for m in self.members:
+            m.seed(seeds)
+
+    def current_names(self) -> np.ndarray:
+        """(N,) names of the members playing each game now ('' before the first episode)."""
+        names = np.array([*self.names, ""], dtype=object)
+        return names[self.current]
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        self.current = np.full(n, -1, np.int64)
+
+    def _on_episode(self, state: GameState, new: np.ndarray) -> None:
+        _draw_members(new, self.rng, self._cum, self.current)
+
+    def _prepare(self, state: GameState, force: np.ndarray | None) -> None:
+        """Prepare the sampler (drawing members at new episodes) and every member."""
+        super()._prepare(state, force)
+        for opp in self.members:
+            opp._prepare(state, force)
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        for k, opp in enumerate(self.members):
+            mask = active & (self.current == k)
+            if mask.any():
+                opp._act(state, mask, out)
+
+
+#: The opponents by name.
+OPPONENTS: dict[str, type[Opponent]] = {
+    "random": RandomOpponent,
+    "stay": StayOpponent,
+    "patrol": PatrolOpponent,
+    "astar": AStarOpponent,
+    "defend": DefendOpponent,
+    "roomba": RoombaOpponent,
+}
+
+_ALIASES = {"defense": "defend", "a*": "astar"}
+
+
+def _parse_token(token: str) -> tuple[str, float | None]:
+    name, sep, weight = token.strip().partition(":")
+    name = name.strip().lower()
+    name = _ALIASES.get(name, name)
+    if name not in OPPONENTS:
+        raise ValueError(f"unknown opponent {name!r}; allowed: {', '.join(OPPONENTS)}")
+    if not sep:
+        return name, None
+    try:
+        return name, float(weight)
+    except ValueError:
+        raise ValueError(f"opponent weight {weight.strip()!r} in {token.strip()!r} is not a number") from None
+
+
+def make_opponent(
+    spec: str | list[str] | tuple[str, ...] | Opponent,
+    cfg: GameConfig,
+    team: int,
+    weights: Sequence[float] | None = None,
+    parallel: bool | None = None,
+) -> Opponent:
+    """Build an opponent for ``team`` from a name, a list of names or an instance.
+
+    A name (one of :data:`OPPONENTS`; ``defense`` means ``defend``) gives that opponent; a list or
+    tuple of names/instances, or a comma-separated string (``"random,patrol,astar"``; ``name:w``
+    tokens give weights), gives a :class:`SamplerOpponent`; an :class:`Opponent` is returned as is.
+    Unknown names raise :class:`ValueError` listing the allowed ones.
+    """
+    if isinstance(spec, Opponent):
+        if spec.team != team:
+            raise ValueError(f"opponent {spec!r} plays team {spec.team}, not team {team}")
+        return spec
+    if isinstance(spec, str):
+        if "," not in spec:
+            name, _ = _parse_token(spec)
+            return OPPONENTS[name](cfg, team, parallel=parallel)
+        spec = [s for s in spec.split(",") if s.strip()]
+    if isinstance(spec, (list, tuple)):
+        names: list[str | Opponent] = []
+        wts: list[float | None] = []
+        for s in spec:
+            if isinstance(s, Opponent):
+                names.append(s)
+                wts.append(None)
+            elif isinstance(s, str):
+                name, w = _parse_token(s)
+                names.append(name)
+                wts.append(w)
+            else:
+                raise TypeError(f"opponent list entry {s!r} is not a name or an Opponent")
+        if weights is None and any(w is not None for w in wts):
+            weights = [1.0 if w is None else w for w in wts]
+        return SamplerOpponent(cfg, team, names, weights=weights, parallel=parallel)
+    raise TypeError(f"opponent spec {spec!r} is not allowed; expected a name, a list of names or an Opponent")

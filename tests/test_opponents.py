@@ -1,0 +1,515 @@
+"""Heuristic opponents: valid actions on any state, behaviour, determinism, batch invariance, sampler."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hrlctf.envs.opponents import (
+    OPPONENTS,
+    AStarOpponent,
+    Opponent,
+    SamplerOpponent,
+    _run_bfs,
+    make_opponent,
+)
+from hrlctf.game.config import GameConfig, MapConfig, ObsConfig, TeamConfig, preset
+from hrlctf.game.engine import Engine
+from hrlctf.game.maps import parse_map
+from hrlctf.game.observe import team_visibility
+from hrlctf.game.paths import distance_field
+from hrlctf.game.state import GameState
+
+from .conftest import place
+
+NAMES = list(OPPONENTS)
+MIXED = "random,stay,patrol,astar,defend,roomba"
+
+CONFIGS = {
+    "thesis": preset("thesis").replace(map=MapConfig(bank_size=16)),
+    "scouts": preset("scouts").replace(map=MapConfig(bank_size=16)),
+    "tiny": preset("tiny"),
+    "odd": GameConfig(
+        map=MapConfig(height=9, width=15, bank_size=8, symmetry="mirror"),
+        blue=TeamConfig(n_ground=3, n_air=1),
+        red=TeamConfig(n_ground=2, n_air=2),
+        obs=ObsConfig(full=False),
+    ),
+}
+
+# A serpentine corridor: greedy best-first fails here, the shortest path is 38 steps from (0, 0).
+CORRIDOR = """
+symmetry: rotate
+..#....#....
+..#.#..#.#..
+..#.#..#.#..
+B.#.#..#.#.R
+..#.#..#.#..
+..#.#..#.#..
+....#....#..
+"""
+
+
+@functools.cache
+def engine(name: str) -> Engine:
+    """One engine per named config (map banks are generated once per session)."""
+    return Engine(CONFIGS[name])
+
+
+def tol(p: float, n: int, z: float = 4.5) -> float:
+    """Binomial tolerance for a frequency of ``n`` trials with probability ``p``."""
+    return z * math.sqrt(max(p * (1 - p), 1e-12) / n) + 1.0 / n
+
+
+def play(
+    eng: Engine, blue: Opponent, red: Opponent, n: int, seed: int, steps: int | None = None, check=None
+) -> GameState:
+    """Play ``n`` games (seeded ``seed + i``) until all are done (or ``steps``), without autoreset."""
+    s = eng.new_state(n, seeds=seed)
+    blue.seed(seed + np.arange(n))
+    red.seed(seed + 10_000 + np.arange(n))
+    blue.reset(s)
+    red.reset(s)
+    bu, ru = s.layout.team_units(0), s.layout.team_units(1)
+    acts = np.zeros((n, s.layout.n_units), np.int8)
+    for _ in range(steps or eng.cfg.max_steps):
+        acts[:, bu] = blue.act(s)
+        acts[:, ru] = red.act(s)
+        eng.step(s, acts)
+        if check is not None:
+            check(s)
+        if s.done.all():
+            break
+    return s
+
+
+def rollout(eng: Engine, name: str, seeds: np.ndarray, steps: int, team: int = 1, **kw) -> np.ndarray:
+    """Actions (steps, N, units) of opponent ``name`` for ``team`` against a seeded random team, with
+    autoreset; games seeded by ``seeds``."""
+    n = len(seeds)
+    s = eng.new_state(n, seeds=seeds)
+    me = make_opponent(name, eng.cfg, team, **kw)
+    other = make_opponent("random", eng.cfg, 1 - team)
+    me.seed(seeds)
+    other.seed(seeds + 77)
+    me.reset(s)
+    other.reset(s)
+    mine, theirs = s.layout.team_units(team), s.layout.team_units(1 - team)
+    acts = np.zeros((n, s.layout.n_units), np.int8)
+    out = []
+    for _ in range(steps):
+        a = me.act(s)
+        out.append(a)
+        acts[:, mine] = a
+        acts[:, theirs] = other.act(s)
+        res = eng.step(s, acts)
+        done = res.terminated | res.truncated
+        if done.any():
+            eng.reset(s, done)
+            me.reset(s, done)
+            other.reset(s, done)
+    return np.stack(out)
+
+
+# ----------------------------------------------------------------------------------- validity
+
+
+def _perturb(
+    s: GameState,
+    rng: np.random.Generator,
+    chaos: bool,
+    dead_p: float,
+    walled: bool,
+    boxed: bool,
+    on_flags: bool,
+    done_p: float,
+    fast: bool = False,
+) -> None:
+    n, u = s.alive.shape
+    if fast:
+        s.speed[:] = rng.integers(1, 4, s.speed.shape)
+    h, w = s.shape
+    for i in range(n):
+        free = np.flatnonzero(s.obstacles[i].ravel() == 0)
+        if chaos:
+            s.pos[i, :, 0] = rng.integers(0, h, u)
+            s.pos[i, :, 1] = rng.integers(0, w, u)
+        else:
+            cells = rng.choice(free, size=min(u, free.size), replace=False)
+            for k in range(u):
+                if s.layout.is_air[k]:
+                    s.pos[i, k] = (rng.integers(h), rng.integers(w))
+                else:
+                    c = cells[k % cells.size]
+                    s.pos[i, k] = (c // w, c % w)
+        if on_flags:
+            for k in rng.choice(u, size=min(2, u), replace=False):
+                s.pos[i, k] = s.flags[i, rng.integers(2)]
+        s.alive[i] = rng.random(u) >= dead_p
+        if boxed:
+            r, c = s.pos[i, rng.integers(u)]
+            for dr, dc in ((-1, 0), (0, 1), (1, 0), (0, -1)):
+                if 0 <= r + dr < h and 0 <= c + dc < w:
+                    s.obstacles[i, r + dr, c + dc] = 1
+        if walled and rng.random() < 0.5:
+            s.obstacles[i] = 1
+    s.done[:] = rng.random(n) < done_p
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    cfg_name=st.sampled_from(sorted(CONFIGS)),
+    name=st.sampled_from([*NAMES, MIXED]),
+    team=st.integers(0, 1),
+    n=st.integers(1, 5),
+    seed=st.integers(0, 2**31 - 1),
+    chaos=st.booleans(),
+    dead_p=st.sampled_from([0.0, 0.3, 1.0]),
+    walled=st.booleans(),
+    boxed=st.booleans(),
+    on_flags=st.booleans(),
+    done_p=st.sampled_from([0.0, 0.5]),
+    fast=st.booleans(),
+)
+def test_actions_are_valid_on_any_state(
+    cfg_name, name, team, n, seed, chaos, dead_p, walled, boxed, on_flags, done_p, fast
+):
+    eng = engine(cfg_name)
+    s = eng.new_state(n, seeds=seed)
+    _perturb(s, np.random.default_rng(seed), chaos, dead_p, walled, boxed, on_flags, done_p, fast)
+    opp = make_opponent(name, eng.cfg, team)
+    units = s.layout.team_units(team)
+    for step in range(3):
+        a = opp.act(s)
+        assert a.shape == (n, units.size) and a.dtype == np.int8
+        assert a.min(initial=0) >= 0 and a.max(initial=0) <= 4
+        assert (a[s.done] == 0).all()
+        assert (a[~s.alive[:, units]] == 0).all()
+        if step == 0:
+            opp.reset(s, np.arange(n) % 2 == 0)
+        if not chaos and not walled and not boxed:
+            full = np.zeros((n, s.layout.n_units), np.int8)
+            full[:, units] = a
+            eng.step(s, full)
+
+
+def test_edge_states_units_on_flags_no_enemies_everything_walled():
+    eng = engine("thesis")
+    for name in [*NAMES, MIXED]:
+        s = eng.new_state(4, seeds=3)
+        blue, red = s.layout.team_units(0), s.layout.team_units(1)
+        s.pos[0, blue[0]] = s.flags[0, 1]  # blue on red's flag, red on blue's flag
+        s.pos[0, red[0]] = s.flags[0, 0]
+        s.alive[1, red] = False  # no enemies at all
+        s.obstacles[2] = 1  # everything walled
+        s.alive[3] = False  # nobody alive
+        for team in (0, 1):
+            a = make_opponent(name, eng.cfg, team).act(s)
+            assert a.shape == (4, 4) and a.min() >= 0 and a.max() <= 4
+            assert (a[3] == 0).all()
+
+
+def test_enemies_out_of_sight_are_ignored_under_partial_observability():
+    eng = engine("scouts")
+    s = eng.new_state(16, seeds=11)
+    rng = np.random.default_rng(0)
+    _perturb(s, rng, chaos=False, dead_p=0.0, walled=False, boxed=False, on_flags=False, done_p=0.0)
+    for team in (0, 1):
+        vis = team_visibility(s, team, False)
+        hidden = s.copy()
+        enemies = s.layout.team_units(1 - team)
+        ii, kk = np.meshgrid(np.arange(16), enemies, indexing="ij")
+        seen = vis[ii, s.pos[ii, kk, 0], s.pos[ii, kk, 1]] == 1
+        hidden.alive[ii[~seen], kk[~seen]] = False
+        assert (~seen).any()
+        for name in NAMES:
+            a = make_opponent(name, eng.cfg, team)
+            b = make_opponent(name, eng.cfg, team)
+            np.testing.assert_array_equal(a.act(s), b.act(hidden), err_msg=name)
+
+
+# ----------------------------------------------------------------------------------- astar
+
+
+def corridor(n_blue: int = 1, n_games: int = 1, seed: int = 0) -> tuple[Engine, GameState]:
+    bank = parse_map(CORRIDOR, "corridor")
+    h, w = bank.obstacles.shape[1:]
+    cfg = GameConfig(
+        map=MapConfig(height=h, width=w, bank_size=1),
+        blue=TeamConfig(n_ground=n_blue),
+        red=TeamConfig(n_ground=1),
+        max_steps=100,
+    )
+    eng = Engine(cfg, bank)
+    return eng, eng.new_state(n_games, seeds=seed)
+
+
+def test_astar_walks_the_shortest_path_through_a_corridor():
+    eng, s = corridor(n_games=16)
+    place(s, [(0, 0), (6, 11)])  # the red unit sits far off the path
+    dist = distance_field(s.obstacles[0] == 0, tuple(s.flags[0, 1]))
+    assert dist[0, 0] == 38
+    blue, red = AStarOpponent(eng.cfg, 0), make_opponent("stay", eng.cfg, 1)
+    blue.seed(np.arange(16))  # different tie-breaks per game
+    acts = np.zeros((16, 2), np.int8)
+    for _ in range(100):
+        before = s.pos[:, 0].copy()
+        acts[:, 0] = blue.act(s)[:, 0]
+        acts[:, 1] = red.act(s)[:, 0]
+        eng.step(s, acts)
+        # every step lowers the distance by exactly one
+        assert (dist[s.pos[:, 0, 0], s.pos[:, 0, 1]] == dist[before[:, 0], before[:, 1]] - 1).all()
+        if s.done.all():
+            break
+    assert (s.winner == 0).all() and (s.reason == 1).all() and (s.t == 38).all()
+
+
+def run_distance(free: np.ndarray, target: tuple[int, int], sp: int) -> np.ndarray:
+    """Fewest actions to land on ``target`` for a unit that runs ``sp`` cells (stopping before
+    blocked cells, and on entering the target: the engine stops runs on the enemy flag), by forward
+    simulation from every cell (independent of the kernel)."""
+    h, w = free.shape
+
+    def land(r: int, c: int, dr: int, dc: int) -> tuple[int, int]:
+        for _ in range(sp):
+            if not (0 <= r + dr < h and 0 <= c + dc < w and free[r + dr, c + dc]):
+                break
+            r, c = r + dr, c + dc
+            if (r, c) == tuple(target):
+                break
+        return r, c
+
+    succ = {
+        (r, c): {land(r, c, dr, dc) for dr, dc in ((-1, 0), (0, 1), (1, 0), (0, -1))}
+        for r in range(h)
+        for c in range(w)
+        if free[r, c]
+    }
+    dist = np.full((h, w), -1)
+    dist[target] = 0
+    changed = True
+    while changed:  # Bellman-Ford on the successor graph (small maps only)
+        changed = False
+        for cell, nxt in succ.items():
+            best = min((dist[x] for x in nxt if dist[x] >= 0), default=-1)
+            if best >= 0 and (dist[cell] < 0 or best + 1 < dist[cell]):
+                dist[cell] = best + 1
+                changed = True
+    return dist
+
+
+def test_run_field_matches_forward_simulation():
+    eng = engine("thesis")
+    s = eng.new_state(3, seeds=4)
+    for i in range(3):
+        for sp in (1, 2, 3):
+            free = (s.obstacles[i] == 0).astype(np.uint8)
+            got = np.zeros(free.shape, np.int32)
+            _run_bfs(free, int(s.flags[i, 0, 0]), int(s.flags[i, 0, 1]), sp, got, np.zeros(free.size, np.int32))
+            np.testing.assert_array_equal(got, run_distance(free == 1, tuple(s.flags[i, 0]), sp))
+
+
+def test_fast_astar_plans_on_the_runs_it_can_make():
+    """A unit that moves 3 cells per action lands on the flag in the fewest actions."""
+    eng, s = corridor(n_games=8)
+    s.speed[:, 0] = speed = 3
+    need = run_distance(s.obstacles[0] == 0, tuple(s.flags[0, 1]), speed)
+    start = (0, 0)
+    assert need[start] == 13  # vs 38 single steps
+    place(s, [start, (6, 11)])
+    blue, red = AStarOpponent(eng.cfg, 0), make_opponent("stay", eng.cfg, 1)
+    blue.seed(np.arange(8))
+    acts = np.zeros((8, 2), np.int8)
+    while not s.done.all():
+        acts[:, :1] = blue.act(s)
+        acts[:, 1:] = red.act(s)
+        eng.step(s, acts)
+    assert (s.winner == 0).all() and (s.reason == 1).all() and (s.t == need[start]).all()
+
+
+def test_astar_follows_a_teammate_down_a_one_wide_corridor():
+    """Units blocking every path: the follower falls back to the static field and keeps pace."""
+    eng, s = corridor(n_blue=2)
+    place(s, [(5, 3), (6, 3), (6, 11)])
+    blue, red = AStarOpponent(eng.cfg, 0), make_opponent("stay", eng.cfg, 1)
+    acts = np.zeros((1, 3), np.int8)
+    while not s.done[0]:
+        before = s.pos[0, 1].copy()
+        acts[:, :2] = blue.act(s)
+        acts[:, 2:] = red.act(s)
+        eng.step(s, acts)
+        if not s.done[0]:
+            assert not np.array_equal(before, s.pos[0, 1]), "the follower got stuck"
+    assert s.winner[0] == 0 and s.t[0] == 28
+
+
+def test_astar_captures_against_stay_on_the_thesis_preset():
+    eng = engine("thesis")
+    for team in (0, 1):
+        opp = [make_opponent("stay", eng.cfg, 0), make_opponent("stay", eng.cfg, 1)]
+        opp[team] = make_opponent("astar", eng.cfg, team)
+        s = play(eng, opp[0], opp[1], 96, seed=100 + team)
+        captures = ((s.winner == team) & (s.reason == 1)).mean()
+        assert captures > 0.6, captures
+
+
+def test_fast_astar_still_captures_against_stay():
+    """The "faster enemy" knob: speed-2 astar must not be weaker than speed-1 astar."""
+    eng = engine("thesis")
+    s = eng.new_state(96, seeds=200)
+    s.speed[:, s.layout.team_units(1)] = 2
+    red, blue = make_opponent("astar", eng.cfg, 1), make_opponent("stay", eng.cfg, 0)
+    acts = np.zeros((96, 8), np.int8)
+    while not s.done.all():
+        acts[:, :4] = blue.act(s)
+        acts[:, 4:] = red.act(s)
+        eng.step(s, acts)
+    assert ((s.winner == 1) & (s.reason == 1)).mean() > 0.6
+    assert (s.reason == 3).mean() < 0.05  # no stalling until the time limit
+
+
+def test_astar_beats_random_clearly_as_the_attacker():
+    eng = engine("thesis")
+    s = play(eng, make_opponent("astar", eng.cfg, 0), make_opponent("random", eng.cfg, 1), 128, seed=5)
+    wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
+    assert wins > 0.6 * 128 and wins >= 2 * losses, (wins, losses)
+
+
+def test_defend_holds_against_astar():
+    eng = engine("thesis")
+    s = play(eng, make_opponent("defend", eng.cfg, 0), make_opponent("astar", eng.cfg, 1), 96, seed=9)
+    wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
+    assert wins > 2 * losses, (wins, losses)
+
+
+# ----------------------------------------------------------------------------------- territory
+
+
+@pytest.mark.parametrize("cfg_name", ["thesis", "scouts"])
+@pytest.mark.parametrize("team", [0, 1])
+def test_defend_never_leaves_and_patrol_never_enters(cfg_name, team):
+    eng = engine(cfg_name)
+    for name, enemy in (("defend", "roomba"), ("patrol", "astar"), ("defend", "astar")):
+        me = make_opponent(name, eng.cfg, team)
+        units = eng.new_state(1, seeds=0).layout.team_units(team)
+        moved = []
+
+        def check(s: GameState, name=name, units=units, moved=moved) -> None:
+            ii, kk = np.nonzero(s.alive[:, units])
+            terr = s.territory[ii, s.pos[ii, units[kk], 0], s.pos[ii, units[kk], 1]]
+            if name == "defend":
+                assert (terr == team).all(), "a defender left its territory"
+            else:
+                assert (terr != 1 - team).all(), "a patrol entered enemy territory"
+            moved.append(s.pos[:, units].copy())
+
+        opp = [make_opponent(enemy, eng.cfg, 0), make_opponent(enemy, eng.cfg, 1)]
+        opp[team] = me
+        play(eng, opp[0], opp[1], 32, seed=21 + team, steps=150, check=check)
+        assert any(not np.array_equal(a, b) for a, b in zip(moved, moved[1:], strict=False))
+
+
+def test_patrol_walks_along_the_border_and_defend_gathers_at_the_flag():
+    eng = engine("thesis")
+    n = 32
+    for team in (0, 1):
+        opp = [make_opponent("stay", eng.cfg, 0), make_opponent("stay", eng.cfg, 1)]
+        opp[team] = make_opponent("patrol", eng.cfg, team)
+        s = play(eng, opp[0], opp[1], n, seed=40, steps=40)
+        units = s.layout.team_units(team)
+        border_col = (s.shape[1] - 1) / 2  # halves: the border lies between the middle columns
+        col_gap = np.abs(s.pos[:, units, 1] - border_col)[s.alive[:, units]]
+        assert np.median(col_gap) <= 3.0, np.median(col_gap)
+
+        opp[team] = make_opponent("defend", eng.cfg, team)
+        s = play(eng, opp[0], opp[1], n, seed=41, steps=40)
+        gap = np.abs(s.pos[:, units] - s.flags[:, team][:, None]).max(axis=2)[s.alive[:, units]]
+        assert np.mean(gap <= 2) > 0.9, np.mean(gap <= 2)
+
+
+# ----------------------------------------------------------------------------------- determinism
+
+
+@pytest.mark.parametrize("name", [*NAMES, MIXED])
+def test_same_seeds_same_actions_and_batch_invariance(name):
+    eng = engine("scouts" if name in ("astar", "patrol") else "thesis")
+    a = rollout(eng, name, np.array([5, 6, 7]), 60)
+    b = rollout(eng, name, np.array([5, 6, 7]), 60)
+    np.testing.assert_array_equal(a, b)
+    c = rollout(eng, name, np.array([9, 7, 1, 2, 3]), 60)
+    np.testing.assert_array_equal(a[:, 2], c[:, 1])  # game seeded 7 in slot 2 vs slot 1
+
+
+@pytest.mark.parametrize("name", ["astar", "defend"])
+def test_parallel_kernels_match_serial(name):
+    eng = engine("thesis")
+    seeds = np.arange(12) + 3
+    serial = rollout(eng, name, seeds, 40, parallel=False)
+    np.testing.assert_array_equal(serial, rollout(eng, name, seeds, 40, parallel=True))
+
+
+def test_lazy_seeding_and_batch_size_changes():
+    eng = engine("thesis")
+    s4, s6 = eng.new_state(4, seeds=0), eng.new_state(6, seeds=0)
+    lazy = make_opponent("roomba", eng.cfg, 1)
+    seeded = make_opponent("roomba", eng.cfg, 1)
+    seeded.seed(np.arange(4))
+    np.testing.assert_array_equal(lazy.act(s4), seeded.act(s4))  # never seeded: seeds 0..N-1
+    lazy.seed(np.arange(10))  # seeded for another size: reseeded 0..N-1 at the next call
+    fresh = make_opponent("roomba", eng.cfg, 1)
+    np.testing.assert_array_equal(lazy.act(s6), fresh.act(s6))
+
+
+# ----------------------------------------------------------------------------------- sampler
+
+
+def test_sampler_draws_members_uniformly_per_game_and_episode():
+    eng = engine("tiny")
+    n = 3000
+    s = eng.new_state(n, seeds=0)
+    opp = make_opponent(["random", "patrol", "astar"], eng.cfg, 1)
+    assert isinstance(opp, SamplerOpponent) and opp.names == ("random", "patrol", "astar")
+    opp.seed(np.arange(n))
+    opp.reset(s)
+    counts = np.bincount(opp.current, minlength=3)
+    assert np.all(np.abs(counts / n - 1 / 3) <= tol(1 / 3, n)), counts
+    assert set(opp.current_names()) == {"random", "patrol", "astar"}
+    # a partial reset redraws only the games in the mask
+    first = opp.current.copy()
+    mask = np.arange(n) < n // 2
+    opp.reset(s, mask)
+    assert (opp.current[~mask] == first[~mask]).all()
+    assert (opp.current[mask] != first[mask]).mean() > 0.5
+    # weights, from the string form; the member drawn for a game plays it ("stay" games give zeros)
+    opp = make_opponent("stay:3, random:1", eng.cfg, 0)
+    opp.reset(s)
+    p = (opp.current == 0).mean()
+    assert abs(p - 0.75) <= tol(0.75, n)
+    a = opp.act(s)
+    assert (a[(opp.current == 0)] == 0).all() and (a[opp.current == 1] != 0).any()
+
+
+def test_unknown_names_are_rejected_with_the_allowed_ones():
+    cfg = CONFIGS["tiny"]
+    for spec in ("nosuch", ["random", "nosuch"], "random,nosuch"):
+        with pytest.raises(ValueError) as e:
+            make_opponent(spec, cfg, 1)
+        msg = str(e.value)
+        assert "nosuch" in msg and all(name in msg for name in OPPONENTS)
+    with pytest.raises(ValueError):
+        make_opponent([], cfg, 1)
+    with pytest.raises(ValueError):
+        make_opponent(["random", "stay"], cfg, 1, weights=[1.0, -1.0])
+    with pytest.raises(ValueError):
+        make_opponent("random", cfg, 2)
+    with pytest.raises(TypeError):
+        make_opponent(3, cfg, 1)  # type: ignore[arg-type]
+    opp = make_opponent("defense", cfg, 0)
+    assert opp.name == "defend" and make_opponent(opp, cfg, 0) is opp
+    with pytest.raises(ValueError):
+        make_opponent(opp, cfg, 1)
