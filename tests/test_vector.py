@@ -64,6 +64,12 @@ def test_seeded_runs_repeat_and_do_not_depend_on_batch():
             traj.append((obs[slot].copy(), rew[slot].copy(), bool(term[slot]), bool(trunc[slot])))
         return traj
 
+    env = make(16, opponent=["random", "stay"], overrides=SMALL + ["max_steps=3"])
+    env.reset(seed=0)
+    for _ in range(3):
+        *_, info = env.step(np.zeros((16, 4), np.int8))
+    assert set(info["final_opponent"]) <= {"random", "stay"} and len(info["final_opponent"]) == 16
+
     a = run(1, 103, 0)
     b = run(5, 100, 3)  # game 3 of a batch seeded 100 has seed 103
     c = run(1, 103, 0)
