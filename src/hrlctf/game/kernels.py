@@ -39,7 +39,7 @@ W_CAPTURE, W_FLAG_LOST, W_KILL, W_DEATH, W_STEP, W_TEAM, W_INDIV = range(7)
 _PENDING, _IDLE, _MOVED, _FAILED = 1, 0, 2, 3
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random, rng,
                status, tr, tc, stopped):
     h = obstacles.shape[1]
@@ -129,7 +129,7 @@ def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, 
                 stopped[i, u] = True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers):
     """Eq. 3.1 for game ``i``: fills ``died[i]`` and ``killers[i]`` and clears ``alive`` of the dead."""
     nu = pos.shape[1]
@@ -175,7 +175,7 @@ def _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias,
     return n_dead
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _capture_game(i, flags, pos, alive, team, is_air, captured_by):
     nu = pos.shape[1]
     for t in range(2):
@@ -188,7 +188,7 @@ def _capture_game(i, flags, pos, alive, team, is_air, captured_by):
                 break
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
               t, done, winner, reason, terminated, truncated, n_dead):
     cap_blue = captured_by[i, 1] >= 0  # blue took red's flag
@@ -233,7 +233,7 @@ def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, 
     done[i] = term or trunc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead):
     nu = team.shape[0]
     if n_dead == 0 and captured_by[i, 0] < 0 and captured_by[i, 1] < 0:  # fast path: only the step reward
@@ -278,7 +278,7 @@ def _reward_game(i, team, is_air, died, killers, captured_by, weights, team_rewa
                         agent_reward[i, q] += wi * weights[W_KILL] / n
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated):
     for k in range(died.shape[1]):
         died[i, k] = False
@@ -294,7 +294,7 @@ def _clear_game(i, died, killers, agent_reward, team_reward, captured_by, termin
 
 # The two drivers below share their body line for line (numba cannot inline a function that itself
 # inlines others, and an out-of-line per-game call with ~36 array arguments costs ~30 % of a step).
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                 t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
                 n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
@@ -313,7 +313,7 @@ def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, pe
         _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                   t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
                   n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
@@ -332,7 +332,7 @@ def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, 
         _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def interact_serial(territory, flags, pos, alive, team, is_air, strength, arange, bias, rng,
                     died, killers, captured_by):
     """Combat and capture only (no moves, no clock), for states localised from outside."""
@@ -341,7 +341,7 @@ def interact_serial(territory, flags, pos, alive, team, is_air, strength, arange
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _reset_game(i, m, bank_obst, bank_terr, bank_flags, spawn_cells, spawn_count, obstacles, territory,
                 flags, map_id, pos, alive, team, is_air, t, done, winner, reason, rng, episode, scratch):
     if m < 0:
@@ -381,7 +381,7 @@ def _reset_game(i, m, bank_obst, bank_terr, bank_flags, spawn_cells, spawn_count
     episode[i] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def reset_games(mask, map_ids, bank_obst, bank_terr, bank_flags, spawn_cells, spawn_count, obstacles,
                 territory, flags, map_id, pos, alive, team, is_air, t, done, winner, reason, rng, episode,
                 scratch):
