@@ -355,3 +355,40 @@ def test_red_wins_are_possible_and_outcomes_recorded():
     place(s, [(0, 0), (4, 1)])
     step_all(eng, s, [STAY, LEFT])
     assert s.winner[0] == RED
+
+
+def test_state_built_from_outside_can_be_interacted_and_observed():
+    from hrlctf.game.engine import state_from_positions
+    from hrlctf.game.maps import default_territory
+    from hrlctf.game.observe import N_CHANNELS, OWN_G, team_frames
+
+    cfg = GameConfig(map=MapConfig(height=9, width=9, bank_size=1), blue=TeamConfig(n_ground=1),
+                     red=TeamConfig(n_ground=1), territory_bias=1.0)
+    obst = np.zeros((9, 9), np.uint8)
+    terr = default_territory(9, 9, "rotate")
+    flags = np.array([[4, 0], [4, 8]])
+    s = state_from_positions(cfg, obst, terr, flags, pos=[(2, 2), (2, 3)], seeds=0)
+    _, res = interact(s, cfg.territory_bias)
+    assert res.died[0, 1]  # the lone intruder always dies at bias 1
+    frame = team_frames(s, 0, True, np.zeros((1, N_CHANNELS, 9, 9), np.uint8))
+    assert frame[0, OWN_G, 2, 2] == 1
+    eng = Engine(cfg, parse_map_for(cfg))
+    eng.step(s, np.zeros((1, 2), np.int8))
+    assert s.t[0] == 1
+    obst[2, 2] = 1
+    with pytest.raises(ValueError, match="obstacle"):
+        state_from_positions(cfg, obst, terr, flags, pos=[(2, 2), (2, 3)])
+    with pytest.raises(ValueError, match="share a cell"):
+        state_from_positions(cfg, np.zeros((9, 9)), terr, flags, pos=[(2, 3), (2, 3)])
+    with pytest.raises(ValueError, match="off the"):
+        state_from_positions(cfg, np.zeros((9, 9)), terr, flags, pos=[(9, 3), (2, 3)])
+    with pytest.raises(ValueError, match="pos has shape"):
+        state_from_positions(cfg, np.zeros((9, 9)), terr, flags, pos=[(1, 1)])
+
+
+def parse_map_for(cfg):
+    from hrlctf.game.maps import parse_map
+
+    from .conftest import OPEN_9x9
+
+    return parse_map(OPEN_9x9, "open")

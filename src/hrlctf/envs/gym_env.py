@@ -45,16 +45,12 @@ from ..game.engine import Engine
 from ..game.maps import MapBank
 from ..game.observe import Observer, update_unit_channels
 from ..game.state import REASONS, GameState, StepResult
+from ..registration import ENV_ID, ENV_VERSION, register_envs
 from .opponents import Opponent, make_opponent
 from .vector import TEAMS, resolve_config, team_index
 
 __all__ = ["CTFEnv", "ENV_VERSION", "ENV_ID", "register_envs"]
 
-#: Version of the registered environment id (``hrlctf/CTF-v{ENV_VERSION}``). Bump it whenever the
-#: rules, rewards, observations or spaces change so that old results are not compared with new ones.
-ENV_VERSION = 0
-#: The Gymnasium id of :class:`CTFEnv`.
-ENV_ID = f"hrlctf/CTF-v{ENV_VERSION}"
 
 _SEED_MAX = 2**63 - 1
 
@@ -112,17 +108,6 @@ def _map_ids(options: dict[str, Any] | None, n_maps: int) -> np.ndarray | None:
     if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or not -1 <= m < n_maps:
         raise ValueError(f"map_id = {m!r} is not allowed; expected an integer in -1..{n_maps - 1}")
     return np.array([int(m)], np.int64)
-
-
-def register_envs() -> None:
-    """Register :data:`ENV_ID` with Gymnasium (idempotent).
-
-    The entry point is ``hrlctf.envs.gym_env:CTFEnv`` and ``gymnasium.make`` keyword arguments are
-    passed to it. ``max_episode_steps`` is not set: the game truncates itself at ``max_steps``.
-    """
-    if ENV_ID in gym.registry:
-        return
-    gym.register(id=ENV_ID, entry_point="hrlctf.envs.gym_env:CTFEnv")
 
 
 class CTFEnv(gym.Env):

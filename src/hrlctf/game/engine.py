@@ -15,9 +15,12 @@ from . import kernels
 from .config import ConfigError, GameConfig
 from .maps import MapBank, load_bank
 from .rng import ENGINE_STREAM, seed_states
-from .state import GameState, StepResult, new_state
+from .state import GameState, StepResult, UnitLayout, new_state
 
-__all__ = ["MapPool", "Engine", "min_spawn_cells", "interact", "check_actions", "PARALLEL_THRESHOLD"]
+__all__ = [
+    "MapPool", "Engine", "min_spawn_cells", "state_from_positions", "interact", "check_actions",
+    "PARALLEL_THRESHOLD",
+]
 
 #: Batches at least this large use the ``prange`` kernel (numba ``parallel=True``) by default.
 PARALLEL_THRESHOLD = 1024
@@ -213,3 +216,63 @@ def interact(state: GameState, territory_bias: float) -> tuple[GameState, StepRe
         float(territory_bias), s.rng, res.died, res.killers, res.captured_by,
     )
     return s, res
+
+
+def state_from_positions(cfg: GameConfig, obstacles: np.ndarray, territory: np.ndarray, flags: np.ndarray,
+                         pos: np.ndarray, alive: np.ndarray | None = None, seeds: np.ndarray | int = 0,
+                         t: np.ndarray | int = 0) -> GameState:
+    """A :class:`GameState` built from outside, e.g. robots localised onto the grid by the 3D emulator.
+
+    ``obstacles`` / ``territory`` (N, H, W) or (H, W), ``flags`` (N, 2, 2) or (2, 2), ``pos`` (N, U, 2) or
+    (U, 2) in the unit order of ``cfg`` (blue ground, blue air, red ground, red air), ``alive`` (N, U) or
+    (U,) (default all alive). Unit capabilities come from ``cfg``. The result can be passed to
+    :func:`interact`, :func:`hrlctf.game.observe.team_frames` or :meth:`Engine.step`. Raises
+    ``ValueError`` naming the first inconsistent input (shape, off-map unit, ground unit on an obstacle
+    or sharing a cell).
+    """
+    layout = UnitLayout.from_config(cfg)
+    u = layout.n_units
+    obstacles = np.asarray(obstacles)
+    batched = obstacles.ndim == 3
+
+    def batch(a: np.ndarray) -> np.ndarray:
+        a = np.asarray(a)
+        return a if batched else a[None]
+
+    obst = batch(obstacles).astype(np.uint8)
+    terr = batch(territory).astype(np.int8)
+    fl = batch(flags).astype(np.int16)
+    ps = batch(pos).astype(np.int16)
+    n, h, w = obst.shape
+    al = np.ones((n, u), np.bool_) if alive is None else batch(alive).astype(np.bool_)
+    for name, arr, shape in (("territory", terr, (n, h, w)), ("flags", fl, (n, 2, 2)), ("pos", ps, (n, u, 2)),
+                             ("alive", al, (n, u))):
+        if arr.shape != shape:
+            raise ValueError(f"{name} has shape {arr.shape}; expected {shape} for {u} units on {h}x{w} maps")
+    if (h, w) != (cfg.map.height, cfg.map.width):
+        raise ValueError(f"maps are {h}x{w} but map.height x map.width = {cfg.map.height}x{cfg.map.width}")
+    if not np.isin(terr, (0, 1, 2)).all():
+        raise ValueError("territory values must be 0 (blue), 1 (red) or 2 (neutral)")
+    for name, p in (("pos", ps), ("flags", fl)):
+        if (p < 0).any() or (p[..., 0] >= h).any() or (p[..., 1] >= w).any():
+            raise ValueError(f"{name} has a cell off the {h}x{w} map")
+    ground = ~layout.is_air
+    for i in range(n):
+        g = ps[i, ground & al[i]]
+        if obst[i, g[:, 0], g[:, 1]].any():
+            raise ValueError(f"game {i}: an alive ground unit stands on an obstacle")
+        if len({tuple(c) for c in g.tolist()}) != len(g):
+            raise ValueError(f"game {i}: two alive ground units share a cell")
+    state = new_state(cfg, n)
+    state.obstacles[:] = obst
+    state.territory[:] = terr
+    state.flags[:] = fl
+    state.map_id[:] = -1
+    state.pos[:] = ps
+    state.alive[:] = al
+    state.t[:] = t
+    state.done[:] = False
+    if np.isscalar(seeds):
+        seeds = int(seeds) + np.arange(n, dtype=np.int64)
+    state.rng[:] = seed_states(np.asarray(seeds).astype(np.uint64), ENGINE_STREAM)
+    return state
