@@ -100,3 +100,12 @@ def test_dict_round_trip(speed, period, n, bias, steps, conflict):
         f"territory_bias={bias!r}", f"max_steps={steps}", f"move_conflict={conflict}",
     ])
     assert from_dict(GameConfig, to_dict(c)) == c
+
+
+def test_impossible_games_fail_at_once_with_a_clear_error():
+    from hrlctf.envs.vector import CTFVectorEnv
+
+    with pytest.raises(ConfigError, match="spawn|min_spawn|cells"):
+        CTFVectorEnv("thesis", overrides=["map.height=5", "map.width=5", "blue.n_ground=20", "map.bank_size=4"])
+    with pytest.raises(ConfigError, match="obstacle_density"):
+        apply_overrides(preset("thesis"), ["map.obstacle_density=0.9"])
