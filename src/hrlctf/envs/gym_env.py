@@ -223,13 +223,7 @@ class CTFEnv(gym.Env):
         :meth:`Engine.step` (arrays are bound by reference and updated in place)."""
         s = self._state
         u = s.layout.n_units
-        scratch = (
-            np.zeros((1, u), np.int8),
-            np.zeros((1, u), np.int16),
-            np.zeros((1, u), np.int16),
-            np.zeros((1, u), np.bool_),
-        )
-        return self.engine.step_args(s, self._acts, self.result, scratch)
+        return self.engine.step_args(s, self._acts, self.result, Engine.new_scratch(1, u))
 
     def _bad_action(self, action: Any) -> np.ndarray:
         """Coerce a non-standard action to an integer array or raise a ValueError saying what is allowed."""

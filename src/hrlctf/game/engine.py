@@ -154,16 +154,20 @@ class Engine:
             state.rng, state.episode, scratch,
         )
 
+    @staticmethod
+    def new_scratch(n: int, u: int) -> tuple[np.ndarray, ...]:
+        """Scratch rows the step kernel needs for ``n`` games of ``u`` units (status, keys, stopped)."""
+        return (
+            np.zeros((n, u), np.int8),
+            np.zeros((n, u), np.int32),
+            np.zeros((n, u), np.int32),
+            np.zeros((n, u), np.bool_),
+        )
+
     def _buffers(self, n: int, u: int) -> tuple[np.ndarray, ...]:
-        key = n
-        if key not in self._scratch:
-            self._scratch[key] = (
-                np.zeros((n, u), np.int8),
-                np.zeros((n, u), np.int16),
-                np.zeros((n, u), np.int16),
-                np.zeros((n, u), np.bool_),
-            )
-        return self._scratch[key]
+        if (n, u) not in self._scratch:
+            self._scratch[(n, u)] = self.new_scratch(n, u)
+        return self._scratch[(n, u)]
 
     def step_args(self, state: GameState, actions: np.ndarray, out: StepResult,
                   scratch: tuple[np.ndarray, ...] | None = None) -> tuple:
@@ -173,14 +177,14 @@ class Engine:
         Gymnasium env) can bind once and call ``kernels.step_serial(*args)`` each step.
         """
         n, u = state.n_games, state.layout.n_units
-        status, tr, tc, stopped = scratch if scratch is not None else self._buffers(n, u)
+        status, tk, pk, stopped = scratch if scratch is not None else self._buffers(n, u)
         c = self.cfg
         return (
             state.obstacles, state.territory, state.flags, state.pos, state.alive, state.layout.team,
             state.layout.is_air, state.speed, state.period, state.strength, state.attack_range, state.t,
             state.done, state.winner, state.reason, state.rng, actions, float(c.territory_bias), c.max_steps,
             c.end_on_elimination, c.move_conflict == "random", c.blue.n_ground, c.red.n_ground, self.weights,
-            status, tr, tc, stopped, out.team_reward, out.agent_reward, out.died, out.killers, out.captured_by,
+            status, tk, pk, stopped, out.team_reward, out.agent_reward, out.died, out.killers, out.captured_by,
             out.terminated, out.truncated,
         )
 

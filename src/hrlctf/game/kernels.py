@@ -41,9 +41,12 @@ _PENDING, _IDLE, _MOVED, _FAILED = 1, 0, 2, 3
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random, rng,
-               status, tr, tc, stopped):
+               status, tk, pk, stopped):
+    # Cells are compared by one integer key per layer: r * w + c, plus h * w for UAVs; -1 = dead.
+    # pk holds each unit's current key, tk its target key in this sub-step.
     h = obstacles.shape[1]
     w = obstacles.shape[2]
+    hw = h * w
     nu = pos.shape[1]
     maxs = 0
     for u in range(nu):
@@ -51,8 +54,12 @@ def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, 
         stopped[i, u] = st
         if not st and speed[i, u] > maxs:
             maxs = speed[i, u]
+        if alive[i, u]:
+            pk[i, u] = pos[i, u, 0] * w + pos[i, u, 1] + (hw if is_air[u] else 0)
+        else:
+            pk[i, u] = -1
     for sub in range(maxs):
-        any_pending = False
+        n_pending = 0
         for u in range(nu):
             status[i, u] = _IDLE
             if stopped[i, u] or speed[i, u] <= sub:
@@ -63,62 +70,59 @@ def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, 
             if r < 0 or r >= h or c < 0 or c >= w or ((not is_air[u]) and obstacles[i, r, c] != 0):
                 stopped[i, u] = True
                 continue
-            tr[i, u] = r
-            tc[i, u] = c
+            tk[i, u] = r * w + c + (hw if is_air[u] else 0)
             status[i, u] = _PENDING
-            any_pending = True
-        if not any_pending:
+            n_pending += 1
+        if n_pending == 0:
             break
-        # contested target cells
-        for u in range(nu):
-            if status[i, u] != _PENDING:
-                continue
-            n = 0
-            for v in range(u, nu):
-                if (status[i, v] == _PENDING and is_air[v] == is_air[u]
-                        and tr[i, v] == tr[i, u] and tc[i, v] == tc[i, u]):
-                    n += 1
-            if n <= 1:
-                continue
-            win = randint(rng, i, n) if conflict_random else -1
-            k = 0
-            r0 = tr[i, u]
-            c0 = tc[i, u]
-            for v in range(u, nu):
-                if status[i, v] == _PENDING and is_air[v] == is_air[u] and tr[i, v] == r0 and tc[i, v] == c0:
-                    if k != win:
-                        status[i, v] = _FAILED
-                    else:
-                        status[i, v] = 4  # winner: decided, still pending the vacate check
-                    k += 1
-        for u in range(nu):
-            if status[i, u] == 4:
-                status[i, u] = _PENDING
+        # contested target cells: all claimants stay, or one seeded-random claimant wins
+        if n_pending > 1:
+            for u in range(nu):
+                if status[i, u] != _PENDING:
+                    continue
+                key = tk[i, u]
+                n = 1
+                for v in range(u + 1, nu):
+                    if status[i, v] == _PENDING and tk[i, v] == key:
+                        n += 1
+                if n == 1:
+                    continue
+                win = randint(rng, i, n) if conflict_random else -1
+                k = 0
+                for v in range(u, nu):
+                    if status[i, v] == _PENDING and tk[i, v] == key:
+                        if k != win:
+                            status[i, v] = _FAILED
+                            n_pending -= 1
+                        else:
+                            status[i, v] = 4  # winner: decided, still pending the vacate check
+                        k += 1
+            for u in range(nu):
+                if status[i, u] == 4:
+                    status[i, u] = _PENDING
         # vacate loop: move into free cells, fail on blocked ones, wait on pending occupants
-        n_pending = 0
-        for u in range(nu):
-            if status[i, u] == _PENDING:
-                n_pending += 1
         changed = True
         while changed and n_pending > 0:
             changed = False
             for u in range(nu):
                 if status[i, u] != _PENDING:
                     continue
+                key = tk[i, u]
                 occ = -1
                 for v in range(nu):
-                    if (v != u and alive[i, v] and is_air[v] == is_air[u]
-                            and pos[i, v, 0] == tr[i, u] and pos[i, v, 1] == tc[i, u]):
+                    if pk[i, v] == key:
                         occ = v
                         break
                 if occ < 0:
-                    pos[i, u, 0] = tr[i, u]
-                    pos[i, u, 1] = tc[i, u]
+                    a = actions[i, u]
+                    pos[i, u, 0] += DR[a]
+                    pos[i, u, 1] += DC[a]
+                    pk[i, u] = key
                     status[i, u] = _MOVED
                     changed = True
                     n_pending -= 1
                     et = 1 - team[u]
-                    if not is_air[u] and tr[i, u] == flags[i, et, 0] and tc[i, u] == flags[i, et, 1]:
+                    if not is_air[u] and pos[i, u, 0] == flags[i, et, 0] and pos[i, u, 1] == flags[i, et, 1]:
                         stopped[i, u] = True  # a run ends on reaching the enemy flag
                 elif status[i, occ] != _PENDING:
                     status[i, u] = _FAILED
@@ -297,7 +301,7 @@ def _clear_game(i, died, killers, agent_reward, team_reward, captured_by, termin
 @njit(cache=True, error_model="numpy")
 def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                 t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
-                n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+                n_ground_blue, n_ground_red, weights, status, tk, pk, stopped,
                 team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
     """One step of every game, one game after the other. Finished games get zero rewards."""
     for i in range(pos.shape[0]):
@@ -305,7 +309,7 @@ def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, pe
             _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
             continue
         _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
-                   rng, status, tr, tc, stopped)
+                   rng, status, tk, pk, stopped)
         n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
@@ -316,7 +320,7 @@ def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, pe
 @njit(cache=True, parallel=True, error_model="numpy")
 def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                   t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
-                  n_ground_blue, n_ground_red, weights, status, tr, tc, stopped,
+                  n_ground_blue, n_ground_red, weights, status, tk, pk, stopped,
                   team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
     """One step of every game, games spread over numba's threads (same body as :func:`step_serial`)."""
     for i in prange(pos.shape[0]):
@@ -324,7 +328,7 @@ def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, 
             _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
             continue
         _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
-                   rng, status, tr, tc, stopped)
+                   rng, status, tk, pk, stopped)
         n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
