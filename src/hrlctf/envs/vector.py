@@ -56,6 +56,7 @@ def resolve_config(config: GameConfig | str | None, overrides: tuple[str, ...] |
 
 
 def team_index(team: int | str) -> int:
+    """0 for ``"blue"``/0, 1 for ``"red"``/1; anything else is a ``ValueError``."""
     if team in (0, "blue"):
         return 0
     if team in (1, "red"):
@@ -159,7 +160,7 @@ class CTFVectorEnv:
         self.opponent.reset(self.state, mask)
         self._needs_reset = False
         obs = self.observer.observe(self.state)
-        return self._out(obs), self._info(None, mask)
+        return self._out(obs), self._info(None)
 
     def _pool_fits(self) -> bool:
         h, w = self.engine.pool.shape
@@ -198,7 +199,7 @@ class CTFVectorEnv:
             self.opponent.reset(self.state, done)
             obs = self.observer.observe(self.state, done)
         rewards = res.agent_reward[:, self.agents]
-        info = self._info(res, info_done)
+        info = self._info(res)
         info["final_idx"] = final_idx
         info["final_obs"] = final_obs
         if final_opponent is not None:
@@ -211,7 +212,7 @@ class CTFVectorEnv:
     def _out(self, obs: np.ndarray) -> np.ndarray:
         return obs.copy() if self.copy else obs
 
-    def _info(self, res: Any, started: np.ndarray) -> dict[str, Any]:
+    def _info(self, res: Any) -> dict[str, Any]:
         info: dict[str, Any] = {}
         if self._pending:
             info["adaptations"] = self._pending

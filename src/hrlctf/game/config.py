@@ -64,6 +64,7 @@ class UnitStats:
     attack_range: float = 2.0
 
     def validate(self, name: str) -> None:
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
         _check(1 <= self.speed <= 8, f"{name}.speed", "an integer in 1..8", self.speed)
         _check(1 <= self.period <= 16, f"{name}.period", "an integer in 1..16", self.period)
         _check(0.0 <= self.strength <= 1e6, f"{name}.strength", "a number >= 0", self.strength)
@@ -90,6 +91,7 @@ class TeamConfig:
     strength_bias: float = 0.0
 
     def validate(self, name: str) -> None:
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
         _check(0 <= self.n_ground <= MAX_UNITS, f"{name}.n_ground", f"an integer in 0..{MAX_UNITS}", self.n_ground)
         _check(0 <= self.n_air <= MAX_UNITS, f"{name}.n_air", f"an integer in 0..{MAX_UNITS}", self.n_air)
         _check(self.n_ground + self.n_air >= 1, f"{name}.n_ground + n_air", "at least 1 unit", 0)
@@ -118,6 +120,7 @@ class MapConfig:
     cache_dir: str = ""
 
     def validate(self, name: str) -> None:
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
         _check(5 <= self.height <= 256, f"{name}.height", "an integer in 5..256", self.height)
         _check(5 <= self.width <= 256, f"{name}.width", "an integer in 5..256", self.width)
         _check(
@@ -147,6 +150,7 @@ class RewardConfig:
     individual_weight: float = 0.0
 
     def validate(self, name: str) -> None:
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             _check(abs(v) <= 1e6, f"{name}.{f.name}", "a finite number with |x| <= 1e6", v)
@@ -169,7 +173,8 @@ class ObsConfig:
     mode: Literal["team", "agent"] = "team"
     self_channel: bool = False
 
-    def validate(self, name: str) -> None:  # all values are checked by their types
+    def validate(self, name: str) -> None:
+        """Nothing beyond the field types (checked on loading) to validate."""
         return None
 
 
