@@ -29,6 +29,7 @@ __all__ = [
     "from_dict",
     "to_dict",
     "load_toml",
+    "read_toml",
     "dump_toml",
     "apply_overrides",
     "MAX_UNITS",
@@ -366,24 +367,31 @@ def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def load_toml(path: str | Path, base: GameConfig | None = None) -> GameConfig:
-    """Read a game config from a TOML file.
-
-    The file may start from a preset with a top-level ``preset = "thesis"`` key; its other keys
-    override the preset (or ``base``, or the defaults).
-    """
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """The TOML table of a file, or a :class:`ConfigError` naming the file."""
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"config file {str(path)!r} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"config file {str(path)!r} is not valid TOML: {e}") from None
+
+
+def load_toml(path: str | Path, base: Any = None, presets: typing.Callable[[str], Any] | None = None) -> Any:
+    """Read a config from a TOML file: a :class:`GameConfig` unless ``base`` (another config
+    dataclass instance) says otherwise.
+
+    The file may start from a preset with a top-level ``preset = "thesis"`` key (looked up with
+    ``presets``, default :func:`preset`); its other keys override the preset (or ``base``, or the
+    defaults).
+    """
+    data = read_toml(path)
+    cls = type(base) if base is not None else GameConfig
     if "preset" in data:
-        name = data.pop("preset")
-        base = preset(name)
-    base_dict = to_dict(base if base is not None else GameConfig())
-    return from_dict(GameConfig, _merge(base_dict, data))
+        base = (presets or preset)(data.pop("preset"))
+    base_dict = to_dict(base if base is not None else cls())
+    return from_dict(cls, _merge(base_dict, data))
 
 
 def _parse_value(text: str) -> Any:
@@ -393,8 +401,9 @@ def _parse_value(text: str) -> Any:
         return text
 
 
-def apply_overrides(cfg: GameConfig, overrides: list[str] | tuple[str, ...]) -> GameConfig:
-    """Apply ``dotted.key=value`` overrides (values in TOML syntax; bare words are strings)."""
+def apply_overrides(cfg: T, overrides: list[str] | tuple[str, ...]) -> T:
+    """Apply ``dotted.key=value`` overrides to any config dataclass (values in TOML syntax; bare
+    words are strings) and validate the result."""
     d = to_dict(cfg)
     for item in overrides:
         if "=" not in item:
@@ -412,7 +421,7 @@ def apply_overrides(cfg: GameConfig, overrides: list[str] | tuple[str, ...]) -> 
         if parts[-1] not in node:
             raise ConfigError(f"unknown key {key!r}; allowed keys here: {', '.join(sorted(node))}")
         node[parts[-1]] = _parse_value(text.strip())
-    return from_dict(GameConfig, d)
+    return from_dict(type(cfg), d)
 
 
 # --------------------------------------------------------------------------------------------
