@@ -1,0 +1,90 @@
+"""PPO pieces as pure functions: generalised advantage estimation and the clipped-surrogate loss.
+
+Shapes are explicit: rollouts are ``(T, B)`` (time, sample streams — one stream per game × agent with
+parameter sharing). ``dones[t]`` says the stream's episode (or the agent's life) ended *after* step
+``t``; a truncated end is handled by the caller adding ``gamma * V(final observation)`` to that
+step's reward before calling :func:`gae` (bootstrap on truncation, not on termination).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+__all__ = ["gae", "PPOLoss", "ppo_loss", "explained_variance"]
+
+
+def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
+        gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation (Schulman et al. 2016).
+
+    ``rewards``, ``values``, ``dones``: (T, B); ``last_values``: (B,) the value of the observation
+    after the last step. Returns ``(advantages, returns)``, both (T, B), with
+    ``returns = advantages + values``.
+    """
+    t_len = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(last_values)
+    not_done = 1.0 - dones.to(rewards.dtype)
+    for t in reversed(range(t_len)):
+        next_v = last_values if t == t_len - 1 else values[t + 1]
+        delta = rewards[t] + gamma * next_v * not_done[t] - values[t]
+        last = delta + gamma * lam * not_done[t] * last
+        adv[t] = last
+    return adv, adv + values
+
+
+@dataclass
+class PPOLoss:
+    """The total loss and its parts (detached floats for logging, except ``total``)."""
+
+    total: torch.Tensor
+    policy: float
+    value: float
+    entropy: float
+    approx_kl: float
+    clip_fraction: float
+
+
+def ppo_loss(new_logp: torch.Tensor, old_logp: torch.Tensor, advantages: torch.Tensor, new_values: torch.Tensor,
+             returns: torch.Tensor, entropy: torch.Tensor, clip: float, vf_coef: float, ent_coef: float,
+             mask: torch.Tensor | None = None, normalize_advantages: bool = True) -> PPOLoss:
+    """PPO's clipped surrogate + value loss − entropy bonus, over the samples where ``mask`` is true.
+
+    ``total = -min(r A, clip(r, 1-ε, 1+ε) A) + vf_coef * 0.5 (V - R)^2 - ent_coef * H`` averaged over
+    the masked samples, with ``r = exp(new_logp - old_logp)``. Advantages are normalised over the
+    masked minibatch when ``normalize_advantages``. ``approx_kl`` is the ``(r - 1) - log r`` estimator.
+    """
+    if mask is None:
+        mask = torch.ones_like(new_logp, dtype=torch.bool)
+    m = mask.to(new_logp.dtype)
+    n = m.sum().clamp_min(1.0)
+
+    def mean(x: torch.Tensor) -> torch.Tensor:
+        return (x * m).sum() / n
+
+    adv = advantages
+    if normalize_advantages:
+        mu = mean(adv)
+        std = torch.sqrt(mean((adv - mu) ** 2) + 1e-8)
+        adv = (adv - mu) / std
+    log_ratio = new_logp - old_logp
+    ratio = log_ratio.exp()
+    surr = torch.min(ratio * adv, ratio.clamp(1.0 - clip, 1.0 + clip) * adv)
+    policy_loss = -mean(surr)
+    value_loss = 0.5 * mean((new_values - returns) ** 2)
+    ent = mean(entropy)
+    total = policy_loss + vf_coef * value_loss - ent_coef * ent
+    with torch.no_grad():
+        approx_kl = mean((ratio - 1.0) - log_ratio).item()
+        clip_frac = mean(((ratio - 1.0).abs() > clip).to(m.dtype)).item()
+    return PPOLoss(total, policy_loss.item(), value_loss.item(), ent.item(), approx_kl, clip_frac)
+
+
+def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
+    """1 − Var(target − pred) / Var(target) (NaN when the target is constant)."""
+    var = target.var()
+    if var.item() == 0:
+        return float("nan")
+    return (1.0 - (target - pred).var() / var).item()
