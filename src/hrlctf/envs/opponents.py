@@ -26,6 +26,7 @@ a list of names gives a :class:`SamplerOpponent` (one member drawn per game per 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numba import njit, prange
@@ -1488,6 +1489,76 @@ class Opponent:
         self._act(state, np.logical_not(state.done), out)
         return out
 
+    # ------------------------------------------------------------------ checkpointing
+    def get_state(self) -> dict[str, Any]:
+        """Everything this opponent carries between calls, as plain data (copies).
+
+        Generic over the instance: every numpy array attribute (random streams, per-map caches,
+        distance fields, headings, scratch grids, ...) is copied, with the allocation bookkeeping
+        (batch size, map shape, unit layout, stream offset). Restore with :meth:`set_state` on an
+        opponent of the same kind and team.
+        """
+        arrays = {k: v.copy() for k, v in vars(self).items() if isinstance(v, np.ndarray)}
+        out: dict[str, Any] = {
+            "class": type(self).__name__,
+            "team": self.team,
+            "full": self.full,
+            "n": int(self._n),
+            "shape": [int(x) for x in self._shape],
+            "n_units": int(self.n_units),
+            "stream": int(self._stream),
+            "arrays": arrays,
+        }
+        if self._layout_key is not None:
+            out["layout_team"] = np.frombuffer(self._layout_key[0], np.int8).copy()
+            out["layout_air"] = np.frombuffer(self._layout_key[1], np.bool_).copy()
+        return out
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`get_state` returned; ``ValueError`` naming the mismatch if ``state``
+        comes from another kind of opponent (class, team, observability, sampler members/weights)."""
+        self._check_state(state)
+        self._apply_state(state)
+
+    def _check_state(self, state: Any, where: str = "opponent") -> None:
+        """Raise ``ValueError`` if ``state`` cannot be restored into this opponent (changes nothing)."""
+        if not isinstance(state, dict) or not isinstance(state.get("arrays"), dict):
+            raise ValueError(f"{where} mismatch: the state holds no opponent state")
+        mine = f"{type(self).__name__}(team={self.team})"
+        theirs = f"{state.get('class')}(team={state.get('team')})"
+        if state.get("class") != type(self).__name__ or state.get("team") != self.team:
+            raise ValueError(f"{where} mismatch: the state was saved from {theirs}, this env plays {mine}")
+        if bool(state.get("full")) != self.full:
+            raise ValueError(
+                f"{where} mismatch: the state's {theirs} ran with obs.full = {state.get('full')}, this one with "
+                f"{self.full}"
+            )
+        for k, v in state["arrays"].items():
+            if not isinstance(v, np.ndarray):
+                raise ValueError(f"{where} mismatch: array {k!r} of the state is a {type(v).__name__}, not an array")
+
+    def _apply_state(self, state: dict[str, Any]) -> None:
+        arrays = state["arrays"]
+        for k in [k for k, v in vars(self).items() if isinstance(v, np.ndarray) and k not in arrays]:
+            if k == "rng":
+                self.rng = None
+            else:  # a lazily allocated buffer the saved opponent did not have yet
+                delattr(self, k)
+        if "rng" not in arrays:
+            self.rng = None
+        for k, v in arrays.items():
+            setattr(self, k, np.array(v, copy=True, order="C"))
+        self._n = int(state["n"])
+        self._shape = tuple(int(x) for x in state["shape"])
+        self.n_units = int(state["n_units"])
+        self._stream = int(state["stream"])
+        if "layout_team" in state:
+            team = np.asarray(state["layout_team"], np.int8)
+            air = np.asarray(state["layout_air"], np.bool_)
+            self._layout_key = (team.tobytes(), air.tobytes())
+        else:
+            self._layout_key = None
+
     # ------------------------------------------------------------------ machinery
     def _prepare(self, state: GameState, force: np.ndarray | None) -> None:
         """Allocate for this batch if needed, refresh per-map caches and start new episodes."""
@@ -1784,6 +1855,35 @@ class SamplerOpponent(Opponent):
         """(N,) names of the members playing each game now ('' before the first episode)."""
         names = np.array([*self.names, ""], dtype=object)
         return names[self.current]
+
+    def get_state(self) -> dict[str, Any]:
+        """The sampler's own state (choice stream, :attr:`current`, ...) and its members' states."""
+        out = super().get_state()
+        out["names"] = list(self.names)
+        out["members"] = [m.get_state() for m in self.members]
+        return out
+
+    def _check_state(self, state: Any, where: str = "opponent") -> None:
+        super()._check_state(state, where)
+        names = state.get("names")
+        if names != list(self.names):
+            raise ValueError(f"{where} mismatch: the state's sampler plays {names}, this one {list(self.names)}")
+        saved_w = state["arrays"].get("weights")
+        if saved_w is None or saved_w.shape != self.weights.shape or not np.array_equal(saved_w, self.weights):
+            raise ValueError(
+                f"{where} mismatch: the state's sampler weights are {None if saved_w is None else saved_w.tolist()}, "
+                f"this one's {self.weights.tolist()}"
+            )
+        members = state.get("members")
+        if not isinstance(members, list) or len(members) != len(self.members):
+            raise ValueError(f"{where} mismatch: the state holds no member states for {list(self.names)}")
+        for k, (m, ms) in enumerate(zip(self.members, members, strict=True)):
+            m._check_state(ms, f"{where} member {k} ({m.name})")
+
+    def _apply_state(self, state: dict[str, Any]) -> None:
+        super()._apply_state(state)
+        for m, ms in zip(self.members, state["members"], strict=True):
+            m._apply_state(ms)
 
     def _alloc(self, n: int, h: int, w: int) -> None:
         self.current = np.full(n, -1, np.int64)

@@ -11,19 +11,22 @@ the first of its next episode and the last one of the finished episode is in
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
+import io
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from ..game.config import ConfigError, GameConfig, MapConfig, apply_overrides, preset
+from ..game.config import ConfigError, GameConfig, MapConfig, apply_overrides, from_dict, preset, to_dict
 from ..game.engine import Engine, MapPool, check_actions, min_spawn_cells
 from ..game.maps import MapBank, load_bank
 from ..game.observe import Observer, to_world_actions
-from ..game.state import REASONS, GameState
+from ..game.state import REASONS, GameState, UnitLayout, new_state
 from .opponents import Opponent, make_opponent
 
-__all__ = ["CTFVectorEnv", "resolve_config", "team_index", "TEAMS"]
+__all__ = ["CTFVectorEnv", "resolve_config", "team_index", "TEAMS", "state_to_tensors", "state_from_tensors"]
 
 TEAMS = ("blue", "red")
 _UNIT_FIELDS = ("speed", "period", "strength", "vision", "attack_range")
@@ -53,6 +56,151 @@ def resolve_config(config: GameConfig | str | None, overrides: tuple[str, ...] |
     else:
         raise ConfigError(f"config = {config!r} is not allowed; expected a GameConfig, a preset name or a .toml path")
     return apply_overrides(cfg, list(overrides)) if overrides else cfg
+
+
+#: Version of the :meth:`CTFVectorEnv.get_state` format.
+STATE_VERSION = 1
+_STATE_FORMAT = "hrlctf.CTFVectorEnv"
+_STATE_KEYS = (
+    "num_envs",
+    "team",
+    "base_config",
+    "config",
+    "engine_config",
+    "pool_digest",
+    "pool_size",
+    "total_steps",
+    "needs_reset",
+    "game",
+    "observer",
+    "pending",
+    "scheduled",
+    "opponent",
+)
+# marks an array stored as a same-size signed-integer view (a dtype torch cannot hold or save)
+_VIEW_KEY = "__ndarray_view__"
+
+
+def _plain(v: Any) -> Any:
+    """``v`` as plain data: numpy scalars become Python scalars, arrays are copied, tuples become lists."""
+    if isinstance(v, np.ndarray):
+        return v.copy()
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _pool_digest(pool: MapPool | MapBank) -> str:
+    """SHA-256 over the arrays of a map pool (obstacles, territory, flags, spawn cells: dtype, shape, bytes)."""
+    bank = pool.bank if isinstance(pool, MapPool) else pool
+    h = hashlib.sha256()
+    for a in (bank.obstacles, bank.territory, bank.flags, bank.spawn):
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _dict_diff(saved: Any, mine: Any, prefix: str = "") -> list[str]:
+    """Dotted keys where two nested config dicts differ, as ``key: state has X, env has Y``."""
+    if isinstance(saved, dict) and isinstance(mine, dict):
+        out = []
+        for k in sorted(set(saved) | set(mine)):
+            name = f"{prefix}.{k}" if prefix else str(k)
+            if k not in saved or k not in mine:
+                out.append(f"{name}: {'missing in the state' if k not in saved else 'missing in the env'}")
+            else:
+                out += _dict_diff(saved[k], mine[k], name)
+        return out
+    return [] if saved == mine else [f"{prefix}: state has {saved!r}, env has {mine!r}"]
+
+
+def _check_array(where: str, saved: Any, current: np.ndarray) -> None:
+    """``ValueError`` unless ``saved`` is an array of ``current``'s shape and dtype."""
+    if not isinstance(saved, np.ndarray):
+        raise ValueError(f"{where}: the state holds a {type(saved).__name__}, expected an array")
+    if saved.shape != current.shape or saved.dtype != current.dtype:
+        raise ValueError(
+            f"{where} mismatch: the state has shape {saved.shape} {saved.dtype}, "
+            f"the env {current.shape} {current.dtype}"
+        )
+
+
+@functools.cache
+def _native_torch_dtypes(torch: Any) -> frozenset[str]:
+    """Names of the numpy dtypes this torch holds and saves/loads (``weights_only``) unchanged."""
+    ok = {"bool", "uint8", "int8", "int16", "int32", "int64", "float16", "float32", "float64"}
+    for name in ("uint16", "uint32", "uint64"):
+        a = np.array([0, 1, np.iinfo(name).max], name)
+        try:
+            buf = io.BytesIO()
+            torch.save({"a": torch.from_numpy(a.copy())}, buf)
+            buf.seek(0)
+            b = torch.load(buf, weights_only=True)["a"].numpy()
+            if b.dtype == a.dtype and np.array_equal(a, b):
+                ok.add(name)
+        except Exception:  # any failure means: store it as a signed view
+            pass
+    return frozenset(ok)
+
+
+def state_to_tensors(state: dict[str, Any]) -> dict[str, Any]:
+    """A copy of an env state (:meth:`CTFVectorEnv.get_state`) with every numpy array as a torch tensor.
+
+    The result can be written with ``torch.save`` and read back with ``torch.load(..., weights_only=True)``;
+    :func:`state_from_tensors` turns it back into the exact arrays (dtypes included). A dtype that this
+    torch cannot hold or save unchanged (unsigned integers on old versions) is stored as a same-size
+    signed-integer view in ``{"__ndarray_view__": tensor, "dtype": name}``. Numpy scalars become Python
+    scalars. Raises ``TypeError`` on anything that is not plain data. Needs torch (imported here only).
+    """
+    import torch
+
+    native = _native_torch_dtypes(torch)
+
+    def conv(v: Any, where: str) -> Any:
+        if isinstance(v, np.ndarray):
+            if v.dtype.kind not in "biuf":
+                raise TypeError(f"{where}: arrays of dtype {v.dtype} cannot be stored")
+            a = np.array(v, dtype=v.dtype.newbyteorder("="), order="C", copy=True)  # keeps 0-d arrays 0-d
+            if a.dtype.name in native:
+                return torch.from_numpy(a)
+            return {_VIEW_KEY: torch.from_numpy(a.view(np.dtype(f"i{a.itemsize}"))), "dtype": a.dtype.name}
+        if isinstance(v, np.generic):
+            return v.item()
+        if isinstance(v, dict):
+            return {k: conv(x, f"{where}.{k}") for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return type(v)(conv(x, f"{where}[{i}]") for i, x in enumerate(v))
+        if v is None or isinstance(v, (bool, int, float, str)):
+            return v
+        raise TypeError(f"{where}: a {type(v).__name__} cannot be stored in an env state")
+
+    return conv(state, "state")
+
+
+def state_from_tensors(state: dict[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`state_to_tensors`: every torch tensor back to a numpy array of its dtype.
+
+    Tensors are moved to the CPU first, so a state loaded with any ``map_location`` works.
+    """
+    import torch
+
+    def conv(v: Any) -> Any:
+        if isinstance(v, torch.Tensor):
+            return v.detach().cpu().numpy().copy()
+        if isinstance(v, dict):
+            if set(v) == {_VIEW_KEY, "dtype"}:
+                return conv(v[_VIEW_KEY]).view(np.dtype(v["dtype"]))
+            return {k: conv(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return type(v)(conv(x) for x in v)
+        return v
+
+    return conv(state)
 
 
 def team_index(team: int | str) -> int:
@@ -92,6 +240,7 @@ class CTFVectorEnv:
         if not isinstance(num_envs, int) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r} is not allowed; expected an integer >= 1")
         self.config = resolve_config(config, overrides)
+        self._base_config = self.config  # what the env was built with (set_state refuses another)
         self.num_envs = num_envs
         self.team = team_index(team)
         self.copy = copy
@@ -319,6 +468,195 @@ class CTFVectorEnv:
         else:
             self.engine.set_pool(pool)
         self._pending.append({"map_pool": len(self.engine.pool), "when": "reset", "step": self.total_steps})
+
+    # ------------------------------------------------------------------ checkpointing
+    def get_state(self) -> dict[str, Any]:
+        """The complete state of the env as plain data (arrays are copies), for exact resumption.
+
+        Holds the game arrays (:class:`GameState`), the observer's buffers, the config the env was
+        built with, the current one (after adaptation knobs) and the engine's, a digest of the map
+        pool (not the maps), pending ``info["adaptations"]`` reports, adaptations scheduled for the
+        next episode start, a pending composition change, the step counter, whether a reset is due,
+        and the opponent's state. Values are numpy arrays, ints, floats, strs, bools and nested
+        dicts/lists of those; :func:`state_to_tensors` makes it ``torch.save``-able. Wrappers add
+        their own fields (see :meth:`hrlctf.envs.wrappers.VectorWrapper.get_state`).
+        """
+        s = self.state
+        obs = self.observer
+        observer = {
+            "frames": obs.frames.copy(),
+            "seen": obs.seen.copy(),
+            "prev_pos": obs.prev_pos.copy(),
+            "prev_alive": obs.prev_alive.copy(),
+        }
+        if obs.out is not obs.frames:
+            observer["out"] = obs.out.copy()
+        out: dict[str, Any] = {
+            "format": _STATE_FORMAT,
+            "version": STATE_VERSION,
+            "num_envs": self.num_envs,
+            "team": self.team,
+            "base_config": to_dict(self._base_config),
+            "config": to_dict(self.config),
+            "engine_config": to_dict(self.engine.cfg),
+            "pool_digest": _pool_digest(self.engine.pool),
+            "pool_size": len(self.engine.pool),
+            "total_steps": int(self.total_steps),
+            "needs_reset": bool(self._needs_reset),
+            "game": {
+                f.name: getattr(s, f.name).copy()
+                for f in dataclasses.fields(s)
+                if isinstance(getattr(s, f.name), np.ndarray)
+            },
+            "observer": observer,
+            "pending": _plain(self._pending),
+            "scheduled": [
+                {"games": mask.copy(), "team": int(ch["team"]), "config": to_dict(ch["cfg"])}
+                for mask, ch in self._scheduled
+            ],
+            "opponent": self.opponent.get_state(),
+            "wrappers": [],
+        }
+        if self._seed is not None:
+            out["seed"] = int(self._seed)
+        if self._composition is not None:
+            out["composition"] = to_dict(self._composition)
+        return out
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`get_state` result so that the env continues exactly as the saved one would.
+
+        The env must have been built with the same config, ``num_envs``, team, opponent, map pool
+        and wrappers (none here; restore a wrapped env through its outermost wrapper). Changes made
+        since construction (adaptation knobs, a composition change, ``set_map_pool`` with a
+        :class:`MapConfig`) are re-applied from the state; a pool given as a :class:`MapBank` must be
+        given again. On a mismatch raises ``ValueError`` naming it and leaves the env unchanged.
+        """
+        saved = state.get("wrappers") if isinstance(state, dict) else None
+        if saved:
+            raise ValueError(
+                f"wrapper stack mismatch: the state was saved through wrappers {saved} (innermost first), "
+                "this env has none; restore it through the same wrapper stack"
+            )
+        self._apply_state(state)
+
+    def _check_state(self, state: dict[str, Any]) -> None:
+        """Raise ``ValueError`` naming the first mismatch if ``state`` cannot be restored (changes nothing)."""
+        self._prepare_state(state)
+
+    def _apply_state(self, state: dict[str, Any]) -> None:
+        """Check ``state`` against this env (raising before any change), then restore it."""
+        self._commit_state(state, self._prepare_state(state))
+
+    def _prepare_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """Validate ``state`` and decode what :meth:`_commit_state` needs; changes nothing."""
+        if not isinstance(state, dict) or state.get("format") != _STATE_FORMAT:
+            raise ValueError("not a CTFVectorEnv state (expected the dict returned by get_state())")
+        if state.get("version") != STATE_VERSION:
+            raise ValueError(f"state version {state.get('version')!r} is not supported; expected {STATE_VERSION}")
+        missing = [k for k in _STATE_KEYS if k not in state]
+        if missing:
+            raise ValueError(f"incomplete env state: no {', '.join(missing)}")
+        if state["num_envs"] != self.num_envs:
+            raise ValueError(f"num_envs mismatch: the state has {state['num_envs']} games, the env {self.num_envs}")
+        if state["team"] != self.team:
+            raise ValueError(f"team mismatch: the state controls team {state['team']!r}, the env {TEAMS[self.team]}")
+        diff = _dict_diff(state["base_config"], to_dict(self._base_config))
+        if diff:
+            more = f" (and {len(diff) - 6} more)" if len(diff) > 6 else ""
+            raise ValueError(
+                "config mismatch (build the env with the config the state was saved from): "
+                + "; ".join(diff[:6])
+                + more
+            )
+        cfg = from_dict(GameConfig, state["config"])
+        engine_cfg = from_dict(GameConfig, state["engine_config"])
+        composition = from_dict(GameConfig, state["composition"]) if "composition" in state else None
+        scheduled = [
+            (np.array(e["games"], np.bool_), {"cfg": from_dict(GameConfig, e["config"]), "team": int(e["team"])})
+            for e in state["scheduled"]
+        ]
+        for mask, _ in scheduled:
+            if mask.shape != (self.num_envs,):
+                raise ValueError(f"scheduled adaptation mismatch: games mask of shape {mask.shape}")
+        # the map pool: this env's, or one rebuilt from a MapConfig the saved env switched to
+        pool = self.engine.pool
+        digest = state["pool_digest"]
+        if _pool_digest(pool) != digest:
+            rebuilt = None
+            if cfg.map != self.config.map:
+                try:
+                    bank = load_bank(cfg.map, min_spawn=min_spawn_cells(cfg))
+                except Exception:  # cannot be rebuilt here: reported as a pool mismatch below
+                    bank = None
+                if bank is not None and _pool_digest(bank) == digest:
+                    rebuilt = MapPool.from_bank(bank)
+            if rebuilt is None:
+                raise ValueError(
+                    f"map pool mismatch: the state was saved on a pool of {state['pool_size']} maps (digest "
+                    f"{digest[:12]}), this env plays {len(pool)} maps (digest {_pool_digest(pool)[:12]}); build it "
+                    "with the same pool= (or set_map_pool the same bank) before set_state"
+                )
+            pool = rebuilt
+        lay = UnitLayout.from_config(engine_cfg)
+        rebuild = (lay.n_ground, lay.n_air) != (self.layout.n_ground, self.layout.n_air)
+        # the arrays must fit the (possibly rebuilt) batch
+        if rebuild:
+            target = new_state(engine_cfg, self.num_envs)
+            o = cfg.obs
+            target_obs = Observer(target, self.team, o.full, o.mode, o.fog_memory, o.self_channel)
+        else:
+            target, target_obs = self.state, self.observer
+        game = state["game"]
+        fields = [f.name for f in dataclasses.fields(target) if isinstance(getattr(target, f.name), np.ndarray)]
+        if not isinstance(game, dict) or set(game) != set(fields):
+            extra = sorted(set(game) ^ set(fields)) if isinstance(game, dict) else fields
+            raise ValueError(f"game state mismatch: arrays {extra} are in one of the state and the env only")
+        for f in dataclasses.fields(target):
+            cur = getattr(target, f.name)
+            if isinstance(cur, np.ndarray):
+                _check_array(f"game array {f.name!r}", game.get(f.name), cur)
+        ob = state["observer"]
+        if not isinstance(ob, dict) or not set(ob) <= {"frames", "seen", "prev_pos", "prev_alive", "out"}:
+            raise ValueError("observer mismatch: the state's buffers are not frames/seen/prev_pos/prev_alive/out")
+        for name in ("frames", "seen", "prev_pos", "prev_alive"):
+            _check_array(f"observer buffer {name!r}", ob.get(name), getattr(target_obs, name))
+        if (target_obs.out is not target_obs.frames) != ("out" in ob):
+            raise ValueError("observer mismatch: obs.mode / obs.self_channel differ")
+        if "out" in ob:
+            _check_array("observer buffer 'out'", ob["out"], target_obs.out)
+        self.opponent._check_state(state["opponent"])
+        return {
+            "cfg": cfg,
+            "engine_cfg": engine_cfg,
+            "pool": pool,
+            "rebuild": rebuild,
+            "composition": composition,
+            "scheduled": scheduled,
+        }
+
+    def _commit_state(self, state: dict[str, Any], plan: dict[str, Any]) -> None:
+        """Restore a state checked by :meth:`_prepare_state` (``plan`` is what that returned)."""
+        cfg, engine_cfg, pool = plan["cfg"], plan["engine_cfg"], plan["pool"]
+        game, ob = state["game"], state["observer"]
+        self.config = cfg
+        if engine_cfg != self.engine.cfg:
+            self.engine = Engine(engine_cfg, pool, self.parallel)
+        elif pool is not self.engine.pool:
+            self.engine.set_pool(pool)
+        if plan["rebuild"]:
+            self._build()
+        for name, arr in game.items():
+            getattr(self.state, name)[...] = arr
+        for name, arr in ob.items():  # in place: the observer's out may be its frames buffer
+            getattr(self.observer, name)[...] = arr
+        self.opponent._apply_state(state["opponent"])
+        self._pending = _plain(state["pending"])
+        self._scheduled = plan["scheduled"]
+        self._composition = plan["composition"]
+        self._seed = state.get("seed")
+        self.total_steps = int(state["total_steps"])
+        self._needs_reset = bool(state["needs_reset"])
 
     # ------------------------------------------------------------------ misc
     def render(self, game: int = 0) -> np.ndarray:

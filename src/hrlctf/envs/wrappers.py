@@ -52,6 +52,116 @@ class VectorWrapper:
         """Step all games (see :meth:`CTFVectorEnv.step`)."""
         return self.env.step(actions)
 
+    # ------------------------------------------------------------------ checkpointing
+    def get_state(self) -> dict[str, Any]:
+        """The inner env's state (:meth:`CTFVectorEnv.get_state`) plus this wrapper's own fields.
+
+        The wrapper appends its class name to ``state["wrappers"]`` (innermost first) and stores its
+        fields under ``"wrapper.<ClassName>"`` (``"wrapper.<ClassName>.<j>"`` for the ``j``-th repeat
+        of a class in the stack).
+        """
+        state = self.env.get_state()
+        names = state["wrappers"]
+        names.append(type(self).__name__)
+        state[_wrapper_key(names, len(names) - 1)] = self._get_own_state()
+        return state
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`get_state` result through the whole stack (call it on the outermost wrapper).
+
+        ``ValueError`` naming the mismatch when the state was saved through another wrapper stack, with
+        other wrapper parameters, or from another env (see :meth:`CTFVectorEnv.set_state`); nothing is
+        changed then.
+        """
+        saved = state.get("wrappers") if isinstance(state, dict) else None
+        mine = self._stack_names()
+        if saved != mine:
+            raise ValueError(
+                f"wrapper stack mismatch: the state was saved through {saved or 'no wrappers'}, this env is "
+                f"wrapped in {mine} (innermost first)"
+            )
+        self._check_state(state)
+        self._apply_state(state)
+
+    def _stack_names(self) -> list[str]:
+        names = []
+        env: Any = self
+        while isinstance(env, VectorWrapper):
+            names.append(type(env).__name__)
+            env = env.env
+        return names[::-1]
+
+    def _own_fields(self, state: dict[str, Any]) -> dict[str, Any]:
+        names = self._stack_names()
+        key = _wrapper_key(names, len(names) - 1)
+        own = state.get(key)
+        if not isinstance(own, dict):
+            raise ValueError(f"wrapper stack mismatch: the state has no {key!r} fields")
+        return own
+
+    def _check_state(self, state: dict[str, Any]) -> None:
+        """Raise ``ValueError`` if ``state`` does not fit this stack, innermost first (changes nothing)."""
+        check = getattr(type(self.env), "_check_state", None)
+        if check is not None:
+            check(self.env, state)
+        self._check_own_state(self._own_fields(state))
+
+    def _apply_state(self, state: dict[str, Any]) -> None:
+        """Restore the inner env, then this wrapper's fields (``state`` already checked)."""
+        inner = self.env
+        if hasattr(type(inner), "_apply_state"):
+            inner._apply_state(state)
+        else:
+            inner.set_state(state)
+        self._set_own_state(self._own_fields(state))
+
+    def _get_own_state(self) -> dict[str, Any]:
+        """This wrapper's fields. Default: copies of its numpy array and scalar attributes (a
+        subclass keeping other state overrides this and :meth:`_set_own_state`)."""
+        out: dict[str, Any] = {}
+        for k, v in vars(self).items():
+            if k == "env":
+                continue
+            if isinstance(v, np.ndarray):
+                out[k] = v.copy()
+            elif isinstance(v, np.generic):
+                out[k] = v.item()
+            elif isinstance(v, (bool, int, float, str)):
+                out[k] = v
+        return out
+
+    def _check_own_state(self, own: dict[str, Any]) -> None:
+        """Raise ``ValueError`` if ``own`` does not fit this wrapper (changes nothing)."""
+        for k, v in own.items():
+            cur = vars(self).get(k)
+            if isinstance(cur, np.ndarray):
+                _check_field(type(self).__name__, k, v, cur)
+
+    def _set_own_state(self, own: dict[str, Any]) -> None:
+        """Restore this wrapper's fields from ``own`` (already checked)."""
+        for k, v in own.items():
+            cur = vars(self).get(k)
+            if isinstance(cur, np.ndarray):
+                cur[...] = v
+            else:
+                setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
+
+
+def _wrapper_key(names: list[str], i: int) -> str:
+    """State key of the ``i``-th wrapper (innermost first) of a stack of class ``names``."""
+    j = names[:i].count(names[i])
+    return f"wrapper.{names[i]}" if j == 0 else f"wrapper.{names[i]}.{j}"
+
+
+def _check_field(wrapper: str, name: str, saved: Any, current: Any) -> None:
+    """``ValueError`` unless a saved wrapper field fits the current one (arrays: shape and dtype; else equal)."""
+    if isinstance(current, np.ndarray):
+        if not isinstance(saved, np.ndarray) or saved.shape != current.shape or saved.dtype != current.dtype:
+            got = f"{saved.shape} {saved.dtype}" if isinstance(saved, np.ndarray) else type(saved).__name__
+            raise ValueError(f"{wrapper} mismatch: {name} is {got} in the state, {current.shape} {current.dtype} here")
+    elif saved != current:
+        raise ValueError(f"{wrapper} mismatch: {name} = {saved!r} in the state, {current!r} here")
+
 
 def _channel_axis(obs_shape: tuple[int, ...]) -> int:
     """Axis of the channel dimension in one game's observation: (C,H,W) -> 0, (A,C,H,W) -> 1."""
@@ -87,6 +197,17 @@ class FrameStack(VectorWrapper):
             else:
                 self._out[rows, :, j * c:(j + 1) * c] = src[rows]
         return self._out
+
+    def _get_own_state(self) -> dict[str, Any]:
+        return {"k": self.k, "ring": self._ring.copy(), "head": int(self._head)}
+
+    def _check_own_state(self, own: dict[str, Any]) -> None:
+        _check_field("FrameStack", "k", own.get("k"), self.k)
+        _check_field("FrameStack", "ring", own.get("ring"), self._ring)
+
+    def _set_own_state(self, own: dict[str, Any]) -> None:
+        self._ring[...] = own["ring"]
+        self._head = int(own["head"])
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Reset; every slot of the stack holds the first observation."""
@@ -173,6 +294,17 @@ class SensorNoise(VectorWrapper):
         self._rng = seed_states(np.arange(env.num_envs, dtype=np.int64) + int(seed), 0x0B5E)
         self._channels = np.array([EN_G, EN_A], np.int64)
 
+    def _get_own_state(self) -> dict[str, Any]:
+        return {"p_miss": self.p_miss, "p_misplace": self.p_misplace, "radius": self.radius, "rng": self._rng.copy()}
+
+    def _check_own_state(self, own: dict[str, Any]) -> None:
+        for name in ("p_miss", "p_misplace", "radius"):
+            _check_field("SensorNoise", name, own.get(name), getattr(self, name))
+        _check_field("SensorNoise", "rng", own.get("rng"), self._rng)
+
+    def _set_own_state(self, own: dict[str, Any]) -> None:
+        self._rng = np.array(own["rng"], copy=True)
+
     def _noisy(self, obs: np.ndarray) -> np.ndarray:
         n = obs.shape[0]
         view = obs.reshape(n, -1, *obs.shape[-3:])
@@ -212,6 +344,15 @@ class Fog(VectorWrapper):
         if base.config.team(team).n_air:
             base.adapt(team, unit="air", when=when, vision=self.vision)
 
+    def _get_own_state(self) -> dict[str, Any]:
+        return {"vision": self.vision}
+
+    def _check_own_state(self, own: dict[str, Any]) -> None:
+        _check_field("Fog", "vision", own.get("vision"), self.vision)
+
+    def _set_own_state(self, own: dict[str, Any]) -> None:
+        """Nothing to restore: the reduced vision lives in the env's config and game arrays."""
+
 
 class EpisodeStatistics(VectorWrapper):
     """Per-episode return (team reward), length and outcome, and running win/draw/loss counts.
@@ -227,6 +368,26 @@ class EpisodeStatistics(VectorWrapper):
         self._len = np.zeros(n, np.int64)
         self.wins = self.draws = self.losses = 0
         self.episodes = 0
+
+    def _get_own_state(self) -> dict[str, Any]:
+        return {
+            "ret": self._ret.copy(),
+            "len": self._len.copy(),
+            "wins": self.wins,
+            "draws": self.draws,
+            "losses": self.losses,
+            "episodes": self.episodes,
+        }
+
+    def _check_own_state(self, own: dict[str, Any]) -> None:
+        _check_field("EpisodeStatistics", "ret", own.get("ret"), self._ret)
+        _check_field("EpisodeStatistics", "len", own.get("len"), self._len)
+
+    def _set_own_state(self, own: dict[str, Any]) -> None:
+        self._ret[...] = own["ret"]
+        self._len[...] = own["len"]
+        self.wins, self.draws = int(own["wins"]), int(own["draws"])
+        self.losses, self.episodes = int(own["losses"]), int(own["episodes"])
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         """Reset all games and the running episode accumulators (not the totals)."""
@@ -280,6 +441,19 @@ class AdaptationSchedule(VectorWrapper):
                 raise ValueError(f"schedule entry at step {step} has no 'team'")
         self._next = 0
         self.steps = 0
+
+    def _schedule_key(self) -> list[Any]:
+        return [[int(step), sorted(kw)] for step, kw in self.schedule]
+
+    def _get_own_state(self) -> dict[str, Any]:
+        return {"schedule": self._schedule_key(), "next": self._next, "steps": self.steps}
+
+    def _check_own_state(self, own: dict[str, Any]) -> None:
+        _check_field("AdaptationSchedule", "schedule", own.get("schedule"), self._schedule_key())
+
+    def _set_own_state(self, own: dict[str, Any]) -> None:
+        self._next = int(own["next"])
+        self.steps = int(own["steps"])
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Apply due changes, then step."""
