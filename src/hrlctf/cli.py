@@ -106,11 +106,22 @@ def _heuristic_names() -> list[str]:
     return list(OPPONENTS)
 
 
+def _trained(name: str, cfg: GameConfig, team: int) -> PolicySource | None:
+    """A trained policy from a run folder (``runs/ppo-1``) or a checkpoint file."""
+    path = Path(name)
+    if not (path.is_dir() and (path / "checkpoint.pt").exists()) and not (path.is_file() and path.suffix == ".pt"):
+        return None
+    from .rl.policy import load_player
+
+    return load_player(path, cfg, team)
+
+
 #: Resolvers tried in order by :func:`resolve_policy`.
 POLICY_SOURCES: list[PolicyResolver] = [
     PolicyResolver(
         "heuristic", _heuristic, _heuristic_names, hint="or a comma-separated mixture such as random,patrol:2"
-    )
+    ),
+    PolicyResolver("trained", _trained, lambda: ["runs/<run>"], hint="or a run folder / checkpoint.pt of hrlctf train"),
 ]
 
 
@@ -441,7 +452,107 @@ def build_parser() -> argparse.ArgumentParser:
         description="Print the resolved game config (preset or file, then --set overrides) as TOML.",
     )
     p.set_defaults(func=_cmd_config)
+
+    p = sub.add_parser(
+        "train",
+        help="train a PPO policy (needs the rl extra: pip install -e '.[rl]')",
+        description="Train PPO for the blue team against heuristic opponents; writes a run folder.",
+        epilog="example: hrlctf train --preset thesis --steps 5e6 --out runs/ppo-1",
+    )
+    p.add_argument("--preset", default=None, help="training preset: thesis (default), thesis-net, tiny")
+    p.add_argument("--config", default=None, help="a training config TOML file (may start with preset = ...)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, e.g. ppo.lr=1e-4 or game.max_steps=100 (repeatable)")
+    p.add_argument("--steps", default=None, help="total game steps, e.g. 5e6 (sets total_steps)")
+    p.add_argument("--out", default="runs/ppo-1", help="run folder (default: runs/ppo-1)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser(
+        "eval",
+        help="evaluate a trained policy against heuristics (win/draw/loss with 95%% intervals)",
+        description="Play --games games against each opponent; print and write eval.md / eval.json.",
+        epilog="example: hrlctf eval runs/ppo-1 --opponents random,patrol,astar,defend,roomba --games 500",
+    )
+    p.add_argument("run", help="run folder or checkpoint file")
+    p.add_argument("--opponents", default="random,patrol,astar,defend,roomba", help="comma-separated names")
+    p.add_argument("--games", type=int, default=500, help="games per opponent (default: 500)")
+    p.add_argument("--seed", type=int, default=10_000, help="seed of the first game (default: 10000)")
+    p.add_argument("--deterministic", action="store_true", help="take the most likely action instead of sampling")
+    p.add_argument("--out", default=None, help="folder for eval.md / eval.json (default: the run folder)")
+    p.set_defaults(func=_cmd_eval)
     return parser
+
+
+def _train_config(args: argparse.Namespace) -> Any:
+    from .rl.config import TrainConfig, train_preset
+
+    if args.config is not None:
+        if args.preset is not None:
+            raise ValueError("give either --preset or --config, not both")
+        cfg = load_toml(args.config, base=TrainConfig(), presets=train_preset)
+    else:
+        cfg = train_preset(args.preset or "thesis")
+    overrides = list(args.set)
+    if args.steps is not None:
+        try:
+            steps = int(float(args.steps))
+        except ValueError:
+            raise ValueError(f"--steps {args.steps!r} is not allowed; expected a number such as 5e6") from None
+        overrides.append(f"total_steps={steps}")
+    return apply_overrides(cfg, overrides) if overrides else cfg
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .rl.trainer import Trainer
+
+    out = Path(args.out)
+    if args.resume:
+        if args.set or args.config or args.preset:
+            raise ValueError("--resume continues with the run's saved config; drop --preset/--config/--set")
+        tr = Trainer.resume(out)
+        if args.steps is not None:
+            from dataclasses import replace
+
+            tr.cfg = replace(tr.cfg, total_steps=int(float(args.steps)))
+        print(f"resuming {out} at step {tr.global_step:,} (iteration {tr.iteration})")
+    else:
+        if (out / "checkpoint.pt").exists():
+            raise ValueError(f"{out} already holds a run; use --resume to continue it or another --out")
+        cfg = _train_config(args)
+        tr = Trainer(cfg, out)
+        print(f"training into {out}: {cfg.total_steps:,} steps, net {cfg.net.preset}, "
+              f"opponents {', '.join(cfg.opponents)}, device {tr.device}{' (bf16)' if tr.bf16 else ''}")
+    rows = tr.train(progress=not args.no_progress)
+    if rows:
+        last = rows[-1]
+        print(f"done: step {tr.global_step:,}, iteration {tr.iteration}, last win rate {last['win_rate']:.3f}, "
+              f"{last['agent_samples_per_s']:,.0f} agent samples/s; checkpoint {out / 'checkpoint.pt'}")
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from .rl.evaluate import evaluate, format_markdown, write_report
+    from .rl.policy import load_player, run_checkpoint_path
+
+    names = [n.strip() for n in args.opponents.split(",") if n.strip()]
+    if args.games < 1:
+        raise ValueError(f"--games {args.games} is not allowed; expected at least 1")
+    probe = load_player(args.run, None, 0, args.deterministic)
+    team = 0 if probe.train_cfg.team == "blue" else 1
+    cfg = probe.train_cfg.game
+
+    def make(c: GameConfig, t: int) -> Any:
+        return load_player(args.run, c, t, args.deterministic)
+
+    rows = evaluate(make, cfg, names, args.games, team=team, seed=args.seed)
+    title = f"{args.run} vs heuristics ({args.games} games each)"
+    print(format_markdown(rows, title))
+    out = Path(args.out) if args.out else run_checkpoint_path(args.run).parent
+    for f in write_report(rows, out, title):
+        print(f"wrote {f}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
