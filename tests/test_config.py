@@ -109,3 +109,15 @@ def test_impossible_games_fail_at_once_with_a_clear_error():
         CTFVectorEnv("thesis", overrides=["map.height=5", "map.width=5", "blue.n_ground=20", "map.bank_size=4"])
     with pytest.raises(ConfigError, match="obstacle_density"):
         apply_overrides(preset("thesis"), ["map.obstacle_density=0.9"])
+
+
+@pytest.mark.parametrize("build, named", [
+    (lambda: GameConfig(move_conflict="rnd"), "move_conflict"),
+    (lambda: GameConfig(blue=TeamConfig(n_ground=2.5)), "blue.n_ground"),
+    (lambda: preset("thesis").replace(max_steps="100"), "max_steps"),
+    (lambda: GameConfig(obs=__import__("hrlctf.game.config", fromlist=["ObsConfig"]).ObsConfig(mode="foo")),
+     "obs.mode"),
+])
+def test_configs_built_in_python_are_type_checked(build, named):
+    with pytest.raises(ConfigError, match=named.replace(".", r"\.")):
+        build()

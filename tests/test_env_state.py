@@ -277,7 +277,7 @@ def test_mismatches_raise_naming_them_and_change_nothing():
     with pytest.raises(ValueError, match="wrapper stack mismatch"):
         FrameStack(SensorNoise(base, p_miss=0.1, p_misplace=0.1), 4).set_state(saved)
     with pytest.raises(ValueError, match="wrapper stack mismatch"):
-        EpisodeStatistics(SensorNoise(FrameStack(base, 4), p_miss=0.1, p_misplace=0.1)).set_state(saved)
+        FrameStack(EpisodeStatistics(SensorNoise(base, p_miss=0.1, p_misplace=0.1)), 4).set_state(saved)
     with pytest.raises(ValueError, match="FrameStack mismatch: k"):
         EpisodeStatistics(FrameStack(SensorNoise(base, p_miss=0.1, p_misplace=0.1), 2)).set_state(saved)
     with pytest.raises(ValueError, match="SensorNoise mismatch: p_miss"):

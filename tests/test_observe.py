@@ -125,3 +125,17 @@ def test_observer_shapes(mode, self_channel):
     assert o.max() <= 1
     if mode == "team" and not self_channel:
         assert o[:, OWN_A].sum() == 3  # each game shows its one UAV
+
+
+def test_refresh_keeps_fog_memory():
+    eng = Engine(_cfg(obs=ObsConfig(full=False, fog_memory=True)))
+    s = eng.new_state(2, seeds=0)
+    obs = Observer(s, 0, full=False, fog_memory=True)
+    obs.observe(s)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        eng.step(s, rng.integers(0, 5, (2, 8)))
+        obs.observe(s, np.zeros(2, np.bool_))
+    seen = obs.seen.copy()
+    obs.refresh(s)
+    assert np.array_equal(obs.seen, seen) and seen.sum() > 0

@@ -392,3 +392,32 @@ def parse_map_for(cfg):
     from .conftest import OPEN_9x9
 
     return parse_map(OPEN_9x9, "open")
+
+
+def test_enemies_without_strength_cannot_kill_and_negative_strength_is_refused():
+    from hrlctf.game.config import ConfigError
+
+    n = 500
+    weak = TeamConfig(n_ground=1, ground=UnitStats(strength=0.0))
+    eng, s = scenario(blue=TeamConfig(n_ground=1), red=weak, n_games=n, territory_bias=1.0)
+    place(s, [(2, 2), (2, 3)])
+    _, res = interact(s, 1.0)
+    assert not res.died[:, 0].any(), "a strength-0 enemy is no threat (E = 0)"
+    assert res.died[:, 1].all() and (res.killers[:, 1] == np.uint64(1)).all()
+    with pytest.raises(ConfigError, match="red.strength_bias"):
+        GameConfig(red=TeamConfig(strength_bias=-1.5))
+
+
+def test_own_flag_is_home_even_on_a_neutral_cell():
+    from hrlctf.game.engine import state_from_positions
+    from hrlctf.game.maps import default_territory
+
+    cfg = GameConfig(map=MapConfig(height=9, width=9, bank_size=1), blue=TeamConfig(n_ground=1),
+                     red=TeamConfig(n_ground=1), territory_bias=1.0)
+    terr = default_territory(9, 9, "rotate")
+    n = 4000
+    flags = np.array([[4, 4], [4, 8]])  # blue's flag on the neutral centre cell
+    s = state_from_positions(cfg, np.zeros((n, 9, 9)), np.repeat(terr[None], n, 0), np.repeat(flags[None], n, 0),
+                             pos=np.repeat(np.array([[(4, 4), (4, 5)]]), n, 0), seeds=0)
+    _, res = interact(s, 1.0)
+    assert abs((1 - res.died[:, 0].mean()) - 0.5) <= tol(0.5, n)

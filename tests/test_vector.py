@@ -178,3 +178,52 @@ def test_identical_heuristics_win_equally_often_on_the_bank():
     assert decisive >= 100, "too few decisive games to judge fairness"
     # under fairness P(blue | decisive) = 1/2; 4.5 standard deviations
     assert abs(b / decisive - 0.5) <= 4.5 * math.sqrt(0.25 / decisive)
+
+
+def test_reset_options_and_adaptation_input_are_checked():
+    env = make(3)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="unknown reset option 'map_id'"):
+        env.reset(options={"map_id": 3})
+    with pytest.raises(ValueError, match="map_ids"):
+        env.reset(options={"map_ids": [-5, 0, 0]})
+    with pytest.raises(ValueError, match="map_ids"):
+        env.reset(options={"map_ids": [0, 1]})
+    env.reset(options={"map_ids": [0, 1, -1]})
+    assert env.state.map_id[:2].tolist() == [0, 1]
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=1.7)
+    with pytest.raises(ValueError, match="boolean mask"):
+        env.adapt("red", games=[0, 2, 0], speed=2)
+    with pytest.raises(ValueError, match="no UAVs"):
+        env.adapt("red", unit="air", vision=3.0)
+    with pytest.raises(ValueError, match="no change"):
+        env.adapt("red")
+    with pytest.raises(ConfigError, match="red.ground.speed"):
+        env.adapt("red", speed=2.5)
+
+
+def test_adaptations_touch_only_their_fields_and_compose():
+    env = make(2, opponent="stay")
+    env.reset(seed=0)
+    red = env.layout.team_units(1)
+    env.adapt("red", when="reset", speed=2)
+    env.adapt("red", vision=3.0)
+    assert (env.state.speed[:, red] == 1).all(), "a change scheduled for reset waits for it"
+    env.adapt("red", games=np.array([True, False]), period=2)
+    env.adapt("red", attack_range=3.0)
+    assert env.state.period[:, red].tolist() == [[2] * 4, [1] * 4]
+    env.adapt("red", strength_bias=1.0)
+    env.adapt("red", games=np.array([False, True]), strength=2.0)
+    assert env.state.strength[:, red].tolist() == [[2.0] * 4, [3.0] * 4]
+    env.reset()
+    assert (env.state.speed[:, red] == 2).all() and (env.state.vision[:, red] == 3.0).all()
+    # compositions combine, keep adaptations made before the reset, and are checked against the pool
+    env.set_composition("blue", n_ground=2)
+    env.set_composition("red", n_ground=3)
+    env.adapt("red", speed=3)
+    env.reset(seed=1)
+    assert env.layout.n_ground == (2, 3) and (env.state.speed[:, env.layout.team_units(1)] == 3).all()
+    tiny = CTFVectorEnv("tiny", num_envs=2, overrides=["map.bank_size=4"])
+    with pytest.raises(ConfigError, match="spawn cells"):
+        tiny.set_composition("blue", n_ground=30)

@@ -106,3 +106,37 @@ def test_adaptation_schedule_applies_at_its_step():
         *_, info = env.step(np.zeros((2, 4), np.int8))
         assert ("adaptations" in info) == (k == 3)
         assert (env.unwrapped.state.speed[:, red] == (2 if k >= 3 else 1)).all()
+
+
+def test_sensor_noise_stays_on_visible_free_cells_and_covers_final_obs():
+    from hrlctf.game.observe import OBST
+
+    env = SensorNoise(env_(8, config="scouts", overrides=SMALL + ["max_steps=6"]), p_miss=0.0, p_misplace=1.0,
+                      radius=2, seed=3)
+    obs, _ = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    info: dict = {"final_idx": []}
+    for _ in range(12):
+        for o in [obs] + ([info["final_obs"]] if len(info["final_idx"]) else []):
+            marks = o[:, EN_G] | o[:, EN_A]
+            assert not (marks & (1 - o[:, VIS])).any(), "a detection on a hidden cell"
+            assert not (o[:, EN_G] & o[:, OBST]).any(), "a ground detection on an obstacle"
+        obs, _, term, trunc, info = env.step(rng.integers(0, 5, (8, 6)))
+    drop = SensorNoise(env_(4, overrides=SMALL + ["max_steps=2"]), p_miss=1.0, p_misplace=0.0)
+    drop.reset(seed=0)
+    drop.step(np.zeros((4, 4), np.int8))
+    *_, info = drop.step(np.zeros((4, 4), np.int8))
+    assert len(info["final_idx"]) == 4 and info["final_obs"][:, [EN_G, EN_A]].sum() == 0
+    with pytest.raises(ValueError, match="before FrameStack"):
+        SensorNoise(FrameStack(env_(2), 4))
+    with pytest.raises(ValueError, match="reduces vision"):
+        Fog(env_(2, config="scouts"), vision=9.0)
+
+
+def test_frame_stack_follows_a_composition_change():
+    env = FrameStack(env_(2), 4)
+    env.reset(seed=0)
+    env.unwrapped.set_composition("blue", n_ground=2)
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (2, 4 * N_CHANNELS, 20, 20) == (2, *env.single_observation_space.shape)
+    env.step(np.zeros((2, 2), np.int8))

@@ -325,7 +325,7 @@ class CTFEnv(gym.Env):
 
         Use it after changing :attr:`state` from outside (e.g. positions of localised robots).
         """
-        return self.observer.observe(self._state)[0].copy()
+        return self.observer.refresh(self._state)[0].copy()
 
     def render(self) -> np.ndarray | None:
         """An RGB frame (H_px, W_px, 3) uint8 of the game with the agent's observation beside it

@@ -253,7 +253,7 @@ class CTFParallelEnv(ParallelEnv):
         Call it after changing the game state from outside (e.g. unit positions).
         """
         for o in self.observers:
-            o.observe(self.game)
+            o.refresh(self.game)
         return self._observations(self.agents)
 
     def state(self) -> np.ndarray:

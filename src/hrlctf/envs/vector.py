@@ -273,6 +273,13 @@ class CTFVectorEnv:
         self.observation_space = gym.spaces.Box(0, 1, (self.num_envs, *self.observer.shape), np.uint8)
         self.action_space = gym.spaces.MultiDiscrete(np.full((self.num_envs, self.n_agents), 5, np.int64))
         self._actions = np.zeros((self.num_envs, self.layout.n_units), np.int8)
+        # per-game base strengths and team biases behind state.strength (adapt changes either)
+        self._base_strength = np.zeros((self.num_envs, self.layout.n_units), np.float32)
+        for k in range(self.layout.n_units):
+            tc = cfg.team(int(self.layout.team[k]))
+            self._base_strength[:, k] = (tc.air if self.layout.is_air[k] else tc.ground).strength
+        self._team_bias = np.tile(np.array([cfg.blue.strength_bias, cfg.red.strength_bias], np.float32),
+                                  (self.num_envs, 1))
         self._result = None
         self._needs_reset = True
 
@@ -290,19 +297,25 @@ class CTFVectorEnv:
         ``options["map_ids"]`` fixes the map of each game (index into the pool, -1 = draw one).
         """
         if self._composition is not None:
-            self.config = self._composition
-            self._composition = None
-            self.engine = Engine(self.config, self.engine.pool if self._pool_fits() else None, self.parallel)
+            engine = Engine(self._composition, self.engine.pool, self.parallel)
+            self.config, self._composition, self.engine = self._composition, None, engine
             self._build()
         if seed is None:
             seed = self._seed
             self._seed = None
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed = {seed!r} is not allowed; expected an integer >= 0")
         if seed is not None or self._needs_reset:
             if seed is None:
                 seed = int(np.random.SeedSequence().generate_state(1)[0])
             self.engine.seed(self.state, int(seed))
             self.opponent.seed(int(seed) + np.arange(self.num_envs, dtype=np.int64))
-        map_ids = None if options is None else options.get("map_ids")
+        map_ids = None
+        if options:
+            unknown = set(options) - {"map_ids"}
+            if unknown:
+                raise ValueError(f"unknown reset option {sorted(unknown)[0]!r}; allowed: map_ids")
+            map_ids = options["map_ids"]
         mask = np.ones(self.num_envs, np.bool_)
         self.engine.reset(self.state, mask, map_ids)
         self._apply_scheduled(mask)
@@ -310,10 +323,6 @@ class CTFVectorEnv:
         self._needs_reset = False
         obs = self.observer.observe(self.state)
         return self._out(obs), self._info(None)
-
-    def _pool_fits(self) -> bool:
-        h, w = self.engine.pool.shape
-        return (h, w) == (self.config.map.height, self.config.map.width)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Step all games with ``actions`` (N, agents) in the controlled team's canonical frame.
@@ -386,8 +395,10 @@ class CTFVectorEnv:
         """Change a team's unit capabilities: ``speed``, ``period``, ``strength``, ``vision``,
         ``attack_range`` of its ``unit`` type ("ground"/"air"), and/or its ``strength_bias``.
 
-        ``when="now"`` applies mid-episode (to ``games``, default all); ``when="reset"`` applies to
-        each game at its next episode start. Every change is reported once in ``info["adaptations"]``.
+        Only the named fields change. ``when="now"`` applies mid-episode (to ``games``: a boolean mask
+        of shape (N,), default all); ``when="reset"`` applies to each game at its next episode start.
+        Changes to all games also update :attr:`config` (the config new episodes use once every
+        scheduled change has been applied). Every change is reported once in ``info["adaptations"]``.
         """
         ti = team_index(team)
         if unit not in ("ground", "air"):
@@ -397,45 +408,67 @@ class CTFVectorEnv:
         bad = set(stats) - set(_UNIT_FIELDS)
         if bad:
             raise ValueError(f"unknown unit stat {sorted(bad)[0]!r}; allowed: {', '.join(_UNIT_FIELDS)}, strength_bias")
-        tc = self.config.team(ti)
-        new_stats = dataclasses.replace(getattr(tc, unit), **stats)
-        new_tc = dataclasses.replace(tc, **{unit: new_stats})
-        if strength_bias is not None:
-            new_tc = dataclasses.replace(new_tc, strength_bias=float(strength_bias))
-        new_cfg = self.config.replace(**{TEAMS[ti]: new_tc})  # validates
-        mask = np.ones(self.num_envs, np.bool_) if games is None else np.asarray(games, np.bool_)
-        if mask.shape != (self.num_envs,):
-            raise ValueError(f"games has shape {mask.shape}; expected ({self.num_envs},) booleans")
+        if not stats and strength_bias is None:
+            raise ValueError(f"adapt() got no change; give one of {', '.join(_UNIT_FIELDS)} or strength_bias")
+        if unit == "air" and stats and self.config.team(ti).n_air == 0:
+            raise ValueError(f"unit = 'air' but {TEAMS[ti]} has no UAVs (n_air = 0)")
+        if games is None:
+            mask = np.ones(self.num_envs, np.bool_)
+        else:
+            mask = np.asarray(games)
+            if mask.dtype != np.bool_ or mask.shape != (self.num_envs,):
+                raise ValueError(f"games must be a boolean mask of shape ({self.num_envs},); got {mask.dtype} "
+                                 f"{mask.shape}")
+        new_cfg = self._changed(self.config, ti, unit, stats, strength_bias)  # validates types and ranges
+        if self._composition is not None:
+            self._composition = self._changed(self._composition, ti, unit, stats, strength_bias)
         change = {"team": TEAMS[ti], "unit": unit, "when": when, "step": self.total_steps,
                   "games": int(mask.sum()), **stats}
         if strength_bias is not None:
             change["strength_bias"] = float(strength_bias)
         if games is None:
             self.config = new_cfg
+        entry = {"cfg": new_cfg, "team": ti, "unit": unit, "stats": dict(stats), "strength_bias": strength_bias}
         if when == "now":
-            self._apply_team(new_cfg, ti, mask)
+            self._apply_change(entry, mask)
         else:
-            self._scheduled.append((mask.copy(), {"cfg": new_cfg, "team": ti}))
+            self._scheduled.append((mask.copy(), entry))
         self._pending.append(change)
 
-    def _apply_team(self, cfg: GameConfig, ti: int, mask: np.ndarray) -> None:
+    @staticmethod
+    def _changed(cfg: GameConfig, ti: int, unit: str, stats: dict[str, Any], bias: float | None) -> GameConfig:
         tc = cfg.team(ti)
+        new_tc = dataclasses.replace(tc, **{unit: dataclasses.replace(getattr(tc, unit), **stats)})
+        if bias is not None:
+            new_tc = dataclasses.replace(new_tc, strength_bias=bias)
+        return cfg.replace(**{TEAMS[ti]: new_tc})
+
+    def _apply_change(self, entry: dict[str, Any], mask: np.ndarray) -> None:
+        """Write only the changed fields of one adaptation into the games of ``mask``."""
+        ti, unit, stats, bias = entry["team"], entry["unit"], entry["stats"], entry["strength_bias"]
         s = self.state
-        for k in self.layout.team_units(ti):
-            air = bool(self.layout.is_air[k])
-            st = tc.air if air else tc.ground
-            s.speed[mask, k] = st.speed
-            s.period[mask, k] = st.period
-            s.strength[mask, k] = st.strength + (0.0 if air else tc.strength_bias)
-            s.vision[mask, k] = st.vision
-            s.attack_range[mask, k] = st.attack_range
+        units = self.layout.team_units(ti)
+        typed = units[self.layout.is_air[units] == (unit == "air")]
+        rows = np.flatnonzero(mask)
+        for name, value in stats.items():
+            if name != "strength":
+                getattr(s, name)[np.ix_(rows, typed)] = value
+        ground = units[~self.layout.is_air[units]]
+        if bias is not None or "strength" in stats:
+            # effective ground strength = base strength + team bias; keep both per game
+            if "strength" in stats:
+                self._base_strength[np.ix_(rows, typed)] = stats["strength"]
+            if bias is not None:
+                self._team_bias[rows, ti] = bias
+            s.strength[np.ix_(rows, units)] = self._base_strength[np.ix_(rows, units)]
+            s.strength[np.ix_(rows, ground)] += self._team_bias[rows, ti][:, None]
 
     def _apply_scheduled(self, started: np.ndarray) -> None:
         keep = []
         for mask, ch in self._scheduled:
             now = mask & started
             if now.any():
-                self._apply_team(ch["cfg"], ch["team"], now)
+                self._apply_change(ch, now)
             rest = mask & ~started
             if rest.any():
                 keep.append((rest, ch))
@@ -444,16 +477,25 @@ class CTFVectorEnv:
     def set_composition(self, team: int | str, n_ground: int | None = None, n_air: int | None = None) -> None:
         """Change a team's number of ground units / UAVs from the next :meth:`reset` on (all games).
 
-        The number of agents, and so the action space, may change: read the spaces again after reset.
+        Calls combine (each starts from the pending composition). The number of agents, and so the
+        action space, may change: read the spaces again after reset. Wrappers that size buffers by the
+        observation (FrameStack) resize at that reset.
         """
         ti = team_index(team)
-        tc = self.config.team(ti)
+        base = self._composition if self._composition is not None else self.config
+        tc = base.team(ti)
         changes = {}
         if n_ground is not None:
             changes["n_ground"] = n_ground
         if n_air is not None:
             changes["n_air"] = n_air
-        new_cfg = self.config.replace(**{TEAMS[ti]: dataclasses.replace(tc, **changes)})
+        if not changes:
+            raise ValueError("set_composition() got no change; give n_ground and/or n_air")
+        new_cfg = base.replace(**{TEAMS[ti]: dataclasses.replace(tc, **changes)})  # validates
+        need, have = min_spawn_cells(new_cfg), int(self.engine.pool.spawn_count.min())
+        if need > have:
+            raise ConfigError(f"{TEAMS[ti]}: {changes} needs {need} spawn cells per team but a map of the pool "
+                              f"has only {have}; use smaller teams or a larger map")
         self._composition = new_cfg
         self._needs_reset = True
         self._pending.append({"team": TEAMS[ti], "when": "reset", "step": self.total_steps, **changes})
@@ -510,8 +552,12 @@ class CTFVectorEnv:
             },
             "observer": observer,
             "pending": _plain(self._pending),
+            "base_strength": self._base_strength.copy(),
+            "team_bias": self._team_bias.copy(),
             "scheduled": [
-                {"games": mask.copy(), "team": int(ch["team"]), "config": to_dict(ch["cfg"])}
+                {"games": mask.copy(), "team": int(ch["team"]), "config": to_dict(ch["cfg"]), "unit": ch["unit"],
+                 "stats": _plain(ch["stats"]),
+                 "strength_bias": float("nan") if ch["strength_bias"] is None else float(ch["strength_bias"])}
                 for mask, ch in self._scheduled
             ],
             "opponent": self.opponent.get_state(),
@@ -573,7 +619,11 @@ class CTFVectorEnv:
         engine_cfg = from_dict(GameConfig, state["engine_config"])
         composition = from_dict(GameConfig, state["composition"]) if "composition" in state else None
         scheduled = [
-            (np.array(e["games"], np.bool_), {"cfg": from_dict(GameConfig, e["config"]), "team": int(e["team"])})
+            (np.array(e["games"], np.bool_), {
+                "cfg": from_dict(GameConfig, e["config"]), "team": int(e["team"]), "unit": str(e["unit"]),
+                "stats": dict(e["stats"]),
+                "strength_bias": None if e["strength_bias"] != e["strength_bias"] else float(e["strength_bias"]),
+            })
             for e in state["scheduled"]
         ]
         for mask, _ in scheduled:
@@ -652,6 +702,8 @@ class CTFVectorEnv:
             getattr(self.observer, name)[...] = arr
         self.opponent._apply_state(state["opponent"])
         self._pending = _plain(state["pending"])
+        self._base_strength[...] = state["base_strength"]
+        self._team_bias[...] = state["team_bias"]
         self._scheduled = plan["scheduled"]
         self._composition = plan["composition"]
         self._seed = state.get("seed")

@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 from numba import njit
 
-from ..game.observe import EN_A, EN_G
+from ..game.observe import EN_A, EN_G, N_CHANNELS, OBST, VIS
 from ..game.rng import randint, seed_states, uniform
 
 __all__ = ["VectorWrapper", "FrameStack", "SensorNoise", "Fog", "EpisodeStatistics", "AdaptationSchedule"]
@@ -176,17 +176,7 @@ class FrameStack(VectorWrapper):
         if not isinstance(k, int) or k < 1:
             raise ValueError(f"k = {k!r} is not allowed; expected an integer >= 1")
         self.k = k
-        shape = tuple(env.single_observation_space.shape)
-        self._ax = _channel_axis(shape)
-        n = env.num_envs
-        self._ring = np.zeros((k, n, *shape), np.uint8)
-        self._head = 0
-        out_shape = list(shape)
-        out_shape[self._ax] *= k
-        self._out = np.zeros((n, *out_shape), np.uint8)
-        self.single_observation_space = gym.spaces.Box(0, 1, tuple(out_shape), np.uint8)
-        self.observation_space = gym.spaces.Box(0, 1, (n, *out_shape), np.uint8)
-        self._c = shape[self._ax]
+        self._allocate()
 
     def _assemble(self, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         c = self._c
@@ -209,9 +199,26 @@ class FrameStack(VectorWrapper):
         self._ring[...] = own["ring"]
         self._head = int(own["head"])
 
+    def _allocate(self) -> None:
+        env, k = self.env, self.k
+        shape = tuple(env.single_observation_space.shape)
+        self._ax = _channel_axis(shape)
+        n = env.num_envs
+        self._ring = np.zeros((k, n, *shape), np.uint8)
+        self._head = 0
+        out_shape = list(shape)
+        out_shape[self._ax] *= k
+        self._out = np.zeros((n, *out_shape), np.uint8)
+        self.single_observation_space = gym.spaces.Box(0, 1, tuple(out_shape), np.uint8)
+        self.observation_space = gym.spaces.Box(0, 1, (n, *out_shape), np.uint8)
+        self._c = shape[self._ax]
+
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        """Reset; every slot of the stack holds the first observation."""
+        """Reset; every slot of the stack holds the first observation (buffers follow a changed
+        observation shape, e.g. after ``set_composition``)."""
         obs, info = self.env.reset(seed=seed, options=options)
+        if obs.shape[1:] != self._ring.shape[2:]:
+            self._allocate()
         self._ring[:] = obs[None]
         self._head = 0
         return self._assemble(), info
@@ -266,9 +273,13 @@ def _noise_kernel(obs, channels, p_miss, p_misplace, radius, rng):
                         for _ in range(16):
                             dr = randint(rng, i, 2 * radius + 1) - radius
                             dc = randint(rng, i, 2 * radius + 1) - radius
-                            if (dr != 0 or dc != 0) and 0 <= r + dr < h and 0 <= c + dc < w:
-                                r += dr
-                                c += dc
+                            r2 = r + dr
+                            c2 = c + dc
+                            # only onto a cell the team sees, and a ground unit never onto an obstacle
+                            if ((dr != 0 or dc != 0) and 0 <= r2 < h and 0 <= c2 < w and obs[i, a, VIS, r2, c2]
+                                    and (ch != EN_G or obs[i, a, OBST, r2, c2] == 0)):
+                                r = r2
+                                c = c2
                                 break
                     obs[i, a, ch, r, c] = 1
 
@@ -284,13 +295,17 @@ class SensorNoise(VectorWrapper):
     def __init__(self, env: Any, p_miss: float = 0.1, p_misplace: float = 0.1, radius: int = 1, seed: int = 0):
         super().__init__(env)
         for name, p in (("p_miss", p_miss), ("p_misplace", p_misplace)):
-            if not 0.0 <= p <= 1.0:
+            if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name} = {p!r} is not allowed; expected a probability in 0..1")
         if p_miss + p_misplace > 1.0:
             raise ValueError("p_miss + p_misplace must be at most 1")
         if not isinstance(radius, int) or radius < 0:
             raise ValueError(f"radius = {radius!r} is not allowed; expected an integer >= 0")
         self.p_miss, self.p_misplace, self.radius = float(p_miss), float(p_misplace), radius
+        shape = tuple(env.single_observation_space.shape)
+        if shape[-3] not in (N_CHANNELS, N_CHANNELS + 1):
+            raise ValueError(f"SensorNoise needs single frames of {N_CHANNELS} (+1 self) channels, got {shape[-3]}: "
+                             "wrap the env with SensorNoise before FrameStack")
         self._rng = seed_states(np.arange(env.num_envs, dtype=np.int64) + int(seed), 0x0B5E)
         self._channels = np.array([EN_G, EN_A], np.int64)
 
@@ -321,6 +336,14 @@ class SensorNoise(VectorWrapper):
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         """Step and corrupt the returned observations."""
         obs, rew, term, trunc, info = self.env.step(actions)
+        idx = info.get("final_idx")
+        if idx is not None and len(idx):  # the finished games' last frames are sensed the same way
+            fin = info["final_obs"].copy()
+            view = fin.reshape(len(idx), -1, *fin.shape[-3:])
+            sub = self._rng[idx]
+            _noise_kernel(view, self._channels, self.p_miss, self.p_misplace, self.radius, sub)
+            self._rng[idx] = sub
+            info["final_obs"] = fin
         return self._noisy(obs.copy()), rew, term, trunc, info
 
 
@@ -336,8 +359,11 @@ class Fog(VectorWrapper):
         base = self.unwrapped
         if base.config.obs.full:
             raise ValueError("Fog needs partial observability; set obs.full = false in the game config")
-        if vision < 0:
-            raise ValueError(f"vision = {vision!r} is not allowed; expected a radius >= 0")
+        tc = base.config.team(base.team)
+        current = min(tc.ground.vision, tc.air.vision) if tc.n_air else tc.ground.vision
+        if isinstance(vision, bool) or not isinstance(vision, (int, float)) or not 0 <= vision <= current:
+            raise ValueError(f"vision = {vision!r} is not allowed; fog reduces vision: expected a radius in "
+                             f"0..{current}")
         self.vision = float(vision)
         team = base.team
         base.adapt(team, unit="ground", when=when, vision=self.vision)

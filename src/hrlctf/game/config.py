@@ -27,6 +27,7 @@ __all__ = [
     "PRESETS",
     "preset",
     "from_dict",
+    "check_types",
     "to_dict",
     "load_toml",
     "read_toml",
@@ -99,6 +100,9 @@ class TeamConfig:
         _check(-1e6 <= self.strength_bias <= 1e6, f"{name}.strength_bias", "a finite number", self.strength_bias)
         self.ground.validate(f"{name}.ground")
         self.air.validate(f"{name}.air")
+        eff = self.ground.strength + self.strength_bias
+        _check(eff >= 0.0, f"{name}.strength_bias", f"a bias with ground.strength + strength_bias >= 0 "
+               f"(here {self.ground.strength} + {self.strength_bias})", self.strength_bias)
 
 
 @dataclass(frozen=True)
@@ -198,6 +202,7 @@ class GameConfig:
 
     def validate(self) -> None:
         """Check every field; raise :class:`ConfigError` naming the first bad one."""
+        check_types(self)
         self.map.validate("map")
         self.blue.validate("blue")
         self.red.validate("red")
@@ -292,6 +297,20 @@ def _convert(tp: Any, value: Any, name: str) -> Any:
             raise ConfigError(f"{name} = {value!r} is not allowed; expected a string")
         return value
     raise ConfigError(f"{name}: unsupported field type {tp!r}")  # pragma: no cover - programming error
+
+
+def check_types(obj: Any, prefix: str = "") -> None:
+    """Check that every field of a config dataclass (recursively) has its declared type or allowed value,
+    so configs built in Python are held to the same rules as TOML files and overrides."""
+    for name, tp in _fields(type(obj)).items():
+        value = getattr(obj, name)
+        full = f"{prefix}.{name}" if prefix else name
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(value, tp):
+                raise ConfigError(f"{full} = {value!r} is not allowed; expected a {tp.__name__}")
+            check_types(value, full)
+        else:
+            _convert(tp, value, full)
 
 
 def _fields(cls: type) -> dict[str, Any]:

@@ -139,9 +139,13 @@ class Engine:
         if map_ids is None:
             map_ids = np.full(n, -1, np.int64)
         else:
-            map_ids = np.broadcast_to(np.asarray(map_ids, np.int64), (n,)).copy()
-            if map_ids.max(initial=-1) >= len(self.pool):
-                raise ValueError(f"map_ids must be in -1..{len(self.pool) - 1}")
+            ids = np.asarray(map_ids)
+            if ids.dtype.kind not in "iu" or ids.shape not in ((), (n,)):
+                raise ValueError(f"map_ids must be one integer or {n} integers in -1..{len(self.pool) - 1} "
+                                 f"(-1: draw a map); got {ids.dtype} of shape {ids.shape}")
+            map_ids = np.broadcast_to(ids.astype(np.int64), (n,)).copy()
+            if map_ids.size and (map_ids.min() < -1 or map_ids.max() >= len(self.pool)):
+                raise ValueError(f"map_ids must be in -1..{len(self.pool) - 1} (-1: draw a map)")
         k = self.pool.spawn_cells.shape[2]
         scratch = self._reset_scratch
         if scratch is None or scratch.shape[0] < n or scratch.shape[1] < k:
@@ -261,6 +265,9 @@ def state_from_positions(cfg: GameConfig, obstacles: np.ndarray, territory: np.n
         if (p < 0).any() or (p[..., 0] >= h).any() or (p[..., 1] >= w).any():
             raise ValueError(f"{name} has a cell off the {h}x{w} map")
     ground = ~layout.is_air
+    fr, fc = fl[..., 0].astype(np.int64), fl[..., 1].astype(np.int64)
+    if obst[np.arange(n)[:, None], fr, fc].any():
+        raise ValueError("a flag stands on an obstacle")
     for i in range(n):
         g = ps[i, ground & al[i]]
         if obst[i, g[:, 0], g[:, 1]].any():
@@ -278,5 +285,8 @@ def state_from_positions(cfg: GameConfig, obstacles: np.ndarray, territory: np.n
     state.done[:] = False
     if np.isscalar(seeds):
         seeds = int(seeds) + np.arange(n, dtype=np.int64)
-    state.rng[:] = seed_states(np.asarray(seeds).astype(np.uint64), ENGINE_STREAM)
+    seeds = np.asarray(seeds)
+    if seeds.shape != (n,):
+        raise ValueError(f"seeds has shape {seeds.shape}; expected ({n},) or one integer")
+    state.rng[:] = seed_states(seeds.astype(np.uint64), ENGINE_STREAM)
     return state

@@ -15,9 +15,9 @@ Rules implemented here (documented in docs/rules.md):
   past the flag). Ground units and UAVs never block each other.
 * Combat, once after all moves, over alive ground units, on the pre-combat positions and
   survivors: for unit ``j``, ``F`` sums the strengths of friendly ground units ``i != j`` and ``E``
-  those of enemy ground units with ``dist(i, j) < attack_range[i]``. If ``E > 0`` the territory
-  bias is added to ``F`` when ``j`` stands on its own territory (its own flag included), otherwise
-  to ``E``; ``j`` survives with probability ``F / (F + E)``.
+  those of enemy ground units with ``dist(i, j) < attack_range[i]``. If ``E = 0`` (no enemy strength
+  in range) ``j`` survives; otherwise the territory bias is added to ``F`` when ``j`` stands on its
+  own territory or its own flag, else to ``E``; ``j`` survives with probability ``F / (F + E)``.
 * Capture: an alive enemy ground unit on a team's flag after combat. One capture wins; two at once
   is a draw. Otherwise, with ``end_on_elimination``, a team that started with ground units and has
   none alive loses (both at once: draw). Reaching ``max_steps`` truncates the game as a draw.
@@ -134,7 +134,7 @@ def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, 
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers):
+def _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers):
     """Eq. 3.1 for game ``i``: fills ``died[i]`` and ``killers[i]`` and clears ``alive`` of the dead."""
     nu = pos.shape[1]
     for j in range(nu):
@@ -157,12 +157,14 @@ def _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias,
             if dr * dr + dc * dc < rr * rr:
                 if team[k] == team[j]:
                     f += strength[i, k]
-                else:
+                elif strength[i, k] > 0.0:
                     e += strength[i, k]
                     mask |= np.uint64(1) << np.uint64(k)
-        if mask == np.uint64(0):
+        if e <= 0.0:  # no enemy strength in range: j survives
             continue
-        if territory[i, rj, cj] == team[j]:
+        own = team[j]
+        home = territory[i, rj, cj] == own or (rj == flags[i, own, 0] and cj == flags[i, own, 1])
+        if home:
             f += bias
         else:
             e += bias
@@ -310,7 +312,7 @@ def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, pe
             continue
         _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
                    rng, status, tk, pk, stopped)
-        n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        n_dead = _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
                   t, done, winner, reason, terminated, truncated, n_dead)
@@ -329,7 +331,7 @@ def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, 
             continue
         _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
                    rng, status, tk, pk, stopped)
-        n_dead = _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        n_dead = _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
                   t, done, winner, reason, terminated, truncated, n_dead)
@@ -341,7 +343,7 @@ def interact_serial(territory, flags, pos, alive, team, is_air, strength, arange
                     died, killers, captured_by):
     """Combat and capture only (no moves, no clock), for states localised from outside."""
     for i in range(pos.shape[0]):
-        _combat_game(i, territory, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
 
 

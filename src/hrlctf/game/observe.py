@@ -342,6 +342,21 @@ class Observer:
         """Shape of one game's observation (without the batch axis)."""
         return tuple(self.out.shape[1:])
 
+    def refresh(self, state: GameState) -> np.ndarray:
+        """Rebuild every frame from ``state`` (e.g. after positions were changed from outside) without
+        forgetting the episode's fog memory."""
+        if self.full:
+            team_frames(state, self.team, True, self.frames, parallel=self.parallel)
+            self.prev_pos[:] = state.pos
+            self.prev_alive[:] = state.alive
+        else:
+            team_frames(state, self.team, False, self.frames, self.fog_memory, self.seen, parallel=self.parallel)
+        if self.mode == "agent":
+            agent_crops(self.frames, state, self.team, self.out, self.self_channel)
+        elif self.self_channel:
+            self_frames(self.frames, state, self.team, self.out)
+        return self.out
+
     def observe(self, state: GameState, rebuild: np.ndarray | None = None) -> np.ndarray:
         """Observations for the current state. ``rebuild`` marks games whose episode just (re)started;
         ``None`` rebuilds everything."""
