@@ -1,0 +1,146 @@
+"""Training configuration: validated dataclasses in the same system as the game config.
+
+``TrainConfig`` holds the game (a full :class:`~hrlctf.game.config.GameConfig`), the network, PPO's
+hyperparameters and the run settings; it reads from TOML (``preset = "thesis"`` first picks a training
+preset) and takes ``key=value`` overrides such as ``ppo.lr=1e-4`` or ``game.max_steps=100``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+from ..game.config import ConfigError, GameConfig, ObsConfig, _check
+from ..game.config import preset as game_preset
+from .networks import NetConfig
+
+__all__ = ["PPOConfig", "TrainConfig", "TRAIN_PRESETS", "train_preset"]
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """PPO hyperparameters (defaults: the thesis's values where it gives them, CleanRL's otherwise).
+
+    One update uses ``num_envs × rollout_steps × agents`` samples (parameter sharing: every agent of the
+    controlled team is a sample stream), ``epochs`` passes in minibatches of ``minibatch`` samples.
+    """
+
+    lr: float = 2.5e-4
+    lr_schedule: Literal["constant", "linear"] = "linear"
+    gamma: float = 0.98
+    gae_lambda: float = 0.98
+    clip: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.01
+    epochs: int = 2
+    minibatch: int = 256
+    num_envs: int = 16
+    rollout_steps: int = 64
+    max_grad_norm: float = 0.5
+    normalize_advantages: bool = True
+    target_kl: float = 0.0
+
+    def validate(self, name: str) -> None:
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
+        _check(0.0 < self.lr <= 1.0, f"{name}.lr", "a number in (0, 1]", self.lr)
+        _check(0.0 < self.gamma <= 1.0, f"{name}.gamma", "a number in (0, 1]", self.gamma)
+        _check(0.0 <= self.gae_lambda <= 1.0, f"{name}.gae_lambda", "a number in [0, 1]", self.gae_lambda)
+        _check(0.0 < self.clip < 1.0, f"{name}.clip", "a number in (0, 1)", self.clip)
+        _check(0.0 <= self.vf_coef <= 100.0, f"{name}.vf_coef", "a number in [0, 100]", self.vf_coef)
+        _check(0.0 <= self.ent_coef <= 10.0, f"{name}.ent_coef", "a number in [0, 10]", self.ent_coef)
+        _check(1 <= self.epochs <= 100, f"{name}.epochs", "an integer in 1..100", self.epochs)
+        _check(1 <= self.minibatch <= 1 << 20, f"{name}.minibatch", "an integer >= 1", self.minibatch)
+        _check(1 <= self.num_envs <= 1 << 16, f"{name}.num_envs", "an integer in 1..65536", self.num_envs)
+        _check(1 <= self.rollout_steps <= 100_000, f"{name}.rollout_steps", "an integer >= 1", self.rollout_steps)
+        _check(0.0 < self.max_grad_norm <= 1e6, f"{name}.max_grad_norm", "a number > 0", self.max_grad_norm)
+        _check(0.0 <= self.target_kl <= 10.0, f"{name}.target_kl", "a number in [0, 10] (0 = off)", self.target_kl)
+
+
+def _agent_game() -> GameConfig:
+    g = game_preset("thesis")
+    return g.replace(obs=replace(g.obs, mode="agent"))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything a training run depends on; saved as ``config.toml`` in the run folder.
+
+    ``total_steps`` counts game steps summed over the batch (one batched env step = ``num_envs``).
+    ``opponents`` are sampled uniformly per game per episode. ``device``: ``auto`` picks CUDA when
+    present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast (``auto``: bf16 on
+    CUDA and on CPUs with AMX/AVX-512-BF16, else fp32).
+    """
+
+    game: GameConfig = field(default_factory=_agent_game)
+    net: NetConfig = field(default_factory=NetConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    team: Literal["blue", "red"] = "blue"
+    opponents: tuple[str, ...] = ("random", "patrol", "astar")
+    frame_stack: int = 4
+    total_steps: int = 5_000_000
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    precision: Literal["auto", "fp32", "bf16"] = "fp32"
+    compile: bool = False
+    checkpoint_every: int = 10
+    tensorboard: bool = True
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Check every field; raise :class:`ConfigError` naming the first bad one."""
+        self.net.validate("net")
+        self.ppo.validate("ppo")
+        _check(1 <= self.frame_stack <= 16, "frame_stack", "an integer in 1..16", self.frame_stack)
+        _check(1 <= self.total_steps <= 10**13, "total_steps", "an integer >= 1", self.total_steps)
+        _check(0 <= self.seed < 2**62, "seed", "an integer in 0..2**62-1", self.seed)
+        _check(1 <= self.checkpoint_every <= 10**9, "checkpoint_every", "an integer >= 1 (iterations)",
+               self.checkpoint_every)
+        if not self.opponents:
+            raise ConfigError("opponents = [] is not allowed; expected at least one opponent name")
+        from ..envs.opponents import OPPONENTS
+
+        for name in self.opponents:
+            if name.split(":")[0] not in OPPONENTS and name != "defense":
+                raise ConfigError(f"opponents contains {name!r}; allowed: {', '.join(OPPONENTS)}")
+        obs = self.game.obs
+        if obs.mode == "team" and not obs.self_channel:
+            raise ConfigError(
+                "game.obs.mode = 'team' without game.obs.self_channel gives every agent the same observation; "
+                "the trainer needs per-agent observations: set game.obs.mode = 'agent' or game.obs.self_channel = true"
+            )
+
+
+def _thesis() -> TrainConfig:
+    return TrainConfig()
+
+
+def _thesis_net() -> TrainConfig:
+    return TrainConfig(net=NetConfig(preset="thesis"))
+
+
+def _tiny() -> TrainConfig:
+    g = game_preset("tiny")
+    g = g.replace(obs=ObsConfig(full=True, mode="agent"))
+    return TrainConfig(
+        game=g,
+        opponents=("stay",),
+        frame_stack=1,
+        total_steps=20_000,
+        ppo=PPOConfig(lr=1e-3, num_envs=32, rollout_steps=32, minibatch=256, epochs=4, gamma=0.95,
+                      gae_lambda=0.95, lr_schedule="constant"),
+        checkpoint_every=5,
+        tensorboard=False,
+    )
+
+
+TRAIN_PRESETS = {"thesis": _thesis, "thesis-net": _thesis_net, "tiny": _tiny}
+
+
+def train_preset(name: str) -> TrainConfig:
+    """The named training preset: ``thesis`` (thesis game, compact network), ``thesis-net`` (thesis game
+    and network), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test)."""
+    if name not in TRAIN_PRESETS:
+        raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(TRAIN_PRESETS)}")
+    return TRAIN_PRESETS[name]()

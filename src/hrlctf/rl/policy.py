@@ -1,0 +1,118 @@
+"""A trained network as a player: the same ``seed / reset / act(state)`` interface as a heuristic opponent.
+
+The player builds its own observations from the game state exactly as in training (the training
+config's observation settings, canonical orientation of its team, ``frame_stack`` frames with the
+first frame of an episode repeated), runs the network on every agent of its team, and returns
+world-frame actions. So ``hrlctf play --blue runs/ppo-1`` and evaluation against heuristics use the
+same code path as any heuristic.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..game.config import ConfigError, GameConfig, from_dict
+from ..game.observe import Observer, to_world_actions
+from ..game.state import GameState
+from .checkpoint import CheckpointError, load_checkpoint
+from .config import TrainConfig
+from .networks import ActorCritic, build_network
+
+__all__ = ["PolicyPlayer", "load_player", "run_checkpoint_path"]
+
+
+def run_checkpoint_path(path: str | Path) -> Path:
+    """``runs/x`` (a run folder) or ``runs/x/checkpoint.pt`` → the checkpoint file."""
+    p = Path(path)
+    return p / "checkpoint.pt" if p.is_dir() else p
+
+
+class PolicyPlayer:
+    """``net`` (trained with ``train_cfg``) playing ``team`` of a batch of games of ``game_cfg``."""
+
+    def __init__(self, net: ActorCritic, train_cfg: TrainConfig, game_cfg: GameConfig, team: int,
+                 deterministic: bool = False, name: str = "policy"):
+        self.net = net.eval()
+        self.train_cfg = train_cfg
+        self.game_cfg = game_cfg
+        self.team = team
+        self.deterministic = deterministic
+        self.name = name
+        self.device = next(net.parameters()).device
+        self._n = -1
+        self._gen = torch.Generator().manual_seed(0)
+
+    def seed(self, seeds: np.ndarray) -> None:
+        """Seed the action sampling from the games' seeds."""
+        seeds = np.asarray(seeds, np.int64)
+        self._gen.manual_seed(int(np.bitwise_xor.reduce(seeds * 0x9E3779B1 + 7)) & (2**62 - 1))
+
+    def _alloc(self, state: GameState) -> None:
+        obs = self.train_cfg.game.obs
+        self.observer = Observer(state, self.team, full=obs.full, mode=obs.mode, fog_memory=obs.fog_memory,
+                                 self_channel=obs.self_channel)
+        shape = self.observer.shape  # (A, C, H, W)
+        k = self.train_cfg.frame_stack
+        want = tuple(self.net.obs_shape)
+        got = (shape[1] * k, *shape[2:])
+        if got != want:
+            raise ConfigError(f"this game gives the policy {got} observations but it was trained on {want}: "
+                              "play it on a map of the size and unit types it was trained for")
+        self._n = state.n_games
+        self._ring = np.zeros((k, *self.observer.out.shape), np.uint8)
+        self._head = 0
+        self._episode = np.full(state.n_games, -1, np.int64)
+
+    def reset(self, state: GameState, mask: np.ndarray | None = None) -> None:
+        """Games in ``mask`` start a new episode (detected from ``state.episode`` too)."""
+        if self._n != state.n_games:
+            self._alloc(state)
+        if mask is not None:
+            self._episode[np.asarray(mask, np.bool_)] = -1
+
+    @torch.no_grad()
+    def act(self, state: GameState) -> np.ndarray:
+        """World-frame actions (N, team units) int8 for the current state."""
+        if self._n != state.n_games:
+            self._alloc(state)
+        new = self._episode != state.episode
+        frames = self.observer.observe(state, new if (~new).any() else None)
+        k = self.train_cfg.frame_stack
+        self._head = (self._head + 1) % k
+        self._ring[self._head] = frames
+        if new.any():
+            self._ring[:, new] = frames[new][None]
+            self._episode[new] = state.episode[new]
+        order = [(self._head + 1 + j) % k for j in range(k)]
+        stacked = np.concatenate([self._ring[j] for j in order], axis=2)  # (N, A, k*C, H, W)
+        n, a = stacked.shape[:2]
+        x = torch.from_numpy(stacked.reshape(n * a, *stacked.shape[2:])).to(self.device)
+        logits, _ = self.net(x)
+        logits = logits.float().cpu()
+        if self.deterministic:
+            act = logits.argmax(-1)
+        else:
+            act = torch.multinomial(torch.softmax(logits, -1), 1, generator=self._gen).squeeze(1)
+        canon = act.view(n, a).numpy().astype(np.int8)
+        return np.ascontiguousarray(to_world_actions(canon, self.team), dtype=np.int8)
+
+
+def load_player(path: str | Path, game_cfg: GameConfig | None, team: int, deterministic: bool = False,
+                device: str = "cpu") -> PolicyPlayer:
+    """A :class:`PolicyPlayer` from a run folder or checkpoint file (``game_cfg`` None: the training game)."""
+    ck = load_checkpoint(run_checkpoint_path(path))
+    try:
+        cfg = from_dict(TrainConfig, ck["config"])
+    except ConfigError as e:
+        raise CheckpointError(f"checkpoint {str(path)!r} has an invalid config: {e}") from None
+    net = build_network(cfg.net, tuple(ck["net"]["obs_shape"]), int(ck["net"]["n_actions"]))
+    try:
+        net.load_state_dict(ck["model"])
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint {str(path)!r} does not fit net.{cfg.net.preset}: {e}") from None
+    net.to(device)
+    return PolicyPlayer(net, cfg, game_cfg if game_cfg is not None else cfg.game, team, deterministic,
+                        name=str(path))

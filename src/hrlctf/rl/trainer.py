@@ -1,0 +1,401 @@
+"""The PPO trainer: rollouts over the batched env, GAE, clipped-surrogate updates, logging, checkpoints.
+
+Reads top to bottom like CleanRL's ``ppo.py``: build the env stack and the network, then per iteration
+collect ``rollout_steps`` batched steps, compute advantages, update for ``epochs`` passes, log, and
+checkpoint. Every agent of the controlled team is one sample stream with shared parameters
+(decentralised execution from its own view). An agent's stream ends when it dies (a termination: no
+bootstrap) or when its game ends; a game truncated by the step limit bootstraps with the value of the
+final observation. Dead agents' samples are masked out of the loss.
+
+Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and torch versions),
+``progress.csv``, ``tb/`` (TensorBoard), ``checkpoint.pt`` (atomic; everything needed to resume exactly).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .. import __version__
+from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors
+from ..envs.wrappers import FrameStack
+from ..game.config import dump_toml, to_dict
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .config import TrainConfig
+from .networks import ActorCritic, build_network
+from .ppo import explained_variance, gae, ppo_loss
+
+__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS"]
+
+CSV_FIELDS = (
+    "iteration", "global_step", "episodes", "win_rate", "draw_rate", "loss_rate", "episode_length",
+    "episode_return", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
+    "explained_variance", "lr", "steps_per_s", "agent_samples_per_s", "time_env_s", "time_policy_s",
+    "time_update_s",
+)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` → CUDA when available, else CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device = 'cuda' but no CUDA device is available; use device = 'cpu' or 'auto'")
+    return torch.device(name)
+
+
+def use_bf16(precision: str, device: torch.device) -> bool:
+    """Whether to run under bf16 autocast for this precision setting on this device."""
+    if precision == "bf16":
+        return True
+    if precision == "fp32":
+        return False
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+class Trainer:
+    """PPO on a :class:`TrainConfig`. ``out`` is the run folder (None: no files written).
+
+    ``Trainer(cfg, out)`` starts a run; ``Trainer.resume(out)`` continues one from its checkpoint,
+    bit for bit as if it had never stopped (same machine, same thread count).
+    """
+
+    def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, _resuming: bool = False):
+        self.cfg = cfg
+        self.out = Path(out) if out is not None else None
+        torch.manual_seed(cfg.seed)
+        self.device = resolve_device(cfg.device)
+        self.bf16 = use_bf16(cfg.precision, self.device)
+        p = cfg.ppo
+        base = CTFVectorEnv(cfg.game, num_envs=p.num_envs, team=cfg.team, opponent=list(cfg.opponents), seed=cfg.seed)
+        self.env = FrameStack(base, cfg.frame_stack)
+        self.base = base
+        shape = self.env.single_observation_space.shape  # (A, C, H, W)
+        self.n_agents = int(shape[0])
+        self.obs_shape = tuple(int(x) for x in shape[1:])
+        self.net: ActorCritic = build_network(cfg.net, self.obs_shape, 5).to(self.device)
+        self.opt = torch.optim.Adam(self.net.parameters(), lr=p.lr, eps=1e-5)
+        self.forward = torch.compile(self.net) if cfg.compile else self.net
+        self.gen = torch.Generator().manual_seed(cfg.seed + 1)
+        self.np_rng = np.random.default_rng(cfg.seed + 2)
+        self.iteration = 0
+        self.global_step = 0
+        self.episodes = 0
+        t, b = p.rollout_steps, p.num_envs * self.n_agents
+        self.buf_obs = torch.zeros((t, b, *self.obs_shape), dtype=torch.uint8)
+        self.buf_act = torch.zeros((t, b), dtype=torch.int64)
+        self.buf_logp = torch.zeros((t, b))
+        self.buf_val = torch.zeros((t, b))
+        self.buf_rew = torch.zeros((t, b))
+        self.buf_done = torch.zeros((t, b))
+        self.buf_mask = torch.zeros((t, b), dtype=torch.bool)
+        self._ep_return = np.zeros(p.num_envs)
+        self._writer = None
+        if not _resuming:
+            self.obs, _ = self.env.reset(seed=cfg.seed)
+            if self.out is not None:
+                self._init_run_folder()
+
+    # ------------------------------------------------------------------ run folder
+    def _init_run_folder(self) -> None:
+        assert self.out is not None
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.toml").write_text(dump_toml(self.cfg))
+        meta = {"hrlctf": __version__, "torch": torch.__version__, "python": platform.python_version(),
+                "device": str(self.device), "bf16": self.bf16, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
+        (self.out / "meta.json").write_text(json.dumps(meta, indent=2))
+        with open(self.out / "progress.csv", "w", newline="") as f:
+            csv.writer(f).writerow(CSV_FIELDS)
+
+    def _tb(self) -> Any:
+        if self._writer is None and self.out is not None and self.cfg.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._writer = SummaryWriter(str(self.out / "tb"), purge_step=self.global_step or None)
+        return self._writer
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def _policy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+            logits, value = self.forward(obs.to(self.device, non_blocking=True))
+        return logits.float().cpu(), value.float().cpu()
+
+    @torch.no_grad()
+    def _sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        logits, value = self._policy(obs)
+        logp_all = torch.log_softmax(logits, dim=-1)
+        a = torch.multinomial(logp_all.exp(), 1, generator=self.gen).squeeze(1)
+        return a, logp_all.gather(1, a[:, None]).squeeze(1), value
+
+    def collect(self) -> dict[str, float]:
+        """One rollout of ``rollout_steps`` batched steps into the buffers; returns episode statistics."""
+        p = self.cfg.ppo
+        n, a_n = p.num_envs, self.n_agents
+        agents = self.base.agents
+        wins = draws = losses = 0
+        lengths: list[int] = []
+        returns: list[float] = []
+        t_env = t_pol = 0.0
+        for t in range(p.rollout_steps):
+            alive = self.base.state.alive[:, agents].reshape(-1)
+            obs_t = torch.from_numpy(self.obs).reshape(n * a_n, *self.obs_shape)
+            self.buf_obs[t].copy_(obs_t)
+            t0 = time.perf_counter()
+            act, logp, val = self._sample(self.buf_obs[t])
+            t1 = time.perf_counter()
+            self.obs, rew, term, trunc, info = self.env.step(act.view(n, a_n).numpy())
+            t2 = time.perf_counter()
+            t_pol += t1 - t0
+            t_env += t2 - t1
+            died = info["died"][:, agents]
+            done_game = term | trunc
+            rew = rew.astype(np.float32)
+            idx = info["final_idx"]
+            trunc_idx = idx[trunc[idx]]
+            if trunc_idx.size:  # bootstrap truncated games from the value of their final observation
+                final = torch.from_numpy(info["final_obs"][trunc[idx]]).reshape(-1, *self.obs_shape)
+                _, v_final = self._policy(final)
+                survivors = alive.reshape(n, a_n)[trunc_idx] & ~died[trunc_idx]
+                rew[trunc_idx] += p.gamma * v_final.view(-1, a_n).numpy() * survivors
+            self.buf_act[t] = act
+            self.buf_logp[t] = logp
+            self.buf_val[t] = val
+            self.buf_rew[t] = torch.from_numpy(rew.reshape(-1))
+            self.buf_done[t] = torch.from_numpy((done_game[:, None] | died).reshape(-1).astype(np.float32))
+            self.buf_mask[t] = torch.from_numpy(alive)
+            self._ep_return += info["team_reward"]
+            if idx.size:
+                win = info["winner"][idx]
+                team = self.base.team
+                wins += int((win == team).sum())
+                losses += int((win == 1 - team).sum())
+                draws += int((win == 2).sum())
+                lengths += info["episode_length"][idx].tolist()
+                returns += self._ep_return[idx].tolist()
+                self._ep_return[idx] = 0.0
+        self.global_step += n * p.rollout_steps
+        eps = wins + draws + losses
+        self.episodes += eps
+        nan = float("nan")
+        return {
+            "episodes_in_rollout": eps,
+            "win_rate": wins / eps if eps else nan,
+            "draw_rate": draws / eps if eps else nan,
+            "loss_rate": losses / eps if eps else nan,
+            "episode_length": float(np.mean(lengths)) if lengths else nan,
+            "episode_return": float(np.mean(returns)) if returns else nan,
+            "time_env_s": t_env,
+            "time_policy_s": t_pol,
+        }
+
+    # ------------------------------------------------------------------ learning
+    def update(self) -> dict[str, float]:
+        """Advantages and ``epochs`` passes of minibatch PPO updates over the last rollout."""
+        p = self.cfg.ppo
+        with torch.no_grad():
+            obs_last = torch.from_numpy(self.obs).reshape(-1, *self.obs_shape)
+            _, last_v = self._policy(obs_last)
+        adv, ret = gae(self.buf_rew, self.buf_val, self.buf_done, last_v, p.gamma, p.gae_lambda)
+        b_obs = self.buf_obs.reshape(-1, *self.obs_shape)
+        b_act, b_logp = self.buf_act.reshape(-1), self.buf_logp.reshape(-1)
+        b_adv, b_ret, b_val = adv.reshape(-1), ret.reshape(-1), self.buf_val.reshape(-1)
+        valid = torch.nonzero(self.buf_mask.reshape(-1)).squeeze(1).numpy()
+        if self.cfg.ppo.lr_schedule == "linear":
+            frac = 1.0 - self.global_step / self.cfg.total_steps
+            for g in self.opt.param_groups:
+                g["lr"] = p.lr * max(frac, 0.0)
+        stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
+        t0 = time.perf_counter()
+        stop = False
+        for _ in range(p.epochs):
+            order = self.np_rng.permutation(valid)
+            for start in range(0, len(order), p.minibatch):
+                mb = torch.from_numpy(order[start:start + p.minibatch])
+                with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+                    logits, value = self.forward(b_obs[mb].to(self.device, non_blocking=True))
+                logits, value = logits.float(), value.float()
+                logp_all = torch.log_softmax(logits, dim=-1)
+                act = b_act[mb].to(self.device)
+                new_logp = logp_all.gather(1, act[:, None]).squeeze(1)
+                entropy = -(logp_all.exp() * logp_all).sum(-1)
+                loss = ppo_loss(new_logp, b_logp[mb].to(self.device), b_adv[mb].to(self.device), value,
+                                b_ret[mb].to(self.device), entropy, p.clip, p.vf_coef, p.ent_coef,
+                                normalize_advantages=p.normalize_advantages)
+                self.opt.zero_grad(set_to_none=True)
+                loss.total.backward()
+                torch.nn.utils.clip_grad_norm_(self.net.parameters(), p.max_grad_norm)
+                self.opt.step()
+                for k in stats:
+                    stats[k].append(getattr(loss, k))
+                if p.target_kl and loss.approx_kl > p.target_kl:
+                    stop = True
+                    break
+            if stop:
+                break
+        m = self.buf_mask.reshape(-1)
+        out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
+        out["explained_variance"] = explained_variance(b_val[m], b_ret[m]) if m.any() else float("nan")
+        out["lr"] = self.opt.param_groups[0]["lr"]
+        out["time_update_s"] = time.perf_counter() - t0
+        return out
+
+    # ------------------------------------------------------------------ loop
+    def iterate(self) -> dict[str, float]:
+        """One iteration: collect, update, log; returns the logged row."""
+        t0 = time.perf_counter()
+        roll = self.collect()
+        upd = self.update()
+        self.iteration += 1
+        dt = time.perf_counter() - t0
+        steps = self.cfg.ppo.num_envs * self.cfg.ppo.rollout_steps
+        row = {
+            "iteration": self.iteration, "global_step": self.global_step, "episodes": self.episodes,
+            "win_rate": roll["win_rate"], "draw_rate": roll["draw_rate"], "loss_rate": roll["loss_rate"],
+            "episode_length": roll["episode_length"], "episode_return": roll["episode_return"],
+            "policy_loss": upd["policy"], "value_loss": upd["value"], "entropy": upd["entropy"],
+            "approx_kl": upd["approx_kl"], "clip_fraction": upd["clip_fraction"],
+            "explained_variance": upd["explained_variance"], "lr": upd["lr"], "steps_per_s": steps / dt,
+            "agent_samples_per_s": steps * self.n_agents / dt, "time_env_s": roll["time_env_s"],
+            "time_policy_s": roll["time_policy_s"], "time_update_s": upd["time_update_s"],
+        }
+        self._log(row)
+        return row
+
+    def _log(self, row: dict[str, float]) -> None:
+        if self.out is None:
+            return
+        with open(self.out / "progress.csv", "a", newline="") as f:
+            csv.writer(f).writerow([row[k] for k in CSV_FIELDS])
+        w = self._tb()
+        if w is not None:
+            for k in CSV_FIELDS[3:]:
+                v = row[k]
+                if not (isinstance(v, float) and math.isnan(v)):
+                    w.add_scalar(k, v, row["global_step"])
+
+    def train(self, progress: bool = True, max_iterations: int | None = None) -> list[dict[str, float]]:
+        """Iterate until ``total_steps`` (or ``max_iterations`` more iterations), checkpointing every
+        ``checkpoint_every`` iterations and at the end. Shows a rich progress bar when ``progress``."""
+        per_iter = self.cfg.ppo.num_envs * self.cfg.ppo.rollout_steps
+        rows = []
+        bar = None
+        if progress:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            bar = Progress(TextColumn("[bold]train"), BarColumn(),
+                           TextColumn("{task.completed:,}/{task.total:,} steps"), TextColumn("{task.fields[info]}"),
+                           TimeRemainingColumn())
+            task = bar.add_task("train", total=self.cfg.total_steps, completed=self.global_step, info="")
+            bar.start()
+        try:
+            done = 0
+            while self.global_step + per_iter <= self.cfg.total_steps or self.global_step == 0:
+                if max_iterations is not None and done >= max_iterations:
+                    break
+                row = self.iterate()
+                rows.append(row)
+                done += 1
+                if self.out is not None and self.iteration % self.cfg.checkpoint_every == 0:
+                    self.save()
+                if bar is not None:
+                    wr = row["win_rate"]
+                    bar.update(task, completed=self.global_step,
+                               info=f"{row['steps_per_s']:,.0f} steps/s  win {wr:.2f}" if wr == wr else "")
+        finally:
+            if bar is not None:
+                bar.stop()
+        if self.out is not None:
+            self.save()
+            if self._writer is not None:
+                self._writer.flush()
+        return rows
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly: model, optimiser, RNG streams, env stack, counters."""
+        return {
+            "format": "hrlctf-ppo",
+            "format_version": 1,
+            "hrlctf": __version__,
+            "config": to_dict(self.cfg),
+            "net": {"obs_shape": list(self.obs_shape), "n_actions": 5, "n_agents": self.n_agents},
+            "model": self.net.state_dict(),
+            "optimizer": self.opt.state_dict(),
+            "iteration": self.iteration,
+            "global_step": self.global_step,
+            "episodes": self.episodes,
+            "torch_rng": torch.get_rng_state(),
+            "sample_rng": self.gen.get_state(),
+            "numpy_rng": json.dumps(self.np_rng.bit_generator.state),
+            "env": state_to_tensors(self.env.get_state()),
+            "obs": torch.from_numpy(np.ascontiguousarray(self.obs)),
+            "ep_return": torch.from_numpy(self._ep_return.copy()),
+        }
+
+    def save(self, path: str | Path | None = None) -> Path:
+        """Write the checkpoint atomically (default ``<out>/checkpoint.pt``)."""
+        if path is None:
+            if self.out is None:
+                raise ValueError("this trainer has no run folder; pass a path")
+            path = self.out / "checkpoint.pt"
+        return save_checkpoint(self.state_dict(), path)
+
+    def load_state_dict(self, ck: dict[str, Any]) -> None:
+        """Restore from :meth:`state_dict` output (validated by :func:`load_checkpoint`)."""
+        want = {"obs_shape": list(self.obs_shape), "n_actions": 5, "n_agents": self.n_agents}
+        if ck["net"] != want:
+            raise CheckpointError(f"checkpoint network {ck['net']} does not match this config's {want}")
+        try:
+            self.net.load_state_dict(ck["model"])
+        except RuntimeError as e:
+            raise CheckpointError(f"checkpoint model does not fit net.{self.cfg.net.preset}: {e}") from None
+        self.opt.load_state_dict(ck["optimizer"])
+        self.iteration = int(ck["iteration"])
+        self.global_step = int(ck["global_step"])
+        self.episodes = int(ck["episodes"])
+        torch.set_rng_state(ck["torch_rng"])
+        self.gen.set_state(ck["sample_rng"])
+        self.np_rng.bit_generator.state = json.loads(ck["numpy_rng"])
+        self.env.set_state(state_from_tensors(ck["env"]))
+        self.obs = ck["obs"].numpy().copy()
+        self._ep_return = ck["ep_return"].numpy().copy()
+
+    @classmethod
+    def resume(cls, out: str | Path) -> Trainer:
+        """Continue the run in folder ``out`` from its checkpoint (its saved config is used)."""
+        from ..game.config import from_dict
+
+        out = Path(out)
+        ck = load_checkpoint(out / "checkpoint.pt")
+        cfg = from_dict(TrainConfig, ck["config"])
+        tr = cls(cfg, out, _resuming=True)
+        tr.load_state_dict(ck)
+        tr._truncate_csv()
+        return tr
+
+    def _truncate_csv(self) -> None:
+        """Drop log rows written after the checkpoint (the run died between checkpoints)."""
+        if self.out is None:
+            return
+        p = self.out / "progress.csv"
+        if not p.exists():
+            with open(p, "w", newline="") as f:
+                csv.writer(f).writerow(CSV_FIELDS)
+            return
+        with open(p, newline="") as f:
+            rows = list(csv.reader(f))
+        keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= self.iteration]
+        with open(p, "w", newline="") as f:
+            csv.writer(f).writerows(keep)

@@ -1,0 +1,134 @@
+"""The PPO trainer end to end: learning on a tiny game, checkpoints, exact resume, evaluation, CLI."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from hrlctf.cli import main  # noqa: E402
+from hrlctf.game.config import ConfigError, apply_overrides  # noqa: E402
+from hrlctf.rl.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
+from hrlctf.rl.config import train_preset  # noqa: E402
+from hrlctf.rl.evaluate import evaluate, wilson_interval  # noqa: E402
+from hrlctf.rl.policy import load_player  # noqa: E402
+from hrlctf.rl.trainer import CSV_FIELDS, Trainer  # noqa: E402
+
+TIMING = {"steps_per_s", "agent_samples_per_s", "time_env_s", "time_policy_s", "time_update_s"}
+
+
+def tiny(**ppo) -> object:
+    cfg = train_preset("tiny")
+    cfg = apply_overrides(cfg, ["game.map.bank_size=16"])
+    if ppo:
+        cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo))
+    return cfg
+
+
+def test_policy_learns_to_capture_on_a_tiny_map():
+    torch.set_num_threads(2)
+    cfg = replace(tiny(), total_steps=60 * 1024)  # ~60k game steps, ~10 s on 2 cores
+    tr = Trainer(cfg, None)
+    rows = tr.train(progress=False)
+    first = np.nanmean([r["win_rate"] for r in rows[:3]])
+    last = np.nanmean([r["win_rate"] for r in rows[-6:]])
+    # each mean covers >= 150 episodes: a rise of 0.3 is far outside their sampling noise (sd < 0.05)
+    assert last >= 0.5 and last >= first + 0.3, (first, last)
+
+
+def test_checkpoint_resume_is_exact(tmp_path):
+    cfg = replace(tiny(num_envs=4, rollout_steps=16, minibatch=64), frame_stack=2, total_steps=10**6,
+                  checkpoint_every=2)
+    straight = Trainer(cfg, tmp_path / "a")
+    straight.train(progress=False, max_iterations=4)
+    run = Trainer(cfg, tmp_path / "b")
+    run.train(progress=False, max_iterations=2)  # checkpoint after iteration 2
+    ck = tmp_path / "b" / "checkpoint.pt"
+    at_two = ck.read_bytes()
+    run.train(progress=False, max_iterations=1)  # iteration 3 is logged ...
+    ck.write_bytes(at_two)  # ... and the process dies before its checkpoint lands
+    again = Trainer.resume(tmp_path / "b")
+    assert again.iteration == 2
+    again.train(progress=False, max_iterations=2)
+    for (k, a), b in zip(straight.net.state_dict().items(), again.net.state_dict().values(), strict=True):
+        assert torch.equal(a, b), k
+
+    def rows(p: Path) -> list[dict[str, str]]:
+        with open(p / "progress.csv", newline="") as f:
+            return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+    assert len(rows(tmp_path / "a")) == 4
+    assert rows(tmp_path / "a") == rows(tmp_path / "b")
+    with open(tmp_path / "a" / "progress.csv", newline="") as f:
+        assert tuple(next(csv.reader(f))) == CSV_FIELDS
+
+
+def test_bad_checkpoints_are_refused(tmp_path):
+    cfg = replace(tiny(num_envs=2, rollout_steps=8, minibatch=16), total_steps=16)
+    tr = Trainer(cfg, tmp_path / "run")
+    tr.train(progress=False)
+    ck = tmp_path / "run" / "checkpoint.pt"
+    data = ck.read_bytes()
+    (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="corrupt or truncated"):
+        load_checkpoint(tmp_path / "trunc.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_checkpoint(tmp_path / "junk.pt")
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    other = replace(cfg, net=replace(cfg.net, hidden=64))
+    t2 = Trainer(other, None)
+    with pytest.raises(CheckpointError, match="does not fit"):
+        t2.load_state_dict(load_checkpoint(ck))
+    wide = replace(cfg, frame_stack=2)
+    t3 = Trainer(wide, None)
+    with pytest.raises(CheckpointError, match="does not match"):
+        t3.load_state_dict(load_checkpoint(ck))
+
+
+def test_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match="ppo.lr"):
+        apply_overrides(train_preset("tiny"), ["ppo.lr=-1"])
+    with pytest.raises(ConfigError, match="opponents"):
+        apply_overrides(train_preset("tiny"), ["opponents=['nosuch']"])
+    with pytest.raises(ConfigError, match="per-agent"):
+        apply_overrides(train_preset("tiny"), ['game.obs.mode="team"'])
+
+
+def test_wilson_interval_and_evaluation(tmp_path):
+    lo, hi = wilson_interval(90, 100)
+    assert lo == pytest.approx(0.8256, abs=1e-3) and hi == pytest.approx(0.9448, abs=1e-3)
+    assert wilson_interval(0, 10)[0] == 0.0 and wilson_interval(10, 10)[1] == pytest.approx(1.0)
+    cfg = replace(tiny(num_envs=2, rollout_steps=8, minibatch=16), total_steps=16)
+    Trainer(cfg, tmp_path / "run").train(progress=False)
+    rows = evaluate(lambda c, t: load_player(tmp_path / "run", c, t), cfg.game, ["stay", "random"], 30)
+    for r in rows:
+        assert r["games"] == 30 and r["win"] + r["draw"] + r["loss"] == pytest.approx(1.0)
+        assert r["win_lo"] <= r["win"] <= r["win_hi"]
+
+
+def test_cli_train_eval_play_and_resume(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["train", "--preset", "tiny", "--steps", "2048", "--out", str(out), "--no-progress",
+            "--set", "game.map.bank_size=8"]
+    assert main(args) == 0
+    assert (out / "checkpoint.pt").exists() and (out / "config.toml").exists() and (out / "meta.json").exists()
+    assert main(args) == 2  # refuses to overwrite a run
+    assert "already holds a run" in capsys.readouterr().err
+    assert main(["train", "--out", str(out), "--resume", "--steps", "3072", "--no-progress"]) == 0
+    assert "resuming" in capsys.readouterr().out
+    assert main(["eval", str(out), "--opponents", "stay,random", "--games", "20"]) == 0
+    text = capsys.readouterr().out
+    assert "| stay | 20 |" in text and (out / "eval.md").exists() and (out / "eval.json").exists()
+    gif = tmp_path / "m.gif"
+    assert main(["play", "--preset", "tiny", "--blue", str(out), "--red", "stay", "--out", str(gif),
+                 "--set", "map.bank_size=8"]) == 0
+    assert gif.exists()
+    assert main(["eval", str(tmp_path / "nope"), "--games", "2"]) == 2
+    assert "does not exist" in capsys.readouterr().err
