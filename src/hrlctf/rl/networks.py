@@ -16,8 +16,8 @@ Two presets (:class:`NetConfig`), both "conv encoder -> non-local block -> conv 
     conv 64 -> 64 k2 s2, ReLU                                          8x8 -> 4x4
     flatten -> dense hidden, ReLU -> actor (n_actions), critic (1)
 
-``compact`` -- the same design at a lower resolution, ~6x the thesis preset's training samples/s on a
-2-core CPU (``benchmarks/network_throughput.py``)::
+``compact`` -- the same design at a lower resolution, 5.5x the thesis preset's training samples/s on a
+2-core CPU (6.5x compiled; ``benchmarks/network_throughput.py``)::
 
     conv C_in -> width k3 s3 (non-overlapping 3x3 patches), ReLU      39x39 -> 13x13
     conv width -> width k3 s2 pad 1, ReLU                             13x13 -> 7x7
@@ -26,8 +26,8 @@ Two presets (:class:`NetConfig`), both "conv encoder -> non-local block -> conv 
     flatten -> dense hidden, ReLU -> actor (n_actions), critic (1)
 
 On a 39x39 crop every compact feature map stays centred on the agent (13, 7, 3 cells). Where the time goes
-on a CPU: the uint8-to-float conversion of the 55k-value input and the first convolution are about half of a
-compact training step; the 324-position attention dominates the thesis preset.
+on a CPU: the uint8-to-float conversion of the 55k-value input and the first convolution are about two thirds of
+a compact training step; the 324-position attention dominates the thesis preset.
 
 Convolutions use no padding (as the reference's "valid" convolutions; compact's second one pads 1) unless an
 input is smaller than the kernel, in which case just enough zero padding is added for one output: small maps
@@ -163,7 +163,7 @@ class ActorCritic(nn.Module):
         if not (_is_int(n_actions) and n_actions >= 1):
             raise ValueError(f"n_actions must be a positive integer; got {n_actions!r}")
         self.cfg = cfg
-        self.obs_shape = tuple(int(v) for v in obs_shape)
+        self.obs_shape: tuple[int, int, int] = (int(obs_shape[0]), int(obs_shape[1]), int(obs_shape[2]))
         self.n_actions = int(n_actions)
         c, h, w = self.obs_shape
         self._flops = 0
@@ -276,7 +276,7 @@ def build_network(cfg: NetConfig, obs_shape: tuple[int, int, int], n_actions: in
     """The actor-critic network of ``cfg`` for observations of ``obs_shape`` = ``(C_in, H, W)``."""
     if not isinstance(cfg, NetConfig):
         raise ConfigError(f"net = {cfg!r} is not allowed; expected a NetConfig")
-    return ActorCritic(cfg, tuple(obs_shape), n_actions)  # type: ignore[arg-type]
+    return ActorCritic(cfg, obs_shape, n_actions)
 
 
 def param_count(model: nn.Module) -> int:
