@@ -15,15 +15,12 @@ env-steps/s counts game steps; agent-steps/s multiplies by the 4 controlled agen
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from _common import machine_info, write_report
 from hrlctf.envs.vector import CTFVectorEnv
 from hrlctf.game.config import preset
 from hrlctf.game.engine import Engine
@@ -128,16 +125,12 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "env_throughput",
         "preset": "thesis",
         "seconds_per_figure": sec,
-        "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
-                    "python": sys.version.split()[0]},
+        "machine": machine_info(),
         "batched": rows,
         "gym_single_env": {"vs_stay": gym_stay, "vs_random": gym_random},
         "targets_met": targets,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
-    print(f"wrote {out}")
+    write_report(report, args.out)
     return 0
 
 

@@ -15,15 +15,14 @@ import argparse
 import csv
 import json
 import os
-import platform
 import shutil
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import torch
 
+from _common import machine_info
 from hrlctf.game.config import apply_overrides
 from hrlctf.rl.config import train_preset
 from hrlctf.rl.evaluate import evaluate, write_report
@@ -97,8 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     report = {
         "benchmark": "learning", "game_steps": tr.global_step, "iterations": tr.iteration,
         "train_minutes": train_s / 60, "net": cfg.net.preset, "opponents": OPPONENTS, "eval": rows,
-        "bar_met": met, "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                                    "python": sys.version.split()[0], "torch": torch.__version__},
+        "bar_met": met, "machine": machine_info(torch=torch.__version__),
     }
     (out.parent / "learning.json").write_text(json.dumps(report, indent=2))
     print(f"wrote {out / 'curve.png'}, {out / 'eval.md'}, {out.parent / 'learning.json'}")

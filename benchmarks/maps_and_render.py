@@ -13,10 +13,6 @@ Run: ``python benchmarks/maps_and_render.py [--out FILE]``.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
-import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -24,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _common import machine_info, write_report
 from hrlctf.game.config import MapConfig, preset
 from hrlctf.game.engine import Engine
 from hrlctf.game.maps import generate_bank, load_bank
@@ -69,12 +66,8 @@ def main(argv: list[str] | None = None) -> int:
             t = _best(lambda team=team, gcfg=gcfg, s=s: render_frame(s, 0, team=team, cfg=gcfg), 50)
             report[f"render_{name}_{label}_ms"] = t * 1e3
             print(f"render_frame {name} {label}: {t * 1e3:.2f} ms ({45 / (t * 1e3):.0f}x faster than ~45 ms)")
-    report["machine"] = {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
-                         "python": sys.version.split()[0]}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
-    print(f"wrote {out}")
+    report["machine"] = machine_info()
+    write_report(report, args.out)
     return 0
 
 

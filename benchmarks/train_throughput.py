@@ -13,16 +13,14 @@ Prints and writes ``benchmarks/results/train_throughput.json``. Run:
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import torch
 
+from _common import machine_info, write_report
 from hrlctf.rl.config import train_preset
 from hrlctf.rl.networks import NetConfig
 from hrlctf.rl.trainer import Trainer
@@ -89,12 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"compact / thesis samples/s: {best['compact'] / best['thesis']:.1f}x; "
           f"thesis best {best['thesis']:,.0f} samples/s (prototype: 97 fp32, 213 compile+bf16)")
     report = {"benchmark": "train_throughput", "bf16_ceiling_flops": ceiling, "results": results,
-              "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version.split()[0],
-                          "torch": torch.__version__}}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
-    print(f"wrote {out}")
+              "machine": machine_info(torch=torch.__version__)}
+    write_report(report, args.out)
     return 0
 
 

@@ -345,25 +345,15 @@ class Observer:
     def refresh(self, state: GameState) -> np.ndarray:
         """Rebuild every frame from ``state`` (e.g. after positions were changed from outside) without
         forgetting the episode's fog memory."""
-        if self.full:
-            team_frames(state, self.team, True, self.frames, parallel=self.parallel)
-            self.prev_pos[:] = state.pos
-            self.prev_alive[:] = state.alive
-        else:
-            team_frames(state, self.team, False, self.frames, self.fog_memory, self.seen, parallel=self.parallel)
-        if self.mode == "agent":
-            agent_crops(self.frames, state, self.team, self.out, self.self_channel)
-        elif self.self_channel:
-            self_frames(self.frames, state, self.team, self.out)
-        return self.out
+        return self.observe(state, None, keep_memory=True)
 
-    def observe(self, state: GameState, rebuild: np.ndarray | None = None) -> np.ndarray:
-        """Observations for the current state. ``rebuild`` marks games whose episode just (re)started;
-        ``None`` rebuilds everything."""
+    def observe(self, state: GameState, rebuild: np.ndarray | None = None, keep_memory: bool = False) -> np.ndarray:
+        """Observations for the current state. ``rebuild`` marks games whose episode just (re)started
+        (their fog memory is cleared unless ``keep_memory``); ``None`` rebuilds everything."""
         n = state.n_games
         if rebuild is None:
             rebuild = np.ones(n, np.bool_)
-        if self.fog_memory:
+        if self.fog_memory and not keep_memory:
             self.seen[rebuild] = 0
         if self.full:
             if rebuild.any():
