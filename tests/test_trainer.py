@@ -132,3 +132,38 @@ def test_cli_train_eval_play_and_resume(tmp_path, capsys):
     assert gif.exists()
     assert main(["eval", str(tmp_path / "nope"), "--games", "2"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_truncated_games_bootstrap_from_their_final_value_and_terminations_do_not():
+    cfg = apply_overrides(tiny(num_envs=8, rollout_steps=15), ["game.max_steps=5"])
+    tr = Trainer(cfg, None)
+    with torch.no_grad():  # a critic that says 5 everywhere
+        tr.net.critic.weight.zero_()
+        tr.net.critic.bias.fill_(5.0)
+    seen = []
+    step = tr.env.step
+
+    def spy(actions):
+        out = step(actions)
+        # terminated, truncated, env reward, and whether blue's unit died in the step
+        seen.append((out[2].copy(), out[3].copy(), out[1].copy(), out[4]["died"][:, 0].copy()))
+        return out
+
+    tr.env.step = spy
+    tr.collect()
+    term = np.stack([s[0] for s in seen])  # (T, N): one agent per game in the tiny game
+    trunc = np.stack([s[1] for s in seen])
+    env_rew = np.stack([s[2][:, 0] for s in seen])
+    assert trunc.any() and term.any(), "the rollout must contain both kinds of ends"
+    died = np.stack([s[3] for s in seen])
+    rew = tr.buf_rew.numpy()
+    alive_end = tr.buf_mask.numpy() & ~died
+    expect = env_rew + np.where(trunc & alive_end, cfg.ppo.gamma * 5.0, 0.0)
+    np.testing.assert_allclose(rew, expect, atol=1e-5)
+    assert (tr.buf_done.numpy().astype(bool)[term | trunc]).all()
+
+
+def test_tensorboard_logs_are_written(tmp_path):
+    cfg = replace(tiny(num_envs=2, rollout_steps=8, minibatch=16), total_steps=32, tensorboard=True)
+    Trainer(cfg, tmp_path / "run").train(progress=False)
+    assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
