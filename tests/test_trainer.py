@@ -123,6 +123,7 @@ def test_cli_train_eval_play_and_resume(tmp_path, capsys):
     assert "already holds a run" in capsys.readouterr().err
     assert main(["train", "--out", str(out), "--resume", "--steps", "3072", "--no-progress"]) == 0
     assert "resuming" in capsys.readouterr().out
+    assert "total_steps = 3072" in (out / "config.toml").read_text()
     assert main(["eval", str(out), "--opponents", "stay,random", "--games", "20"]) == 0
     text = capsys.readouterr().out
     assert "| stay | 20 |" in text and (out / "eval.md").exists() and (out / "eval.json").exists()

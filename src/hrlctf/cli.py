@@ -516,6 +516,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
             from dataclasses import replace
 
             tr.cfg = replace(tr.cfg, total_steps=int(float(args.steps)))
+            (out / "config.toml").write_text(dump_toml(tr.cfg))  # the run's saved config stays the truth
         print(f"resuming {out} at step {tr.global_step:,} (iteration {tr.iteration})")
     else:
         if (out / "checkpoint.pt").exists():
