@@ -65,7 +65,9 @@ def test_checkpoint_resume_is_exact(tmp_path):
     assert len(rows(tmp_path / "a")) == 4
     assert rows(tmp_path / "a") == rows(tmp_path / "b")
     with open(tmp_path / "a" / "progress.csv", newline="") as f:
-        assert tuple(next(csv.reader(f))) == CSV_FIELDS
+        assert tuple(next(csv.reader(f))) == (*CSV_FIELDS, "win_stay")  # a win-rate column per opponent
+    for r in rows(tmp_path / "a"):
+        assert r["win_stay"] == r["win_rate"]  # one opponent: its win rate is the rollout's
 
 
 def test_bad_checkpoints_are_refused(tmp_path):

@@ -4,7 +4,8 @@ Observations come in the controlled team's canonical orientation and actions are
 (see :mod:`hrlctf.game.observe`), so one policy can play either side. Finished games reset
 automatically in the same step ("same-step" autoreset): the returned observation of such a game is
 the first of its next episode and the last one of the finished episode is in
-``info["final_obs"]`` (rows ``info["final_idx"]``; with a sampled opponent pool,
+``info["final_obs"]`` (rows ``info["final_idx"]``; ``info["final_state"]`` is the
+:class:`~hrlctf.game.state.GameState` of those games as they ended; with a sampled opponent pool,
 ``info["final_opponent"]`` names who played them).
 """
 
@@ -343,6 +344,7 @@ class CTFVectorEnv:
         obs = self.observer.observe(self.state, np.zeros(self.num_envs, np.bool_))
         final_idx = np.flatnonzero(done)
         final_obs = obs[final_idx].copy() if final_idx.size else None
+        final_state = self.state.take(final_idx) if final_idx.size else None
         if final_idx.size and hasattr(self.opponent, "current_names"):
             # which member of a sampled opponent pool played each finished game
             final_opponent = self.opponent.current_names()[final_idx]
@@ -360,6 +362,7 @@ class CTFVectorEnv:
         info = self._info(res)
         info["final_idx"] = final_idx
         info["final_obs"] = final_obs
+        info["final_state"] = final_state
         if final_opponent is not None:
             info["final_opponent"] = final_opponent
         info["winner"] = np.where(info_done, winner, -1).astype(np.int8)

@@ -13,6 +13,7 @@ from typing import Literal
 from ..game.config import ConfigError, GameConfig, ObsConfig, _check
 from ..game.config import preset as game_preset
 from .networks import NetConfig
+from .shaping import ShapingConfig
 
 __all__ = ["PPOConfig", "TrainConfig", "TRAIN_PRESETS", "train_preset"]
 
@@ -66,6 +67,7 @@ class TrainConfig:
     """Everything a training run depends on; saved as ``config.toml`` in the run folder.
 
     ``total_steps`` counts game steps summed over the batch (one batched env step = ``num_envs``).
+    ``shaping`` adds potential-based reward shaping (:mod:`hrlctf.rl.shaping`; off by default).
     ``opponents`` are sampled uniformly per game per episode. ``device``: ``auto`` picks CUDA when
     present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast (``auto``: bf16 on
     CUDA and on CPUs with AMX/AVX-512-BF16, else fp32).
@@ -74,6 +76,7 @@ class TrainConfig:
     game: GameConfig = field(default_factory=_agent_game)
     net: NetConfig = field(default_factory=NetConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    shaping: ShapingConfig = field(default_factory=ShapingConfig)
     team: Literal["blue", "red"] = "blue"
     opponents: tuple[str, ...] = ("random", "patrol", "astar")
     frame_stack: int = 4
@@ -92,6 +95,7 @@ class TrainConfig:
         """Check every field; raise :class:`ConfigError` naming the first bad one."""
         self.net.validate("net")
         self.ppo.validate("ppo")
+        self.shaping.validate("shaping")
         _check(1 <= self.frame_stack <= 16, "frame_stack", "an integer in 1..16", self.frame_stack)
         _check(1 <= self.total_steps <= 10**13, "total_steps", "an integer >= 1", self.total_steps)
         _check(0 <= self.seed < 2**62, "seed", "an integer in 0..2**62-1", self.seed)

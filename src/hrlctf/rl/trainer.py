@@ -32,6 +32,7 @@ from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import TrainConfig
 from .networks import ActorCritic, build_network
 from .ppo import explained_variance, gae, ppo_loss
+from .shaping import FlagDistances, potential
 
 __all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS"]
 
@@ -101,7 +102,11 @@ class Trainer:
         self.buf_done = torch.zeros((t, b))
         self.buf_mask = torch.zeros((t, b), dtype=torch.bool)
         self._ep_return = np.zeros(p.num_envs)
+        #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
+        self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(cfg.opponents))
+        self.fields: tuple[str, ...] = CSV_FIELDS + tuple(f"win_{o}" for o in self.opponent_names)
         self._writer = None
+        self._flag_dist = FlagDistances()
         if not _resuming:
             self.obs, _ = self.env.reset(seed=cfg.seed)
             if self.out is not None:
@@ -116,7 +121,7 @@ class Trainer:
                 "device": str(self.device), "bf16": self.bf16, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
         (self.out / "meta.json").write_text(json.dumps(meta, indent=2))
         with open(self.out / "progress.csv", "w", newline="") as f:
-            csv.writer(f).writerow(CSV_FIELDS)
+            csv.writer(f).writerow(self.fields)
 
     def _tb(self) -> Any:
         if self._writer is None and self.out is not None and self.cfg.tensorboard:
@@ -145,11 +150,16 @@ class Trainer:
         n, a_n = p.num_envs, self.n_agents
         agents = self.base.agents
         wins = draws = losses = 0
+        per_opp = {o: [0, 0] for o in self.opponent_names}  # wins, games
         lengths: list[int] = []
         returns: list[float] = []
         t_env = t_pol = 0.0
+        shaping = self.cfg.shaping if self.cfg.shaping.enabled else None
+        team = self.base.team
         for t in range(p.rollout_steps):
             alive = self.base.state.alive[:, agents].reshape(-1)
+            if shaping is not None:
+                phi0 = self._potential(self.base.state, shaping)
             obs_t = torch.from_numpy(self.obs).reshape(n * a_n, *self.obs_shape)
             self.buf_obs[t].copy_(obs_t)
             t0 = time.perf_counter()
@@ -169,6 +179,14 @@ class Trainer:
                 _, v_final = self._policy(final)
                 survivors = alive.reshape(n, a_n)[trunc_idx] & ~died[trunc_idx]
                 rew[trunc_idx] += p.gamma * v_final.view(-1, a_n).numpy() * survivors
+            if shaping is not None:  # r + gamma * Phi(s') - Phi(s); Phi = 0 at a termination
+                phi1 = self._potential(self.base.state, shaping)
+                if idx.size:
+                    phi1[idx] = 0.0
+                    if trunc_idx.size:
+                        phi1[trunc_idx] = self._potential(info["final_state"].take(np.flatnonzero(trunc[idx])),
+                                                          shaping)
+                rew += p.gamma * phi1 - phi0
             self.buf_act[t] = act
             self.buf_logp[t] = logp
             self.buf_val[t] = val
@@ -178,10 +196,13 @@ class Trainer:
             self._ep_return += info["team_reward"]
             if idx.size:
                 win = info["winner"][idx]
-                team = self.base.team
                 wins += int((win == team).sum())
                 losses += int((win == 1 - team).sum())
                 draws += int((win == 2).sum())
+                for o, w in zip(info.get("final_opponent", ()), win, strict=False):
+                    if o in per_opp:
+                        per_opp[o][0] += int(w == team)
+                        per_opp[o][1] += 1
                 lengths += info["episode_length"][idx].tolist()
                 returns += self._ep_return[idx].tolist()
                 self._ep_return[idx] = 0.0
@@ -198,7 +219,11 @@ class Trainer:
             "episode_return": float(np.mean(returns)) if returns else nan,
             "time_env_s": t_env,
             "time_policy_s": t_pol,
+            **{f"win_{o}": (w / g if g else nan) for o, (w, g) in per_opp.items()},
         }
+
+    def _potential(self, state: Any, shaping: Any) -> np.ndarray:
+        return potential(state, self.base.team, self._flag_dist.fields(state), shaping)
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
@@ -269,6 +294,7 @@ class Trainer:
             "explained_variance": upd["explained_variance"], "lr": upd["lr"], "steps_per_s": steps / dt,
             "agent_samples_per_s": steps * self.n_agents / dt, "time_env_s": roll["time_env_s"],
             "time_policy_s": roll["time_policy_s"], "time_update_s": upd["time_update_s"],
+            **{f"win_{o}": roll[f"win_{o}"] for o in self.opponent_names},
         }
         self._log(row)
         return row
@@ -277,10 +303,10 @@ class Trainer:
         if self.out is None:
             return
         with open(self.out / "progress.csv", "a", newline="") as f:
-            csv.writer(f).writerow([row[k] for k in CSV_FIELDS])
+            csv.writer(f).writerow([row[k] for k in self.fields])
         w = self._tb()
         if w is not None:
-            for k in CSV_FIELDS[3:]:
+            for k in self.fields[3:]:
                 v = row[k]
                 if not (isinstance(v, float) and math.isnan(v)):
                     w.add_scalar(k, v, row["global_step"])
@@ -392,7 +418,7 @@ class Trainer:
         p = self.out / "progress.csv"
         if not p.exists():
             with open(p, "w", newline="") as f:
-                csv.writer(f).writerow(CSV_FIELDS)
+                csv.writer(f).writerow(self.fields)
             return
         with open(p, newline="") as f:
             rows = list(csv.reader(f))
