@@ -1,0 +1,201 @@
+"""The planner (thesis §3.4.5, Figure 3.16): mounts 2D policies and drives the robots with waypoints.
+
+At each decision the planner asks both teams' policies (any object with the heuristics'
+``seed / reset / act(state)`` interface: :mod:`hrlctf.envs.opponents` by name, a trained run folder through
+:func:`hrlctf.rl.policy.load_player`) for grid actions on the emulator's game state. The actions are
+resolved into target cells by the 2D engine itself (:meth:`hrlctf.game.engine.Engine.step` on a copy of
+the state: move conflicts, blocked cells, multi-cell runs and slower units exactly as in the 2D game), and
+each alive robot is sent a :class:`~hrlctf.sim3d.messages.Waypoint` to the centre of its target cell
+(UAVs at ``sim.uav_altitude``). A waypoint into a cell still held by another unit of the same layer is held
+back until the emulator has localised that unit out of it, so robots do not drive into each other.
+
+Every controller answers with an :class:`~hrlctf.sim3d.messages.Ack`; a rejected waypoint is a fault.
+The planner then monitors the robots' :class:`~hrlctf.sim3d.messages.RobotStatus`: the next decision is due
+when every alive robot has reached its waypoint or is stalled, or after ``sim.decision_timeout`` seconds;
+stalled robots and robots that time out are flagged as :class:`~hrlctf.sim3d.messages.Fault`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..game.config import ConfigError, GameConfig
+from ..game.engine import Engine
+from ..game.state import GameState
+from .config import SimConfig
+from .messages import Ack, Fault, RobotStatus, Waypoint
+from .world import FieldGrid
+
+__all__ = ["Planner", "mount_policy", "resolve_moves"]
+
+
+def mount_policy(spec: Any, cfg: GameConfig, team: int, deterministic: bool = False) -> Any:
+    """A policy for ``team`` from ``spec``: a heuristic name (or comma-separated mixture) of
+    :mod:`hrlctf.envs.opponents`, a trained run folder / ``checkpoint.pt`` (loaded with
+    :func:`hrlctf.rl.policy.load_player`; needs the ``rl`` extra), or an object with ``seed``, ``reset`` and
+    ``act`` (returned as is). Raises ``ValueError`` naming what is allowed."""
+    if not isinstance(spec, (str, Path)):
+        for attr in ("seed", "reset", "act"):
+            if not callable(getattr(spec, attr, None)):
+                raise ValueError(f"policy {spec!r} has no {attr}() method; expected a heuristic name, a run folder "
+                                 "or an object with seed(), reset() and act(state)")
+        return spec
+    from ..envs.opponents import OPPONENTS, make_opponent
+
+    path = Path(spec)
+    if path.is_dir() and (path / "checkpoint.pt").exists() or path.is_file() and path.suffix == ".pt":
+        from ..rl.policy import load_player
+
+        return load_player(path, cfg, team, deterministic)
+    try:
+        return make_opponent(str(spec), cfg, team)
+    except ValueError as e:
+        raise ValueError(f"unknown policy {str(spec)!r}: {e}; or give a run folder / checkpoint.pt of hrlctf train "
+                         f"(heuristics: {', '.join(OPPONENTS)})") from None
+
+
+def resolve_moves(engine: Engine, state: GameState, actions: np.ndarray) -> np.ndarray:
+    """(U, 2) the cells the units of game 0 land on when ``actions`` (1, U world frame) are played, resolved
+    by the 2D engine's own move rules on a copy of ``state`` (which is not changed)."""
+    s = state.copy()
+    s.done[:] = False
+    engine.step(s, actions)
+    return s.pos[0].copy()
+
+
+class Planner:
+    """Mounts ``policies`` (blue, red) and turns their decisions into waypoints for the robots ``names``."""
+
+    def __init__(self, engine: Engine, policies: Sequence[Any], grid: FieldGrid, names: list[str],
+                 sim: SimConfig | None = None):
+        if len(policies) != 2:
+            raise ValueError(f"the planner needs 2 policies (blue, red); got {len(policies)}")
+        self.engine = engine
+        self.cfg = engine.cfg
+        self.policies = list(policies)
+        self.grid = grid
+        self.names = list(names)
+        self.sim = sim if sim is not None else grid.sim
+        self.faults: list[Fault] = []
+        self.decisions = 0
+        self.decision_t = 0.0
+        self._seq = 0
+        self.sent: dict[str, Waypoint] = {}
+        self.held: dict[str, Waypoint] = {}
+        self.acks: dict[str, Ack] = {}
+        self._flagged: set[tuple[str, int, str]] = set()
+        self.last_actions = np.zeros((1, len(names)), np.int8)
+
+    def mount(self, state: GameState, seeds: Sequence[int]) -> None:
+        """Seed and reset both policies on the game ``state``; a policy whose observations do not fit this game
+        fails here with its :class:`~hrlctf.game.config.ConfigError`."""
+        mask = np.ones(1, np.bool_)
+        for t, p in enumerate(self.policies):
+            p.seed(np.array([int(seeds[t])], np.int64))
+            try:
+                p.reset(state, mask)
+            except ConfigError as e:
+                raise ConfigError(f"the {('blue', 'red')[t]} policy cannot play this game: {e}") from None
+
+    def actions(self, state: GameState) -> np.ndarray:
+        """(1, U) world-frame actions of both policies for ``state``."""
+        lay = state.layout
+        acts = np.zeros((1, lay.n_units), np.int8)
+        for t, p in enumerate(self.policies):
+            sl = lay.team_slice(t)
+            try:
+                a = np.asarray(p.act(state))
+            except ConfigError as e:
+                raise ConfigError(f"the {('blue', 'red')[t]} policy cannot play this game: {e}") from None
+            n = sl.stop - sl.start
+            if a.shape != (1, n):
+                raise ValueError(f"the {('blue', 'red')[t]} policy returned actions of shape {a.shape}; "
+                                 f"expected (1, {n})")
+            acts[:, sl] = a
+        return acts
+
+    def decide(self, state: GameState, t: float, actions: np.ndarray | None = None) -> list[Waypoint]:
+        """Take a decision on ``state`` at time ``t``: the policies' actions (or ``actions``, (1, U) world frame)
+        resolved into waypoints. Returns the waypoints to send now (others are held, see :meth:`release`)."""
+        acts = self.actions(state) if actions is None else np.asarray(actions, np.int8).reshape(1, -1)
+        self.last_actions = acts
+        targets = resolve_moves(self.engine, state, acts)
+        self.decisions += 1
+        self.decision_t = t
+        self.sent.clear()
+        self.held.clear()
+        self.acks.clear()
+        lay = state.layout
+        alt = self.sim.uav_altitude
+        for k in np.flatnonzero(state.alive[0]):
+            k = int(k)
+            r, c = int(targets[k, 0]), int(targets[k, 1])
+            x, y = self.grid.cell_center(r, c)
+            self._seq += 1
+            wp = Waypoint(self.names[k], self._seq, float(x), float(y), alt if lay.is_air[k] else 0.0, (r, c), t)
+            self.held[wp.robot] = wp
+        return self.release(state)
+
+    def release(self, state: GameState) -> list[Waypoint]:
+        """Held waypoints whose target cell no other alive unit of the robot's layer holds any more."""
+        if not self.held:
+            return []
+        pos, alive, air = state.pos[0], state.alive[0], state.layout.is_air
+        out = []
+        for name, wp in list(self.held.items()):
+            k = self.names.index(name)
+            if not alive[k]:
+                del self.held[name]
+                continue
+            others = alive & (air == air[k])
+            others[k] = False
+            if (others & (pos[:, 0] == wp.cell[0]) & (pos[:, 1] == wp.cell[1])).any():
+                continue
+            del self.held[name]
+            self.sent[name] = wp
+            out.append(wp)
+        return out
+
+    def on_ack(self, ack: Ack, t: float) -> None:
+        """Record a controller's answer; a rejection is a fault."""
+        self.acks[ack.robot] = ack
+        if not ack.accepted:
+            self._fault(Fault(t, ack.robot, "rejected", ack.reason), ack.seq)
+
+    def _fault(self, f: Fault, seq: int) -> None:
+        key = (f.robot, seq, f.kind)
+        if key not in self._flagged:
+            self._flagged.add(key)
+            self.faults.append(f)
+
+    def due(self, statuses: list[RobotStatus], state: GameState, t: float) -> bool:
+        """Whether the next decision is due (see the module docstring); flags stalled and late robots."""
+        alive = state.alive[0]
+        waiting = False
+        late = t - self.decision_t > self.sim.decision_timeout
+        for st in statuses:
+            k = self.names.index(st.robot)
+            if not alive[k] or not st.enabled:
+                continue
+            wp = self.sent.get(st.robot) or self.held.get(st.robot)
+            if wp is None:
+                continue
+            ack = self.acks.get(st.robot)
+            if ack is not None and not ack.accepted:
+                continue
+            if st.robot in self.held or st.seq != wp.seq or not st.reached:
+                if st.stalled and st.seq == wp.seq:
+                    self._fault(Fault(t, st.robot, "stalled", f"no progress towards cell {wp.cell} for "
+                                      f"{self.sim.stall_time:g} s"), wp.seq)
+                    continue
+                if late:
+                    self._fault(Fault(t, st.robot, "timeout", f"cell {wp.cell} not reached in "
+                                      f"{self.sim.decision_timeout:g} s"), wp.seq)
+                    continue
+                waiting = True
+        return not waiting
+
