@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["gae", "PPOLoss", "ppo_loss", "explained_variance"]
+__all__ = ["gae", "segmented_gae", "PPOLoss", "ppo_loss", "explained_variance"]
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
@@ -88,3 +88,43 @@ def explained_variance(pred: torch.Tensor, target: torch.Tensor) -> float:
     if var.item() == 0:
         return float("nan")
     return (1.0 - (target - pred).var() / var).item()
+
+
+def segmented_gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, starts: torch.Tensor,
+                  last_values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE over decision segments, for a controller that acts only where ``starts`` is true (an SMDP).
+
+    ``rewards``, ``values``, ``dones``, ``starts``: (T, B) per primitive step; ``values[t]`` is the
+    controller's value at step ``t`` (only read where ``starts``); ``last_values`` (B,) its value after the
+    last step. A segment runs from a start to the step before the next start, or to the end of the episode
+    (``dones``) or of the rollout. Its reward is ``R = sum_j gamma^j r_{t+j}`` over its ``L`` steps and its
+    TD error ``R + gamma^L V(next start) - V(start)`` (no bootstrap after a done; after the rollout's last
+    step, ``last_values`` stands in for the next start). Advantages chain over decisions with factor
+    ``lam * gamma^L``. Returns ``(advantages, returns)`` (T, B), defined where ``starts`` (0 elsewhere).
+    A segment whose start lies before the rollout (a segment carried over) is not a sample here: only the
+    steps from the rollout's first start onwards count. A truncation is bootstrapped by the caller adding
+    ``gamma * V(final)`` to that step's reward, as for :func:`gae`.
+    """
+    t_len = rewards.shape[0]
+    starts = starts.to(torch.bool)
+    not_done = 1.0 - dones.to(rewards.dtype)
+    adv = torch.zeros_like(rewards)
+    ret = torch.zeros_like(rewards)
+    seg_r = torch.zeros_like(last_values)  # discounted reward from t to the segment's end
+    seg_disc = torch.ones_like(last_values)  # gamma^L of the segment tail from t
+    bound_v = last_values.clone()  # value after the segment's end (0 after a done)
+    bound_adv = torch.zeros_like(last_values)  # advantage of the next segment (0 after a done / rollout end)
+    for t in reversed(range(t_len)):
+        ends_here = (dones[t] > 0) | (starts[t + 1] if t + 1 < t_len else torch.ones_like(starts[t]))
+        if t + 1 < t_len:
+            nxt = starts[t + 1]
+            bound_v = torch.where(nxt, values[t + 1], bound_v)
+            bound_adv = torch.where(nxt, adv[t + 1], bound_adv)
+        bound_v = bound_v * not_done[t]
+        bound_adv = bound_adv * not_done[t]
+        seg_r = torch.where(ends_here, rewards[t], rewards[t] + gamma * seg_r)
+        seg_disc = torch.where(ends_here, torch.full_like(seg_disc, gamma), gamma * seg_disc)
+        a = seg_r + seg_disc * bound_v - values[t] + lam * seg_disc * bound_adv
+        adv[t] = torch.where(starts[t], a, torch.zeros_like(a))
+        ret[t] = torch.where(starts[t], a + values[t], torch.zeros_like(a))
+    return adv, ret
