@@ -165,8 +165,9 @@ def _wp(w, name, seq, r, c, z=0.0):
     return Waypoint(name, seq, float(x), float(y), z, (r, c), w.time)
 
 
-def test_ground_robot_reaches_a_sequence_of_waypoints(bank):
-    w = _world(bank, _cfg(1), [(4, 1), (4, 7)])
+@pytest.mark.parametrize("drive", ["differential", "skid"])
+def test_ground_robot_reaches_a_sequence_of_waypoints(bank, drive):
+    w = _world(bank, _cfg(1), [(4, 1), (4, 7)], SimConfig(ground_drive=drive))
     g = GroundController(w)
     route = [(4, 2), (3, 2), (3, 3), (5, 3), (5, 1)]  # straight, left turn, right turn, two cells back, a U-turn
     tol = w.sim.waypoint_tolerance * w.sim.cell_size
@@ -413,8 +414,8 @@ def test_messages_round_trip():
         assert messages.from_dict(d) == msg
     with pytest.raises(ValueError, match="message type 'Nope' is not allowed"):
         messages.from_dict({"type": "Nope"})
-    with pytest.raises(ValueError, match="Ack has no field 'x'"):
-        messages.from_dict({"type": "Ack", "x": 1})
+    with pytest.raises(ValueError, match="Ack has no field 'colour'"):
+        messages.from_dict({"type": "Ack", "colour": 1})
 
 
 def test_planner_needs_two_policies(bank):
@@ -422,3 +423,81 @@ def test_planner_needs_two_policies(bank):
     eng = Engine(cfg, bank)
     with pytest.raises(ValueError, match="needs 2 policies"):
         Planner(eng, ["astar"], FieldGrid(SimConfig(), 9, 9), ["a", "b"])
+
+
+def test_noisy_gps_is_filtered_and_localisation_does_not_flicker():
+    cfg = _tiny_cfg(10)
+    sim = SimConfig(gps_noise=0.1)
+    out, m = run_match(cfg, "astar", "patrol", seed=3, sim=sim)
+    assert out.faults == 0
+    for name in m.world.names:
+        moves = [e for e in out.events if e.kind == "cell" and e.robot == name]
+        assert len(moves) <= out.decisions  # speed 1: at most one new cell per decision, no flicker
+    # the controllers' estimate is much closer to the truth than a raw fix
+    est = m.ground._est
+    truth = m.world.positions()[m.world.ground]
+    assert est is not None and np.abs(est[:, :2] - truth[:, :2]).max() < 0.12
+
+
+def test_a_missing_gl_backend_says_what_to_install(monkeypatch):
+    from hrlctf.sim3d import render
+
+    monkeypatch.setattr(render, "_checked", {})
+    monkeypatch.setenv("MUJOCO_GL", "vulkan")
+    with pytest.raises(render.RenderError, match="MUJOCO_GL = 'vulkan' is not allowed; expected egl or osmesa"):
+        render.check_rendering()
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.setattr(render, "_PROBE", "raise ImportError('libOSMesa.so.8: cannot open shared object file')")
+    with pytest.raises(render.RenderError, match=r"MUJOCO_GL=osmesa \(ImportError: libOSMesa.*apt-get install -y "
+                                                 r"libosmesa6"):
+        render.check_rendering(timeout=30)
+    monkeypatch.setattr(render, "_PROBE", "import time; time.sleep(30)")
+    with pytest.raises(render.RenderError, match="did not answer within 1 s"):
+        render.check_rendering(timeout=1)
+
+
+def test_a_match_can_never_run_forever(bank):
+    cfg = _cfg(1).replace(max_steps=50)
+    m = Sim3DMatch(cfg, "stay", "stay", seed=0, engine=Engine(cfg, bank))
+    m.max_sim_time = 3.0  # the guard (normally max_steps * decision_timeout + 60 s)
+    with pytest.raises(RuntimeError, match="without ending; this is a bug"):
+        m.run()
+
+
+def test_a_team_of_uavs_only_flies(bank):
+    cfg = GameConfig(map=MapConfig(height=9, width=9, bank_size=1), blue=TeamConfig(n_ground=0, n_air=2),
+                     red=TeamConfig(n_ground=1))
+    w = _world(bank, cfg, [(4, 1), (3, 1), (4, 7)])
+    assert w.names == ["blue_a0", "blue_a1", "red_g0"] and w.wheel_speeds().shape == (1, 2)
+    q = QuadController(w)
+    for seq, k in enumerate(w.air):
+        r, c = (4, 3) if seq == 0 else (3, 3)
+        assert q.command(_wp(w, w.names[k], seq, r, c, 2.0)).accepted
+    assert _drive(w, quad=q, until=lambda: bool(q.reached.all()), seconds=6.0)
+
+
+def test_corrupted_waypoints_are_detected_and_sent_again():
+    cfg = _tiny_cfg(6)
+    m = Sim3DMatch(cfg, "astar", "patrol", seed=3)
+    hits = {"n": 0}
+
+    def noisy_link(controller, wp):  # a bit error on the first two messages to blue_g0: x is off by 3 cells
+        if wp.robot == "blue_g0" and hits["n"] < 2:
+            hits["n"] += 1
+            wp = Waypoint(wp.robot, wp.seq, wp.x + 3.0, wp.y, wp.z, wp.cell, wp.t)
+        return controller.command(wp)
+
+    m.link = noisy_link
+    out = m.run()
+    corrupt = [f for f in m.faults if f.kind == "corrupt"]
+    assert len(corrupt) == 2 and all(f.robot == "blue_g0" for f in corrupt)
+    assert not [f for f in m.faults if f.kind != "corrupt"]  # resent, followed, no other trouble
+    out2, _ = run_match(cfg, "astar", "patrol", seed=3)
+    assert (out.winner, out.reason, out.decisions) == (out2.winner, out2.reason, out2.decisions)
+
+    m = Sim3DMatch(cfg, "astar", "patrol", seed=3)
+    m.link = lambda c, wp: c.command(Waypoint(wp.robot, wp.seq + 1, wp.x, wp.y, wp.z, wp.cell, wp.t))  # always bad
+    m.start()
+    kinds = [f.kind for f in m.faults]
+    assert kinds.count("rejected") == len(m.world.names)  # each robot: 1 + 3 resends, then given up
+    assert kinds.count("corrupt") == 4 * len(m.world.names)

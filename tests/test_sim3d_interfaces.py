@@ -126,3 +126,43 @@ def test_cli_sim3d_eval_reports_both_worlds(tmp_path, capsys):
         assert r["games"] == 3 and len(r["winners"]) == 3
         assert r["win"] + r["draw"] + r["loss"] == pytest.approx(1.0)
         assert r["win_lo"] <= r["win"] <= r["win_hi"]
+
+
+def test_a_trained_ppo_run_plays_in_3d(tmp_path):
+    pytest.importorskip("torch")
+    from dataclasses import replace
+
+    from hrlctf.game.config import apply_overrides
+    from hrlctf.rl.config import train_preset
+    from hrlctf.rl.trainer import Trainer
+    from hrlctf.sim3d.match import run_match
+
+    cfg = apply_overrides(train_preset("tiny"), ["game.map.bank_size=4"])
+    cfg = replace(cfg, ppo=replace(cfg.ppo, num_envs=2, rollout_steps=8, minibatch=16), total_steps=16)
+    Trainer(cfg, tmp_path / "run").train(progress=False)
+    game = cfg.game.replace(max_steps=4)
+    out, m = run_match(game, str(tmp_path / "run"), "patrol", seed=1)
+    assert out.decisions <= 4 and out.winner in (0, 1, 2)
+    assert type(m.planner.policies[0]).__name__ == "PolicyPlayer"
+
+
+def test_with_per_decision_interaction_3d_reproduces_the_2d_games():
+    from hrlctf.envs.opponents import make_opponent
+    from hrlctf.game.config import MapConfig, preset
+    from hrlctf.sim3d.config import SimConfig
+    from hrlctf.sim3d.evaluate import sim_to_sim
+
+    cfg = preset("tiny").replace(max_steps=12, map=MapConfig(height=7, width=7, obstacle_density=0.05, bank_size=8))
+    rows = sim_to_sim(cfg, lambda c, t: make_opponent("astar", c, t), lambda c, t: make_opponent("roomba", c, t),
+                      games=5, seed=20, sim=SimConfig(interaction="decision"))
+    r2, r3 = rows
+    assert r3["winners"] == r2["winners"] and r3["same_winner"] == 1.0
+    assert r3["mean_length"] == r2["mean_length"] and r3["faults"] == 0
+
+
+def test_cli_without_mujoco_says_how_to_install(monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "mujoco", None)  # as if MuJoCo were not installed
+    assert main(["sim3d", "--preset", "tiny", "--no-video"]) == 1
+    assert "pip install 'hrlctf[sim3d]'" in capsys.readouterr().err

@@ -607,8 +607,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _sim3d_setup(args: argparse.Namespace) -> tuple[GameConfig, Any]:
+    from .sim3d.config import sim_config
+    from .sim3d.world import import_mujoco
+
     try:
-        from .sim3d.config import sim_config
+        import_mujoco()
     except ImportError as e:
         raise _Sim3DMissing(str(e)) from None
     cfg = _args_config(args)

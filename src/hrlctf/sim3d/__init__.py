@@ -2,7 +2,8 @@
 
 See ``docs/sim3d.md``. Importing this package sets ``MUJOCO_GL=egl`` (headless rendering) when the variable
 is unset and MuJoCo has not been imported yet; set ``MUJOCO_GL=osmesa`` to use OSMesa instead. MuJoCo is an
-optional dependency: ``pip install 'hrlctf[sim3d]'``.
+optional dependency (``pip install 'hrlctf[sim3d]'``) needed by the world and the renderer only: the
+messages, the emulator and the planner import without it.
 """
 
 from __future__ import annotations
@@ -12,11 +13,6 @@ import sys
 
 if "mujoco" not in sys.modules:
     os.environ.setdefault("MUJOCO_GL", "egl")
-
-try:
-    import mujoco  # noqa: F401
-except ImportError as e:  # pragma: no cover - depends on the installation
-    raise ImportError("hrlctf.sim3d needs MuJoCo: pip install 'hrlctf[sim3d]' (mujoco>=3.1, imageio-ffmpeg)") from e
 
 from .config import SimConfig  # noqa: E402
 from .match import MatchVideo, Sim3DMatch, run_match  # noqa: E402

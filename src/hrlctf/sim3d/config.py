@@ -39,6 +39,9 @@ class SimConfig:
     attitude loop at ``uav_rate_hz`` (its position loop at ``uav_position_rate_hz``), GPS at
     ``gps_rate_hz`` (the emulator localises every fix), the planner's checks at ``planner_rate_hz``.
 
+    Noise: with ``gps_noise > 0`` the controllers filter the GPS (``gps_filter``) and the emulator localises the
+    median of each robot's last three fixes, so a fix far off does not move a robot to another cell.
+
     Game mapping: one decision of the planner is one step of the 2D game. The next decision is due when
     every alive robot has reached its waypoint, or after ``decision_timeout`` s (robots that did not
     arrive are flagged). ``interaction = "change"`` runs the game's combat and capture every time a
@@ -54,6 +57,7 @@ class SimConfig:
     lon0: float = -88.2000  #: longitude (degrees) of world (0, 0)
     obstacle_height: float = 0.6  #: metres
     physics_dt: float = 0.005  #: seconds per physics step
+    ground_drive: Literal["differential", "skid"] = "differential"  #: two wheels + casters, or four-wheeled skid steer
     ground_max_speed: float = 1.0  #: m/s
     ground_max_turn: float = 2.5  #: rad/s
     ground_rate_hz: float = 20.0
@@ -63,6 +67,7 @@ class SimConfig:
     uav_position_rate_hz: float = 50.0  #: position loop
     gps_rate_hz: float = 10.0
     gps_noise: float = 0.0  #: standard deviation (m) of the horizontal GPS error
+    gps_filter: float = 0.2  #: with a noisy GPS: weight of a new fix in the controllers' position estimate
     planner_rate_hz: float = 10.0
     waypoint_tolerance: float = 0.12  #: fraction of a cell: a waypoint is reached within this distance
     localisation_margin: float = 0.1  #: fraction of a cell a fix must lie inside a new cell to enter it
@@ -103,6 +108,8 @@ class SimConfig:
                self.uav_rate_hz)
         _check(0.0 <= self.gps_noise <= 0.3 * self.cell_size, "gps_noise",
                f"a standard deviation in 0..{0.3 * self.cell_size:g} m (0.3 cells)", self.gps_noise)
+        _check(0.01 <= self.gps_filter <= 1.0, "gps_filter", "a weight in 0.01..1 (1: use the raw fixes)",
+               self.gps_filter)
         _check(0.02 <= self.waypoint_tolerance <= 0.3, "waypoint_tolerance", "a fraction of a cell in 0.02..0.3",
                self.waypoint_tolerance)
         _check(0.0 <= self.localisation_margin <= 0.3, "localisation_margin", "a fraction of a cell in 0..0.3",

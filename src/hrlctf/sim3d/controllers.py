@@ -4,7 +4,9 @@ Each controller drives all robots of its kind in one :class:`~hrlctf.sim3d.world
 the robots) and talks only in messages: it takes :class:`~hrlctf.sim3d.messages.Waypoint` (answered with
 an :class:`~hrlctf.sim3d.messages.Ack`) and :class:`~hrlctf.sim3d.messages.Disable`, and reports a
 :class:`~hrlctf.sim3d.messages.RobotStatus` per robot. It reads only the robots' sensors: GPS position
-(with the configured noise) and velocity, the IMU (orientation, gyro) and the wheel encoders.
+(with the configured noise) and velocity, the IMU (orientation, gyro) and the wheel encoders. With a noisy GPS
+the position is estimated by a complementary filter: dead reckoning (encoders and IMU heading for the rovers,
+the velocity for the UAVs) corrected towards each fix with weight ``sim.gps_filter``.
 
 * :class:`GroundController` (``sim.ground_rate_hz``): heading and distance P-control of a differential
   drive; it turns on the spot when the heading error is large and backs up onto a waypoint just behind it.
@@ -57,6 +59,7 @@ class _Base:
         self._best = np.full(n, np.inf)
         self._progress_t = np.zeros(n)
         self._last_t = 0.0
+        self._est: np.ndarray | None = None
         self.rejected = 0
 
     def __len__(self) -> int:
@@ -64,7 +67,7 @@ class _Base:
 
     def _reject(self, wp: Waypoint, reason: str) -> Ack:
         self.rejected += 1
-        return Ack(wp.robot, wp.seq, False, reason)
+        return Ack(wp.robot, wp.seq, False, reason, wp.x, wp.y, wp.z)
 
     def _validate(self, wp: Waypoint) -> str:
         """Why ``wp`` cannot be followed ('' if it can)."""
@@ -94,7 +97,7 @@ class _Base:
         self.stalled[i] = False
         self._best[i] = np.inf
         self._progress_t[i] = self.world.time
-        return Ack(wp.robot, wp.seq, True)
+        return Ack(wp.robot, wp.seq, True, "", wp.x, wp.y, wp.z)
 
     def disable(self, msg: Disable) -> None:
         """Stop the robot named in ``msg`` for good (actuators off); unknown names are ignored."""
@@ -103,6 +106,18 @@ class _Base:
             self.enabled[i] = False
             self.reached[i] = False
             self.world.disable(int(self.units[i]))
+
+    def _estimate(self, gps: np.ndarray, vel: np.ndarray, dt: float) -> np.ndarray:
+        """The position estimate: the GPS fix itself when the GPS is noise-free, otherwise a complementary filter
+        (predict with ``vel``, correct towards the fix with weight ``sim.gps_filter``)."""
+        if self.sim.gps_noise == 0.0:
+            return gps
+        if self._est is None:
+            self._est = gps.copy()
+        else:
+            self._est += vel * max(dt, 0.0)
+            self._est += self.sim.gps_filter * (gps - self._est)
+        return self._est
 
     def _track_progress(self, measure: np.ndarray, t: float) -> None:
         active = self.enabled & ~self.reached & ~np.isnan(self.target[:, 0])
@@ -153,9 +168,11 @@ class GroundController(_Base):
         dt = t - self._last_t
         self._last_t = t
         wheels = w.wheel_speeds()
-        self.odometry += 0.5 * np.abs(wheels.sum(1)) * w.wheel_radius * max(dt, 0.0)  # forward travel
-        p = w.gps_xy()[self.units]
+        speed = 0.5 * wheels.sum(1) * w.wheel_radius  # forward speed from the encoders
+        self.odometry += np.abs(speed) * max(dt, 0.0)
         yaw = w.yaws()[self.units]
+        vel = np.stack([speed * np.cos(yaw), speed * np.sin(yaw), np.zeros_like(speed)], 1)  # dead reckoning
+        p = self._estimate(w.gps_xy()[self.units], vel, dt)
         has = ~np.isnan(self.target[:, 0])
         dx = np.where(has, self.target[:, 0] - p[:, 0], 0.0)
         dy = np.where(has, self.target[:, 1] - p[:, 1], 0.0)
@@ -218,8 +235,8 @@ class QuadController(_Base):
         t = w.time
         dt = t - self._last_t
         self._last_t = t
-        p = w.gps_xy()[self.units]
         vel = w.velocities()[self.units]
+        p = self._estimate(w.gps_xy()[self.units], vel, dt)
         self.odometry += np.linalg.norm(vel, axis=1) * max(dt, 0.0)
         has = ~np.isnan(self.target[:, 0]) & self.enabled
         e = np.where(has[:, None], self.target - p, 0.0)

@@ -67,6 +67,7 @@ class CTFEmulator:
         self.kills = [0, 0]
         self.interactions = 0
         self._xy = np.full((lay.n_units, 2), np.nan)
+        self._hist: dict[int, list[tuple[float, float]]] = {}
         u = lay.n_units
         self._acc = StepResult.empty(1, u)  # what happened during the current decision
         self._changed_since_interaction = False
@@ -114,6 +115,12 @@ class CTFEmulator:
             lon.append(f.lon)
             self.time = max(self.time, f.t)
         x, y = self.grid.geodesy.to_xy(np.array(lat), np.array(lon))
+        if self.sim.gps_noise > 0:  # a noisy GPS: localise the median of each robot's last three fixes
+            for j, k in enumerate(ks):
+                hist = self._hist.setdefault(k, [])
+                hist.append((x[j], y[j]))
+                del hist[:-3]
+                x[j], y[j] = np.median(np.array(hist), axis=0)
         rows, cols = self.grid.to_cell(x, y)
         depth = self.grid.cell_depth(x, y, rows, cols)
         on = self.grid.on_map(rows, cols)

@@ -1,9 +1,11 @@
 """The sim-to-sim gap: a policy's win rate in the 2D game and on the simulated robots, on the same seeds.
 
 Game ``i`` starts from the 2D game's reset with seed ``seed + i`` in both worlds (the same map and spawn
-cells); the 2D games run on the engine (:func:`hrlctf.rl.evaluate.play_games`), the 3D ones as full
-:class:`~hrlctf.sim3d.match.Sim3DMatch` es. Rates come with Wilson 95 % intervals
-(:func:`hrlctf.rl.evaluate.wilson_interval`).
+cells), and the heuristics play the same random streams in both. The 2D games run on the engine
+(:func:`hrlctf.rl.evaluate.play_games`), the 3D ones as full :class:`~hrlctf.sim3d.match.Sim3DMatch` es.
+Rates come with Wilson 95 % intervals (:func:`hrlctf.rl.evaluate.wilson_interval`). With
+``sim.interaction = "decision"`` the 3D games reproduce the 2D ones (the same winner, reason and length:
+tested), so a gap measured with the default ``"change"`` comes from when combat happens on real robots.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from .match import Sim3DMatch
 __all__ = ["sim_to_sim", "rates", "format_markdown"]
 
 PolicyMaker = Callable[[GameConfig, int], Any]
+_SEED_STRIDE = 1_000_003  # play_games seeds team t's policy of game i with seed_i + 1_000_003 * (t + 1)
 
 
 def rates(winners: np.ndarray, lengths: np.ndarray, team: int = 0) -> dict[str, Any]:
@@ -57,7 +60,9 @@ def sim_to_sim(cfg: GameConfig, blue: PolicyMaker, red: PolicyMaker, games: int,
     winners, lengths, rtf, faults = [], [], [], 0
     t0 = time.perf_counter()
     for i in range(games):
-        m = Sim3DMatch(cfg, blue(cfg, 0), red(cfg, 1), seed=seed + i, sim=sim, engine=engine)
+        g = seed + i  # the policies' seeds of game i in play_games, so both worlds play the same streams
+        m = Sim3DMatch(cfg, blue(cfg, 0), red(cfg, 1), seed=g, sim=sim, engine=engine,
+                       seeds=(g + _SEED_STRIDE, g + 2 * _SEED_STRIDE))
         out = m.run()
         winners.append(out.winner)
         lengths.append(out.decisions)

@@ -122,10 +122,7 @@ class Sim3DEnv(gym.Env):
         acts = np.zeros((1, st.layout.n_units), np.int8)
         acts[0, self.agent_units] = to_world_actions(a.astype(np.int8), self.team)
         acts[:, self.enemy_units] = self.opponent.act(st)
-        if m._started:
-            m._decide(acts)
-        else:
-            m.start(acts)
+        m.decide(acts)
         m.advance(until_decision=True)
         res = m.results[-1]
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])

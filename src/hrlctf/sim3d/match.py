@@ -81,12 +81,13 @@ class Sim3DMatch:
     """One 3D match of ``blue`` against ``red`` (policy specs for :func:`~hrlctf.sim3d.planner.mount_policy`).
 
     The game starts from ``engine.new_state(1, seeds=seed)`` (the 2D game's reset with that seed) unless
-    ``state`` (one game, e.g. from :func:`hrlctf.game.engine.state_from_positions`) is given.
+    ``state`` (one game, e.g. from :func:`hrlctf.game.engine.state_from_positions`) is given. The policies are
+    seeded with ``seeds`` (blue, red), by default :func:`policy_seeds` of the game seed.
     """
 
     def __init__(self, cfg: GameConfig, blue: Any, red: Any, seed: int = 0, sim: SimConfig | None = None,
                  pool: MapBank | None = None, engine: Engine | None = None, offscreen: tuple[int, int] = (1280, 1280),
-                 state: GameState | None = None):
+                 state: GameState | None = None, seeds: tuple[int, int] | None = None):
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**62:
             raise ValueError(f"seed = {seed!r} is not allowed; expected an integer in 0..2**62-1")
         self.cfg = cfg
@@ -107,7 +108,7 @@ class Sim3DMatch:
         self.quads = QuadController(w)
         policies = [mount_policy(blue, cfg, 0), mount_policy(red, cfg, 1)]
         self.planner = Planner(self.engine, policies, w.grid, w.names, self.sim)
-        self.planner.mount(self.emulator.state, policy_seeds(self.seed))
+        self.planner.mount(self.emulator.state, seeds if seeds is not None else policy_seeds(self.seed))
         self.results: list[StepResult] = []
         self.on_decision: Callable[[Sim3DMatch], np.ndarray | None] | None = None
         self._controllers = {**{n: self.ground for n in self.ground.names}, **{n: self.quads for n in self.quads.names}}
@@ -135,10 +136,22 @@ class Sim3DMatch:
 
     def _send(self, waypoints: Sequence[Any]) -> None:
         t = self.world.time
-        for wp in waypoints:
-            self.planner.on_ack(self._controllers[wp.robot].command(wp), t)
+        queue = list(waypoints)
+        while queue:  # resends of corrupted waypoints are bounded by the planner (max_resends)
+            wp = queue.pop(0)
+            queue += self.planner.on_ack(self.link(self._controllers[wp.robot], wp), t)
 
-    def _decide(self, actions: np.ndarray | None = None) -> None:
+    def link(self, controller: Any, wp: Any) -> Any:
+        """Deliver waypoint ``wp`` to ``controller`` and return its :class:`Ack` (the radio link: in one process a
+        direct call; override it to model delays or corruption)."""
+        return controller.command(wp)
+
+    def decide(self, actions: np.ndarray | None = None) -> None:
+        """Take the next decision now (the first one through :meth:`start`): the policies' actions, or ``actions``
+        ((1, U) world frame), resolved into waypoints and sent to the controllers."""
+        if not self._started:
+            self.start(actions)
+            return
         self._send(self.planner.decide(self.emulator.state, self.world.time, actions))
 
     def _statuses(self) -> list:
@@ -150,7 +163,7 @@ class Sim3DMatch:
         if not self._started:
             self._started = True
             self._deliver(self.emulator.update(self.world.gps()))
-            self._decide(actions)
+            self._send(self.planner.decide(self.emulator.state, self.world.time, actions))
 
     def advance(self, until_decision: bool = True, frame_every: int = 0,
                 on_frame: Callable[[], None] | None = None) -> bool:
@@ -158,7 +171,8 @@ class Sim3DMatch:
         the game is over. With ``frame_every`` > 0, ``on_frame`` is called every that many physics steps.
 
         When a decision is due it is closed in the emulator (its :class:`StepResult` is appended to
-        :attr:`results`); the next decision is taken by :meth:`start` / the caller, see :meth:`run`.
+        :attr:`results`); with ``until_decision`` the caller takes the next one (:meth:`decide`, as :meth:`run`
+        does), otherwise the planner does.
         """
         if not self._started:
             self.start()
@@ -193,7 +207,7 @@ class Sim3DMatch:
                         return True
                     if until_decision:
                         return False
-                    self._decide()
+                    self.decide()
             if "ground" in due:
                 self.ground.update()
             if "uav_pos" in due:
@@ -234,7 +248,7 @@ class Sim3DMatch:
             while not self.advance(until_decision=True, frame_every=every, on_frame=frame if videos else None):
                 if progress is not None:
                     progress(self)
-                self._decide()
+                self.decide()
             if videos:
                 frame()
         finally:

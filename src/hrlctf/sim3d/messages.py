@@ -62,12 +62,19 @@ class Waypoint:
 
 @dataclass(frozen=True, slots=True)
 class Ack:
-    """A controller's answer to a :class:`Waypoint`: accepted, or rejected with the reason."""
+    """A controller's answer to a :class:`Waypoint`: accepted, or rejected with the reason.
+
+    ``x, y, z`` echo the target as the controller received it, so the planner can tell a corrupted message
+    (e.g. a bit error on the radio link) from a good one.
+    """
 
     robot: str
     seq: int
     accepted: bool
     reason: str = ""
+    x: float = float("nan")
+    y: float = float("nan")
+    z: float = float("nan")
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,13 +123,14 @@ class GameEvent:
 class Fault:
     """A problem the planner noticed while monitoring the robots.
 
-    ``kind``: ``"rejected"`` (a controller refused a waypoint), ``"timeout"`` (a waypoint was not
-    reached within the decision timeout), ``"stalled"`` (no progress for ``stall_time``).
+    ``kind``: ``"rejected"`` (a controller refused a waypoint), ``"corrupt"`` (the acknowledged target differs
+    from the one sent: the waypoint is sent again), ``"timeout"`` (a waypoint was not reached within the
+    decision timeout), ``"stalled"`` (no progress for ``stall_time``).
     """
 
     t: float
     robot: str
-    kind: Literal["rejected", "timeout", "stalled"]
+    kind: Literal["rejected", "corrupt", "timeout", "stalled"]
     detail: str = ""
 
 

@@ -9,7 +9,8 @@ each alive robot is sent a :class:`~hrlctf.sim3d.messages.Waypoint` to the centr
 (UAVs at ``sim.uav_altitude``). A waypoint into a cell still held by another unit of the same layer is held
 back until the emulator has localised that unit out of it, so robots do not drive into each other.
 
-Every controller answers with an :class:`~hrlctf.sim3d.messages.Ack`; a rejected waypoint is a fault.
+Every controller answers with an :class:`~hrlctf.sim3d.messages.Ack` echoing the target it received; a
+rejected waypoint is a fault, and a corrupted one (the echo differs from what was sent) is flagged and sent again.
 The planner then monitors the robots' :class:`~hrlctf.sim3d.messages.RobotStatus`: the next decision is due
 when every alive robot has reached its waypoint or is stalled, or after ``sim.decision_timeout`` seconds;
 stalled robots and robots that time out are flagged as :class:`~hrlctf.sim3d.messages.Fault`.
@@ -89,6 +90,8 @@ class Planner:
         self.acks: dict[str, Ack] = {}
         self._flagged: set[tuple[str, int, str]] = set()
         self.last_actions = np.zeros((1, len(names)), np.int8)
+        self.max_resends = 3
+        self._resends: dict[str, int] = {}
 
     def mount(self, state: GameState, seeds: Sequence[int]) -> None:
         """Seed and reset both policies on the game ``state``; a policy whose observations do not fit this game
@@ -129,6 +132,7 @@ class Planner:
         self.sent.clear()
         self.held.clear()
         self.acks.clear()
+        self._resends.clear()
         lay = state.layout
         alt = self.sim.uav_altitude
         for k in np.flatnonzero(state.alive[0]):
@@ -160,11 +164,33 @@ class Planner:
             out.append(wp)
         return out
 
-    def on_ack(self, ack: Ack, t: float) -> None:
-        """Record a controller's answer; a rejection is a fault."""
+    def on_ack(self, ack: Ack, t: float) -> list[Waypoint]:
+        """Record a controller's answer and return the waypoints to send again.
+
+        A rejection is a fault. An acknowledgement whose echoed target or number differs from the waypoint sent
+        means the message was corrupted on the way: a ``"corrupt"`` fault, and the waypoint is sent again under
+        a new number (at most :attr:`max_resends` times per decision; then it counts as rejected).
+        """
         self.acks[ack.robot] = ack
+        sent = self.sent.get(ack.robot)
+        if sent is not None and (ack.seq != sent.seq or not all(
+                abs(a - b) <= 1e-6 for a, b in ((ack.x, sent.x), (ack.y, sent.y), (ack.z, sent.z)))):
+            tries = self._resends.get(ack.robot, 0)
+            what = (f"sent #{sent.seq} to ({sent.x:.2f}, {sent.y:.2f}, {sent.z:.2f}), acknowledged #{ack.seq} "
+                    f"({ack.x:.2f}, {ack.y:.2f}, {ack.z:.2f})")
+            self._fault(Fault(t, ack.robot, "corrupt", what), ack.seq)
+            if tries >= self.max_resends:
+                self.acks[ack.robot] = Ack(ack.robot, sent.seq, False, f"corrupted {tries + 1} times: {what}")
+                self._fault(Fault(t, ack.robot, "rejected", self.acks[ack.robot].reason), sent.seq)
+                return []
+            self._resends[ack.robot] = tries + 1
+            self._seq += 1
+            again = Waypoint(sent.robot, self._seq, sent.x, sent.y, sent.z, sent.cell, t)
+            self.sent[ack.robot] = again
+            return [again]
         if not ack.accepted:
             self._fault(Fault(t, ack.robot, "rejected", ack.reason), ack.seq)
+        return []
 
     def _fault(self, f: Fault, seq: int) -> None:
         key = (f.robot, seq, f.kind)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .world import World
+from .world import World, import_mujoco
 
 __all__ = ["RenderError", "check_rendering", "Camera", "VideoWriter", "GL_HELP"]
 
@@ -74,7 +74,7 @@ class Camera:
     """Renders camera ``name`` of ``world`` (``overhead``, ``oblique`` or ``<uav>_cam``) at ``width x height``."""
 
     def __init__(self, world: World, name: str = "overhead", width: int = 480, height: int = 480):
-        import mujoco
+        mujoco = import_mujoco()
 
         for label, v in (("width", width), ("height", height)):
             if not isinstance(v, int) or not 16 <= v <= 2048:

@@ -7,8 +7,9 @@ reads their sensors (GPS with noise, IMU, wheel odometry) and applies their actu
 Robots, in the unit order of :class:`~hrlctf.game.state.UnitLayout` (blue ground, blue air, red
 ground, red air), are named ``blue_g0``, ``blue_a0``, ``red_g0``, ...:
 
-* ground robots: a differential-drive rover (two driven wheels with velocity actuators, a front and a
-  rear ball caster), 0.44 m long and 0.40 m wide, on a free joint;
+* ground robots: rovers 0.44 m long and 0.40 m wide on a free joint, with wheel velocity actuators:
+  differential drive (two driven wheels, a front and a rear ball caster; the default) or four-wheeled skid
+  steer (``sim.ground_drive = "skid"``, like the thesis's field robots);
 * UAVs: quadrotors (four rotors, each a thrust actuator with its reaction torque) that collide only
   with the ground, so they fly over obstacles and robots; each carries a downward camera ``<name>_cam``.
 
@@ -18,6 +19,7 @@ The field has a fixed ``overhead`` camera (north up, the 2D map's orientation) a
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +40,7 @@ __all__ = [
     "World",
     "TEAM_RGBA",
     "territory_rectangles",
+    "import_mujoco",
 ]
 
 EARTH_RADIUS = 6_371_000.0  #: metres (mean radius, as in the equirectangular projection)
@@ -54,6 +57,8 @@ _WHEEL_HW = 0.02
 _WHEEL_Y = 0.18  # wheel centre offset from the centre line
 _WHEEL_Z = -0.03  # wheel centre below the chassis centre
 _CASTER_R = 0.03
+_SKID_X = 0.13  # skid steer: front and rear wheel offset along the chassis
+_SKID_TRACK_GAIN = 1.6  # a skid-steer rover turns like a differential drive with a wider track (its wheels slip)
 _GROUND_Z = _WHEEL_R - _WHEEL_Z  # chassis centre height at rest
 # quadrotor geometry
 _ARM = 0.15  # rotor offset along x and y
@@ -179,21 +184,26 @@ def _cell_xy(sim: SimConfig, h: int, r: float, c: float) -> tuple[float, float]:
     return sim.origin_x + (c + 0.5) * cs, sim.origin_y + (h - r - 0.5) * cs
 
 
-def _ground_robot_xml(name: str, x: float, y: float, yaw: float, rgba: tuple[float, ...]) -> str:
+def _ground_robot_xml(name: str, x: float, y: float, yaw: float, rgba: tuple[float, ...],
+                      drive: str = "differential") -> str:
     cx, cy, cz = _CHASSIS
     col = _vec(*rgba)
     q = _vec(math.cos(yaw / 2), 0, 0, math.sin(yaw / 2))
+    # differential: one driven wheel per side and two casters; skid: two driven wheels per side (front "", rear "2")
+    spots = [("", 0.0)] if drive == "differential" else [("", _SKID_X), ("2", -_SKID_X)]
     wheels = []
     for side, sy in (("l", _WHEEL_Y), ("r", -_WHEEL_Y)):
-        wheels.append(
-            f'<body name="{name}_w{side}" pos="{_vec(0, sy, _WHEEL_Z)}">'
-            f'<joint name="{name}_w{side}" type="hinge" axis="0 1 0" damping="0.01"/>'
-            f'<geom name="{name}_w{side}" type="sphere" size="{_f(_WHEEL_R)}" group="3" '
-            f'mass="0.3" friction="1.2 0.02 0.001" rgba="0.1 0.1 0.1 1" contype="1" conaffinity="1"/>'
-            f'<geom name="{name}_w{side}_tyre" type="cylinder" size="{_vec(_WHEEL_R, _WHEEL_HW)}" euler="90 0 0" '
-            f'density="0" rgba="0.1 0.1 0.1 1" contype="0" conaffinity="0"/></body>'
-        )
-    casters = "".join(
+        for suffix, sx in spots:
+            w = f"{name}_w{side}{suffix}"
+            wheels.append(
+                f'<body name="{w}" pos="{_vec(sx, sy, _WHEEL_Z)}">'
+                f'<joint name="{w}" type="hinge" axis="0 1 0" damping="0.01"/>'
+                f'<geom name="{w}" type="sphere" size="{_f(_WHEEL_R)}" group="3" '
+                f'mass="0.3" friction="1.2 0.02 0.001" rgba="0.1 0.1 0.1 1" contype="1" conaffinity="1"/>'
+                f'<geom name="{w}_tyre" type="cylinder" size="{_vec(_WHEEL_R, _WHEEL_HW)}" euler="90 0 0" '
+                f'density="0" rgba="0.1 0.1 0.1 1" contype="0" conaffinity="0"/></body>'
+            )
+    casters = "" if drive != "differential" else "".join(
         f'<geom name="{name}_caster{i}" type="sphere" size="{_f(_CASTER_R)}" '
         f'pos="{_vec(sx, 0, _CASTER_R + 0.002 - _GROUND_Z)}" '
         f'mass="0.05" condim="1" friction="0 0 0" rgba="0.3 0.3 0.3 1" contype="1" conaffinity="1"/>'
@@ -342,7 +352,7 @@ def world_xml(cfg: GameConfig, sim: SimConfig, obstacles: np.ndarray, territory:
             parts.append(_uav_xml(names[k], x, y, TEAM_RGBA[t]))
         else:
             yaw = 0.0 if t == 0 else math.pi  # face the enemy half
-            parts.append(_ground_robot_xml(names[k], x, y, yaw, TEAM_RGBA[t]))
+            parts.append(_ground_robot_xml(names[k], x, y, yaw, TEAM_RGBA[t], sim.ground_drive))
     # cameras: overhead (north up, fits the field in a square image) and oblique from the south
     fovy = 45.0
     half = max(fw, fh) / 2 + 0.5 * cs
@@ -378,10 +388,12 @@ def world_xml(cfg: GameConfig, sim: SimConfig, obstacles: np.ndarray, territory:
                 )
         else:
             for side in ("l", "r"):
-                acts.append(
-                    f'<velocity name="{name}_w{side}" joint="{name}_w{side}" kv="1.5" ctrllimited="true" '
-                    f'ctrlrange="{_f(-wheel_ctrl)} {_f(wheel_ctrl)}" forcelimited="true" forcerange="-4 4"/>'
-                )
+                for suffix in ("",) if sim.ground_drive == "differential" else ("", "2"):
+                    w = f"{name}_w{side}{suffix}"
+                    acts.append(
+                        f'<velocity name="{w}" joint="{w}" kv="1.5" ctrllimited="true" '
+                        f'ctrlrange="{_f(-wheel_ctrl)} {_f(wheel_ctrl)}" forcelimited="true" forcerange="-4 4"/>'
+                    )
                 sens.append(f'<jointvel name="{name}_w{side}_vel" joint="{name}_w{side}"/>')
     ow, oh_px = offscreen
     rep = _f(1.0 / cs)  # one checker square per cell
@@ -406,6 +418,16 @@ def world_xml(cfg: GameConfig, sim: SimConfig, obstacles: np.ndarray, territory:
     )
 
 
+def import_mujoco() -> types.ModuleType:
+    """The ``mujoco`` module, or an ``ImportError`` saying how to install it."""
+    try:
+        import mujoco
+    except ImportError as e:
+        raise ImportError("the 3D simulation needs MuJoCo: pip install 'hrlctf[sim3d]' (mujoco>=3.1 and "
+                          f"imageio-ffmpeg) ({e})") from None
+    return mujoco
+
+
 def _yaw(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -421,7 +443,7 @@ class World:
 
     def __init__(self, cfg: GameConfig, sim: SimConfig, obstacles: np.ndarray, territory: np.ndarray,
                  flags: np.ndarray, cells: np.ndarray, seed: int = 0, offscreen: tuple[int, int] = (1280, 1280)):
-        import mujoco
+        mujoco = import_mujoco()
 
         self._mj = mujoco
         self.cfg = cfg
@@ -447,6 +469,8 @@ class World:
         self.body_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in self.names], np.int64)
 
         def sens(suffix: str, names: list[str]) -> np.ndarray:
+            if not names:
+                return np.zeros((0, 1), np.int64)
             rows = []
             for n in names:
                 i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, f"{n}{suffix}")
@@ -465,12 +489,15 @@ class World:
             return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
 
         self.wheel_act = np.array([[act(f"{n}_wl"), act(f"{n}_wr")] for n in gnames], np.int64).reshape(-1, 2)
+        #: the rear wheels of skid-steer rovers (driven like the front ones); empty for a differential drive
+        self.rear_wheel_act = (np.array([[act(f"{n}_wl2"), act(f"{n}_wr2")] for n in gnames], np.int64).reshape(-1, 2)
+                               if sim.ground_drive == "skid" else np.zeros((0, 2), np.int64))
         anames = [self.names[k] for k in self.air]
         self.rotor_act = np.array([[act(f"{n}_m{i}") for i in range(4)] for n in anames], np.int64).reshape(-1, 4)
         self.enabled = np.ones(len(self.names), np.bool_)
         self._geoms = [np.flatnonzero(np.isin(m.geom_bodyid, self._subtree(b))) for b in self.body_ids]
         self.wheel_radius = _WHEEL_R
-        self.wheel_track = 2 * _WHEEL_Y
+        self.wheel_track = 2 * _WHEEL_Y * (_SKID_TRACK_GAIN if sim.ground_drive == "skid" else 1.0)
         self.rotor_arm = _ARM
         self.rotor_km = _KM
         self.rotor_max = _ROTOR_MAX
@@ -552,6 +579,8 @@ class World:
         om = np.asarray(omega, np.float64).reshape(-1, 2).copy()
         om[~self.enabled[self.ground]] = 0.0
         self.data.ctrl[self.wheel_act] = om
+        if self.rear_wheel_act.size:
+            self.data.ctrl[self.rear_wheel_act] = om
 
     def set_rotors(self, thrust: np.ndarray) -> None:
         """Rotor thrusts (A, 4) newtons of the UAVs (disabled UAVs get 0)."""
@@ -570,6 +599,8 @@ class World:
         else:
             i = int(np.flatnonzero(self.ground == k)[0])
             d.ctrl[self.wheel_act[i]] = 0.0
+            if self.rear_wheel_act.size:
+                d.ctrl[self.rear_wheel_act[i]] = 0.0
         if self.sim.dead == "ghost":
             g = self._geoms[k]
             solid = (m.geom_contype[g] != 0) | (m.geom_conaffinity[g] != 0)
