@@ -18,7 +18,7 @@ from .rng import ENGINE_STREAM, seed_states
 from .state import GameState, StepResult, UnitLayout, new_state
 
 __all__ = [
-    "MapPool", "Engine", "min_spawn_cells", "state_from_positions", "interact", "check_actions",
+    "MapPool", "Engine", "min_spawn_cells", "state_from_positions", "interact", "finish_step", "check_actions",
     "PARALLEL_THRESHOLD",
 ]
 
@@ -62,6 +62,13 @@ def min_spawn_cells(cfg: GameConfig) -> int:
     return max(cfg.blue.n_ground, cfg.red.n_ground, cfg.blue.n_air, cfg.red.n_air, 1)
 
 
+def _reward_weights(cfg: GameConfig) -> np.ndarray:
+    """The reward weight vector the kernels read (layout ``kernels.W_*``)."""
+    r = cfg.rewards
+    return np.array([r.capture, r.flag_lost, r.kill, r.death, r.step, r.team_weight, r.individual_weight],
+                    np.float64)
+
+
 def check_actions(actions: np.ndarray, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
     """Validate an action array (integers in 0..4 of exactly ``shape``) and return it as int8."""
     a = np.asarray(actions)
@@ -83,10 +90,7 @@ class Engine:
         if pool is None:
             pool = load_bank(cfg.map, min_spawn=min_spawn_cells(cfg))
         self.set_pool(pool)
-        r = cfg.rewards
-        self.weights = np.array(
-            [r.capture, r.flag_lost, r.kill, r.death, r.step, r.team_weight, r.individual_weight], np.float64
-        )
+        self.weights = _reward_weights(cfg)
         self.parallel = parallel
         self._scratch: dict[int, tuple[np.ndarray, ...]] = {}
         self._reset_scratch: np.ndarray | None = None
@@ -224,6 +228,75 @@ def interact(state: GameState, territory_bias: float) -> tuple[GameState, StepRe
         float(territory_bias), s.rng, res.died, res.killers, res.captured_by,
     )
     return s, res
+
+
+#: ``max_steps`` given to the end kernel when the step limit must not be checked.
+_NO_STEP_LIMIT = int(np.iinfo(np.int32).max)
+
+
+def finish_step(state: GameState, result: StepResult, cfg: GameConfig, *,
+                advance_clock: bool = True) -> tuple[GameState, StepResult]:
+    """The end of a step alone (end check, then rewards) on copies: what :meth:`Engine.step` does after
+    :func:`interact`'s combat and capture.
+
+    Pure: neither ``state`` nor ``result`` is modified. ``state`` is the state after the step's interaction
+    (positions, survivors); ``result`` holds that step's events, i.e. the ``died``, ``killers`` and
+    ``captured_by`` of :func:`interact` (for several interactions in one step, as in the 3D emulator, their
+    union: ``died`` and ``killers`` or-ed, the first capture of each flag); its other fields are ignored.
+    ``cfg`` gives the rules (``end_on_elimination``, ``max_steps``, the teams' ground units) and the reward
+    weights. The engine's own kernels decide, so the rules are those of :meth:`Engine.step`:
+
+    * a capture ends the game (both flags at once: a draw); otherwise, with ``end_on_elimination`` and a death
+      in ``result``, a team that started with ground units and has none alive loses;
+    * the step counter ``t`` advances by one; if the game did not end and ``t`` reaches ``max_steps``, it is
+      truncated as a draw;
+    * the team and agent rewards of ``result``'s events.
+
+    ``advance_clock=False`` checks capture and elimination only: ``t`` stays and the step limit is not
+    checked (an end check in the middle of a step); the rewards are computed all the same.
+
+    Returns the new state (``t``, ``done``, ``winner``, ``reason`` updated) and a new :class:`StepResult` with
+    ``result``'s events and ``terminated``, ``truncated``, ``team_reward``, ``agent_reward`` filled. Unlike
+    :meth:`Engine.step` no game is skipped: pass games that were still running when the step began (a game
+    that this step's events already ended, e.g. by an ``advance_clock=False`` call, gets the same end again).
+    Raises ``TypeError`` / ``ValueError`` naming the argument that is of the wrong type or does not match.
+    """
+    if not isinstance(state, GameState):
+        raise TypeError(f"state must be a GameState; got {type(state).__name__}")
+    if not isinstance(result, StepResult):
+        raise TypeError(f"result must be a StepResult; got {type(result).__name__}")
+    if not isinstance(cfg, GameConfig):
+        raise TypeError(f"cfg must be a GameConfig; got {type(cfg).__name__}")
+    if not isinstance(advance_clock, bool | np.bool_):
+        raise TypeError(f"advance_clock must be True or False; got {advance_clock!r}")
+    n, u = state.n_games, state.layout.n_units
+    layout = UnitLayout.from_config(cfg)
+    if not (np.array_equal(layout.team, state.layout.team) and np.array_equal(layout.is_air, state.layout.is_air)):
+        raise ValueError(f"cfg has units {layout.n_ground} ground, {layout.n_air} air (blue, red) but state has "
+                         f"{state.layout.n_ground} ground, {state.layout.n_air} air")
+    for name, shape in (("died", (n, u)), ("killers", (n, u)), ("captured_by", (n, 2))):
+        arr = np.asarray(getattr(result, name))
+        if arr.shape != shape:
+            raise ValueError(f"result.{name} has shape {arr.shape}; expected {shape} for {n} games of {u} units")
+    cap = np.asarray(result.captured_by)
+    if cap.size and (cap.min() < -1 or cap.max() >= u):
+        raise ValueError(f"result.captured_by must hold unit indices in -1..{u - 1} (-1: no capture)")
+    s = state.copy()
+    out = StepResult.empty(n, u)
+    out.died[:] = result.died
+    out.killers[:] = result.killers
+    out.captured_by[:] = cap
+    t = s.t if advance_clock else s.t.copy()
+    max_steps = cfg.max_steps if advance_clock else _NO_STEP_LIMIT
+    lay, weights = s.layout, _reward_weights(cfg)
+    for i in range(n):
+        n_dead = int(out.died[i].sum())
+        kernels._end_game(i, s.alive, lay.team, lay.is_air, cfg.blue.n_ground, cfg.red.n_ground, out.captured_by,
+                          cfg.end_on_elimination, max_steps, t, s.done, s.winner, s.reason, out.terminated,
+                          out.truncated, n_dead)
+        kernels._reward_game(i, lay.team, lay.is_air, out.died, out.killers, out.captured_by, weights,
+                             out.team_reward, out.agent_reward, n_dead)
+    return s, out
 
 
 def state_from_positions(cfg: GameConfig, obstacles: np.ndarray, territory: np.ndarray, flags: np.ndarray,

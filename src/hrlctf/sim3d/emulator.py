@@ -8,10 +8,10 @@ cell of another alive unit of its layer), so GPS noise at a cell edge does not m
 units ever share a cell of one layer.
 
 The interaction (combat, eq. 3.1, then capture) is :func:`hrlctf.game.engine.interact`, run on the
-localised state; the end of the game (capture, elimination, step limit) and the rewards are the engine
-kernels' own (``hrlctf.game.kernels``), never a copy of the rules. Robots that die are sent a
-:class:`~hrlctf.sim3d.messages.Disable`. Observations of a team are the 2D game's
-(:class:`hrlctf.game.observe.Observer`).
+localised state; the end of the game (capture, elimination, step limit) and the rewards are
+:func:`hrlctf.game.engine.finish_step`, the engine's own end-of-step phase, never a copy of the rules.
+Robots that die are sent a :class:`~hrlctf.sim3d.messages.Disable`. Observations of a team are the 2D
+game's (:class:`hrlctf.game.observe.Observer`).
 
 One decision of the planner is one step of the 2D game: :meth:`CTFEmulator.end_decision` closes it (its
 rewards sum what happened during the decision, the step counter advances, the step limit is checked)
@@ -22,8 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..game import kernels
-from ..game.engine import Engine, interact
+from ..game.engine import Engine, finish_step, interact
 from ..game.observe import Observer
 from ..game.state import REASONS, GameState, StepResult
 from .config import SimConfig
@@ -31,8 +30,6 @@ from .messages import Disable, GameEvent, GpsFix, Outcome
 from .world import FieldGrid
 
 __all__ = ["CTFEmulator"]
-
-_NEVER = np.iinfo(np.int32).max
 
 
 class CTFEmulator:
@@ -198,21 +195,21 @@ class CTFEmulator:
             if k >= 0:
                 cell = (int(s.flags[0, t, 0]), int(s.flags[0, t, 1]))
                 out.append(GameEvent(self.time, "capture", self.names[k], cell, f"{('blue', 'red')[t]} flag"))
-        n_dead = int(res.died[0].sum())
-        t_copy = s.t.copy()  # the step counter advances once per decision (end_decision), not here
-        self._end(res.captured_by, n_dead, t_copy, _NEVER)
+        # the end check on this interaction's events; the step counter advances once per decision (end_decision)
+        self._end(res, advance_clock=False)
         if self.done:
             out.append(self._end_event())
         return out
 
-    def _end(self, captured_by: np.ndarray, n_dead: int, t: np.ndarray, max_steps: int) -> None:
-        s, c = self.state, self.cfg
-        term = np.zeros(1, np.bool_)
-        trunc = np.zeros(1, np.bool_)
-        kernels._end_game(0, s.alive, s.layout.team, s.layout.is_air, c.blue.n_ground, c.red.n_ground, captured_by,
-                          c.end_on_elimination, max_steps, t, s.done, s.winner, s.reason, term, trunc, n_dead)
-        self._acc.terminated |= term
-        self._acc.truncated |= trunc
+    def _end(self, events: StepResult, advance_clock: bool) -> StepResult:
+        """:func:`finish_step` on the current state; keeps its clock and end fields, returns its result."""
+        s = self.state
+        new, res = finish_step(s, events, self.cfg, advance_clock=advance_clock)
+        s.t[:] = new.t
+        s.done[:] = new.done
+        s.winner[:] = new.winner
+        s.reason[:] = new.reason
+        return res
 
     def _end_event(self) -> GameEvent:
         s = self.state
@@ -223,24 +220,22 @@ class CTFEmulator:
 
     def end_decision(self) -> tuple[StepResult, list[GameEvent | Disable]]:
         """Close the current decision (one 2D step): interact once if the mode is ``"decision"`` or nothing
-        changed since the last interaction, sum the decision's rewards with the engine's reward kernel, advance
-        the step counter and check the step limit. Returns the step's result and the new events."""
+        changed since the last interaction, then :func:`~hrlctf.game.engine.finish_step` on the decision's
+        events (their rewards, the step counter advanced, the step limit checked). Returns the step's result
+        and the new events.
+
+        A game that ended in an earlier decision is left untouched: zero rewards, no events (as
+        :meth:`~hrlctf.game.engine.Engine.step` treats a finished game)."""
         out: list[GameEvent | Disable] = []
+        if self.done and not self._interacted_this_decision:
+            return StepResult.empty(1, self.state.layout.n_units), out
         if not self.done and (self.sim.interaction == "decision" or not self._interacted_this_decision):
             out += self.interact()
+        was_done = self.done
+        res = self._end(self._acc, advance_clock=True)  # the decision's events: step limit, rewards, t + 1
+        if self.done and not was_done:
+            out.append(self._end_event())
         s = self.state
-        acc = self._acc
-        if not self.done:
-            no_capture = np.full((1, 2), -1, np.int16)
-            self._end(no_capture, 0, s.t, self.cfg.max_steps)
-            if self.done:
-                out.append(self._end_event())
-        else:
-            s.t[0] += 1
-        n_dead = int(acc.died[0].sum())
-        kernels._reward_game(0, s.layout.team, s.layout.is_air, acc.died, acc.killers, acc.captured_by,
-                             self.engine.weights, acc.team_reward, acc.agent_reward, n_dead)
-        res = acc
         self._acc = StepResult.empty(1, s.layout.n_units)
         self._interacted_this_decision = False
         self.events += [m for m in out if isinstance(m, GameEvent)]
