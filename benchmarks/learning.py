@@ -32,8 +32,16 @@ from hrlctf.rl.trainer import Trainer
 OPPONENTS = ["random", "patrol", "astar"]
 
 
+def _moving_average(y: list[float], k: int) -> list[float]:
+    out = []
+    for i in range(len(y)):
+        w = [v for v in y[max(0, i - k + 1):i + 1] if v == v]  # skip NaN (no game of that kind ended)
+        out.append(sum(w) / len(w) if w else float("nan"))
+    return out
+
+
 def plot_curve(csv_path: Path, png: Path, title: str) -> None:
-    """Rollout win rate (and its moving average) against game steps."""
+    """Rollout win rate (moving average) against game steps, overall and per opponent."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -44,16 +52,17 @@ def plot_curve(csv_path: Path, png: Path, title: str) -> None:
     x = [int(r["global_step"]) for r in rows]
     y = [float(r["win_rate"]) for r in rows]
     k = max(1, len(y) // 20)
-    ma = [sum(y[max(0, i - k + 1):i + 1]) / len(y[max(0, i - k + 1):i + 1]) for i in range(len(y))]
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(x, y, alpha=0.3, label="win rate per rollout")
-    ax.plot(x, ma, label=f"moving average ({k})")
+    ax.plot(x, y, alpha=0.2, label="win rate per rollout")
+    ax.plot(x, _moving_average(y, k), lw=2, label=f"all opponents (moving average of {k})")
+    for col in [c for c in rows[0] if c.startswith("win_") and c != "win_rate"]:
+        ax.plot(x, _moving_average([float(r[col]) for r in rows], k), lw=1, label=f"vs {col[4:]}")
     ax.axhline(0.9, color="k", ls="--", lw=0.8, label="bar 0.9")
     ax.set_xlabel("game steps")
     ax.set_ylabel("win rate")
     ax.set_ylim(0, 1)
     ax.set_title(title)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     plt.close(fig)

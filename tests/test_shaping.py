@@ -102,3 +102,42 @@ def test_shaping_config_errors_name_the_field():
         apply_overrides(train_preset("tiny"), ["shaping.attack=-1"])
     cfg = apply_overrides(train_preset("tiny"), ["shaping.defend=0.5"])
     assert cfg.shaping.defend == 0.5 and cfg.shaping.enabled
+
+
+def test_sub_rewards_mix_with_the_env_reward():
+    """attack: +1 per enemy killed, scout: +1 on capture, defend: +-1 at the end; mixed 0.8 / 0.2."""
+    from hrlctf.rl.subrewards import StepInfo, attack, defend, resolve_sub_reward, scout
+
+    info = {"died": np.array([[False, False, True, True], [False, False, False, False]]),
+            "captured_by": np.array([[-1, -1], [-1, 0]], np.int16)}  # game 1: blue unit 0 took red's flag
+    step = StepInfo(0, np.array([0, 1]), np.array([2, 3]), np.array([False, True]), np.zeros((2, 2), np.float32),
+                    np.array([False, True]), np.array([True, False]), info)
+    assert attack(step).tolist() == [[1.0, 1.0], [0.0, 0.0]]  # the air unit's death does not count
+    assert scout(step).tolist() == [[0.0, 0.0], [1.0, 1.0]]
+    assert defend(step).tolist() == [[1.0, 1.0], [1.0, 1.0]]
+    red = StepInfo(1, np.array([2, 3]), np.array([0, 1]), np.array([False, False]), np.zeros((2, 2), np.float32),
+                   np.array([False, True]), np.array([False, False]), info)
+    assert defend(red).tolist() == [[0.0, 0.0], [-1.0, -1.0]]  # red lost its flag in game 1
+    with pytest.raises(ConfigError, match="sub_reward"):
+        resolve_sub_reward("conquer")
+    with pytest.raises(ConfigError, match="cannot be loaded"):
+        resolve_sub_reward("hrlctf.rl.subrewards:missing")
+    assert resolve_sub_reward("hrlctf.rl.subrewards:scout") is scout
+
+
+def test_trainer_trains_on_the_mixed_sub_reward():
+    cfg = apply_overrides(train_preset("tiny"), ["game.map.bank_size=4", "ppo.num_envs=4", "ppo.rollout_steps=24"])
+    plain = Trainer(cfg, None)
+    mixed = Trainer(replace(cfg, sub_reward="defend", sub_reward_weight=0.8), None)
+    plain.collect()
+    mixed.collect()
+    assert (plain.buf_act == mixed.buf_act).all()
+    env_r, mix_r = plain.buf_rew.numpy(), mixed.buf_rew.numpy()
+    done = plain.buf_done.numpy() > 0
+    m = plain.buf_mask.numpy()
+    # away from episode ends the defend sub-reward is 0: the mix is 0.2 x the env reward
+    np.testing.assert_allclose(mix_r[~done & m], 0.2 * env_r[~done & m], atol=1e-6)
+    ends = done & m
+    assert ends.any()
+    sub = (mix_r[ends] - 0.2 * env_r[ends]) / 0.8
+    assert np.isin(np.round(sub, 5), [-1.0, 1.0, 0.0]).all()

@@ -67,7 +67,8 @@ class TrainConfig:
     """Everything a training run depends on; saved as ``config.toml`` in the run folder.
 
     ``total_steps`` counts game steps summed over the batch (one batched env step = ``num_envs``).
-    ``shaping`` adds potential-based reward shaping (:mod:`hrlctf.rl.shaping`; off by default).
+    ``sub_reward`` trains on ``sub_reward_weight * sub-reward + (1 - sub_reward_weight) * env reward``
+    (:mod:`hrlctf.rl.subrewards`; ``""`` = the env reward alone). ``shaping`` adds potential-based reward shaping (:mod:`hrlctf.rl.shaping`; off by default).
     ``opponents`` are sampled uniformly per game per episode. ``device``: ``auto`` picks CUDA when
     present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast (``auto``: bf16 on
     CUDA and on CPUs with AMX/AVX-512-BF16, else fp32).
@@ -77,6 +78,8 @@ class TrainConfig:
     net: NetConfig = field(default_factory=NetConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
+    sub_reward: str = ""
+    sub_reward_weight: float = 0.8
     team: Literal["blue", "red"] = "blue"
     opponents: tuple[str, ...] = ("random", "patrol", "astar")
     frame_stack: int = 4
@@ -96,6 +99,11 @@ class TrainConfig:
         self.net.validate("net")
         self.ppo.validate("ppo")
         self.shaping.validate("shaping")
+        _check(isinstance(self.sub_reward_weight, int | float) and 0.0 <= self.sub_reward_weight <= 1.0,
+               "sub_reward_weight", "a number in [0, 1]", self.sub_reward_weight)
+        from .subrewards import resolve_sub_reward
+
+        resolve_sub_reward(self.sub_reward)
         _check(1 <= self.frame_stack <= 16, "frame_stack", "an integer in 1..16", self.frame_stack)
         _check(1 <= self.total_steps <= 10**13, "total_steps", "an integer >= 1", self.total_steps)
         _check(0 <= self.seed < 2**62, "seed", "an integer in 0..2**62-1", self.seed)

@@ -33,6 +33,7 @@ from .config import TrainConfig
 from .networks import ActorCritic, build_network
 from .ppo import explained_variance, gae, ppo_loss
 from .shaping import FlagDistances, potential
+from .subrewards import StepInfo, resolve_sub_reward
 
 __all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS"]
 
@@ -107,6 +108,7 @@ class Trainer:
         self.fields: tuple[str, ...] = CSV_FIELDS + tuple(f"win_{o}" for o in self.opponent_names)
         self._writer = None
         self._flag_dist = FlagDistances()
+        self._sub_reward = resolve_sub_reward(cfg.sub_reward)
         if not _resuming:
             self.obs, _ = self.env.reset(seed=cfg.seed)
             if self.out is not None:
@@ -172,6 +174,11 @@ class Trainer:
             died = info["died"][:, agents]
             done_game = term | trunc
             rew = rew.astype(np.float32)
+            if self._sub_reward is not None:
+                w = self.cfg.sub_reward_weight
+                enemies = self.base.enemy_units
+                step = StepInfo(team, agents, enemies, self.base.layout.is_air[enemies], rew, term, trunc, info)
+                rew = (w * np.asarray(self._sub_reward(step), np.float32) + (1.0 - w) * rew).astype(np.float32)
             idx = info["final_idx"]
             trunc_idx = idx[trunc[idx]]
             if trunc_idx.size:  # bootstrap truncated games from the value of their final observation
