@@ -68,7 +68,8 @@ class TrainConfig:
 
     ``total_steps`` counts game steps summed over the batch (one batched env step = ``num_envs``).
     ``sub_reward`` trains on ``sub_reward_weight * sub-reward + (1 - sub_reward_weight) * env reward``
-    (:mod:`hrlctf.rl.subrewards`; ``""`` = the env reward alone). ``shaping`` adds potential-based reward shaping (:mod:`hrlctf.rl.shaping`; off by default).
+    (:mod:`hrlctf.rl.subrewards`; ``""`` = the env reward alone). ``shaping`` adds potential-based reward
+    shaping (:mod:`hrlctf.rl.shaping`; off by default).
     ``opponents`` are sampled uniformly per game per episode. ``device``: ``auto`` picks CUDA when
     present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast (``auto``: bf16 on
     CUDA and on CPUs with AMX/AVX-512-BF16, else fp32).
