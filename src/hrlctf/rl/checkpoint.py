@@ -52,7 +52,8 @@ def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any
                               f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
     if not isinstance(data, dict):
         raise CheckpointError(f"checkpoint {str(path)!r} holds a {type(data).__name__}, not a checkpoint dict")
-    missing = [k for k in REQUIRED_KEYS if k not in data]
+    required = REQUIRED_KEYS if kind == "hrlctf-ppo" else REQUIRED_KEYS[:2]  # other kinds check their own keys
+    missing = [k for k in required if k not in data]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks {', '.join(missing)}; not an hrlctf checkpoint")
     if data["format"] != kind:

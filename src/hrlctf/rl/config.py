@@ -14,6 +14,7 @@ from ..game.config import ConfigError, GameConfig, ObsConfig, _check
 from ..game.config import preset as game_preset
 from .networks import NetConfig
 from .shaping import ShapingConfig
+from .switching import HCConfig
 
 __all__ = ["PPOConfig", "TrainConfig", "TRAIN_PRESETS", "train_preset"]
 
@@ -67,7 +68,9 @@ class TrainConfig:
     """Everything a training run depends on; saved as ``config.toml`` in the run folder.
 
     ``total_steps`` counts game steps summed over the batch (one batched env step = ``num_envs``).
-    ``sub_reward`` trains on ``sub_reward_weight * sub-reward + (1 - sub_reward_weight) * env reward``
+    ``hc.library`` set makes the run train a hierarchical controller over those frozen sub-policies
+    (:mod:`hrlctf.rl.hierarchy`). ``sub_reward`` trains on
+    ``sub_reward_weight * sub-reward + (1 - sub_reward_weight) * env reward``
     (:mod:`hrlctf.rl.subrewards`; ``""`` = the env reward alone). ``shaping`` adds potential-based reward
     shaping (:mod:`hrlctf.rl.shaping`; off by default).
     ``opponents`` are sampled uniformly per game per episode. ``device``: ``auto`` picks CUDA when
@@ -79,6 +82,7 @@ class TrainConfig:
     net: NetConfig = field(default_factory=NetConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
+    hc: HCConfig = field(default_factory=HCConfig)
     sub_reward: str = ""
     sub_reward_weight: float = 0.8
     team: Literal["blue", "red"] = "blue"
@@ -100,6 +104,7 @@ class TrainConfig:
         self.net.validate("net")
         self.ppo.validate("ppo")
         self.shaping.validate("shaping")
+        self.hc.validate()
         _check(isinstance(self.sub_reward_weight, int | float) and 0.0 <= self.sub_reward_weight <= 1.0,
                "sub_reward_weight", "a number in [0, 1]", self.sub_reward_weight)
         from .subrewards import resolve_sub_reward

@@ -19,6 +19,7 @@ from ..game.observe import Observer, to_world_actions
 from ..game.state import GameState
 from .checkpoint import CheckpointError, load_checkpoint
 from .config import TrainConfig
+from .hierarchy import HierarchicalActor, SubPolicyLibrary
 from .networks import ActorCritic, build_network
 
 __all__ = ["PolicyPlayer", "load_player", "run_checkpoint_path"]
@@ -34,8 +35,11 @@ class PolicyPlayer:
     """``net`` (trained with ``train_cfg``) playing ``team`` of a batch of games of ``game_cfg``."""
 
     def __init__(self, net: ActorCritic, train_cfg: TrainConfig, game_cfg: GameConfig, team: int,
-                 deterministic: bool = False, name: str = "policy"):
+                 deterministic: bool = False, name: str = "policy", library: SubPolicyLibrary | None = None):
         self.net = net.eval()
+        #: With a library the network is a hierarchical controller choosing among its sub-policies.
+        self.library = library
+        self.hier: HierarchicalActor | None = None
         self.train_cfg = train_cfg
         self.game_cfg = game_cfg
         self.team = team
@@ -65,6 +69,8 @@ class PolicyPlayer:
         self._ring = np.zeros((k, *self.observer.out.shape), np.uint8)
         self._head = 0
         self._episode = np.full(state.n_games, -1, np.int64)
+        if self.library is not None:
+            self.hier = HierarchicalActor(self.library, self.train_cfg.hc.rule(), state.n_games, shape[0])
 
     def reset(self, state: GameState, mask: np.ndarray | None = None) -> None:
         """Games in ``mask`` start a new episode (detected from ``state.episode`` too)."""
@@ -86,13 +92,18 @@ class PolicyPlayer:
         if new.any():
             self._ring[:, new] = frames[new][None]
             self._episode[new] = state.episode[new]
+            if self.hier is not None:
+                self.hier.reset(new)
         order = [(self._head + 1 + j) % k for j in range(k)]
         stacked = np.concatenate([self._ring[j] for j in order], axis=2)  # (N, A, k*C, H, W)
         n, a = stacked.shape[:2]
         x = torch.from_numpy(stacked.reshape(n * a, *stacked.shape[2:])).to(self.device)
         logits, _ = self.net(x)
         logits = logits.float().cpu()
-        if self.deterministic:
+        if self.hier is not None:  # options where the switching rule says so, then the sub-policies act
+            options, _, _ = self.hier.decide(logits, self._gen, self.deterministic)
+            act = self.hier.library.act(x.cpu(), options, self._gen, self.train_cfg.hc.deterministic_subpolicies)
+        elif self.deterministic:
             act = logits.argmax(-1)
         else:
             act = torch.multinomial(torch.softmax(logits, -1), 1, generator=self._gen).squeeze(1)
@@ -114,5 +125,11 @@ def load_player(path: str | Path, game_cfg: GameConfig | None, team: int, determ
     except RuntimeError as e:
         raise CheckpointError(f"checkpoint {str(path)!r} does not fit net.{cfg.net.preset}: {e}") from None
     net.to(device)
+    library = None
+    if cfg.hc.enabled:
+        if "library" not in ck:
+            raise CheckpointError(f"checkpoint {str(path)!r} trains an HC but holds no sub-policy library")
+        library = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {str(path)!r}")
+        library.to(device)
     return PolicyPlayer(net, cfg, game_cfg if game_cfg is not None else cfg.game, team, deterministic,
-                        name=str(path))
+                        name=str(path), library=library)

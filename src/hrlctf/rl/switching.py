@@ -34,13 +34,14 @@ trial.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ..game.config import ConfigError
 
-__all__ = ["SwitchRule", "EveryStep", "FixedStep", "Confidence", "make_rule", "uncertainty", "RULES"]
+__all__ = ["HCConfig", "SwitchRule", "EveryStep", "FixedStep", "Confidence", "make_rule", "uncertainty", "RULES"]
 
 
 def uncertainty(probs: np.ndarray) -> np.ndarray:
@@ -172,3 +173,38 @@ def make_rule(name: str, **kwargs: Any) -> SwitchRule:
     if name not in RULES:
         raise ConfigError(f"hc.switching = {name!r} is not allowed; expected one of {', '.join(RULES)}")
     return RULES[name](**kwargs)
+
+
+@dataclass(frozen=True)
+class HCConfig:
+    """The hierarchical controller's settings (``TrainConfig.hc``).
+
+    ``library`` is a sub-policy library file (:mod:`hrlctf.rl.hierarchy`); empty means flat PPO (no HC).
+    ``switching`` picks the rule (``confidence``, ``fixed``, ``every``); ``fixed_steps`` is the fixed rule's
+    ``n``; ``c_delta`` / ``c_floor`` the confidence rule's parameters (module docstring).
+    ``deterministic_subpolicies`` makes the frozen sub-policies take their most likely action.
+    """
+
+    library: str = ""
+    switching: str = "confidence"
+    fixed_steps: int = 4
+    c_delta: float = 0.01
+    c_floor: float = 0.10
+    deterministic_subpolicies: bool = False
+
+    @property
+    def enabled(self) -> bool:
+        """Whether a sub-policy library is set (the run trains an HC)."""
+        return self.library != ""
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming ``hc.<field>`` for the first bad field."""
+        self.rule()
+
+    def rule(self) -> SwitchRule:
+        """A fresh switching rule of this config (call :meth:`SwitchRule.allocate` before use)."""
+        if self.switching == "fixed":
+            return FixedStep(self.fixed_steps)
+        if self.switching == "confidence":
+            return Confidence(self.c_delta, self.c_floor)
+        return make_rule(self.switching)

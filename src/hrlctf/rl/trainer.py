@@ -30,12 +30,16 @@ from ..envs.wrappers import FrameStack
 from ..game.config import dump_toml, to_dict
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import TrainConfig
+from .hierarchy import HierarchicalActor, SubPolicyLibrary
 from .networks import ActorCritic, build_network
-from .ppo import explained_variance, gae, ppo_loss
+from .ppo import explained_variance, gae, ppo_loss, segmented_gae
 from .shaping import FlagDistances, potential
 from .subrewards import StepInfo, resolve_sub_reward
 
-__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS"]
+__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS"]
+
+#: Extra log columns of a hierarchical run (plus ``use_<sub-policy>``: the share of agent-steps it acted).
+HC_FIELDS = ("hc_switch_rate", "hc_segment_length", "hc_uncertainty")
 
 CSV_FIELDS = (
     "iteration", "global_step", "episodes", "win_rate", "draw_rate", "loss_rate", "episode_length",
@@ -86,7 +90,15 @@ class Trainer:
         shape = self.env.single_observation_space.shape  # (A, C, H, W)
         self.n_agents = int(shape[0])
         self.obs_shape = tuple(int(x) for x in shape[1:])
-        self.net: ActorCritic = build_network(cfg.net, self.obs_shape, 5).to(self.device)
+        self.hier: HierarchicalActor | None = None
+        n_out = 5
+        if cfg.hc.enabled:
+            library = SubPolicyLibrary.load(cfg.hc.library)
+            library.check_compatible(self.obs_shape, cfg.frame_stack)
+            self.hier = HierarchicalActor(library.to(self.device), cfg.hc.rule(), p.num_envs, self.n_agents)
+            n_out = len(library)
+        self.n_outputs = n_out
+        self.net: ActorCritic = build_network(cfg.net, self.obs_shape, n_out).to(self.device)
         self.opt = torch.optim.Adam(self.net.parameters(), lr=p.lr, eps=1e-5)
         self.forward = torch.compile(self.net) if cfg.compile else self.net
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)
@@ -102,10 +114,13 @@ class Trainer:
         self.buf_rew = torch.zeros((t, b))
         self.buf_done = torch.zeros((t, b))
         self.buf_mask = torch.zeros((t, b), dtype=torch.bool)
+        self.buf_start = torch.ones((t, b), dtype=torch.bool)  # HC decision points (all steps for flat PPO)
         self._ep_return = np.zeros(p.num_envs)
         #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
         self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(cfg.opponents))
         self.fields: tuple[str, ...] = CSV_FIELDS + tuple(f"win_{o}" for o in self.opponent_names)
+        if self.hier is not None:
+            self.fields += HC_FIELDS + tuple(f"use_{k}" for k in self.hier.library.names)
         self._writer = None
         self._flag_dist = FlagDistances()
         self._sub_reward = resolve_sub_reward(cfg.sub_reward)
@@ -158,6 +173,11 @@ class Trainer:
         t_env = t_pol = 0.0
         shaping = self.cfg.shaping if self.cfg.shaping.enabled else None
         team = self.base.team
+        hier = self.hier
+        if hier is not None:
+            uses = np.zeros(len(hier.library))
+            switches = alive_steps = 0
+            unc: list[float] = []
         for t in range(p.rollout_steps):
             alive = self.base.state.alive[:, agents].reshape(-1)
             if shaping is not None:
@@ -165,9 +185,21 @@ class Trainer:
             obs_t = torch.from_numpy(self.obs).reshape(n * a_n, *self.obs_shape)
             self.buf_obs[t].copy_(obs_t)
             t0 = time.perf_counter()
-            act, logp, val = self._sample(self.buf_obs[t])
+            if hier is None:
+                act, logp, val = self._sample(self.buf_obs[t])
+                env_act = act
+            else:  # the HC picks options where its rule says so; the chosen sub-policies act
+                logits, val = self._policy(self.buf_obs[t])
+                act, logp, start = hier.decide(logits, self.gen)
+                env_act = hier.library.act(self.buf_obs[t], act, self.gen, self.cfg.hc.deterministic_subpolicies)
+                self.buf_start[t] = start
+                al = torch.from_numpy(alive)
+                uses += np.bincount(act[al].numpy(), minlength=len(hier.library))
+                switches += int((start & al).sum())
+                alive_steps += int(al.sum())
+                unc.append(float(hier.last_uncertainty[alive].mean()) if alive.any() else float("nan"))
             t1 = time.perf_counter()
-            self.obs, rew, term, trunc, info = self.env.step(act.view(n, a_n).numpy())
+            self.obs, rew, term, trunc, info = self.env.step(env_act.view(n, a_n).numpy())
             t2 = time.perf_counter()
             t_pol += t1 - t0
             t_env += t2 - t1
@@ -201,6 +233,8 @@ class Trainer:
             self.buf_done[t] = torch.from_numpy((done_game[:, None] | died).reshape(-1).astype(np.float32))
             self.buf_mask[t] = torch.from_numpy(alive)
             self._ep_return += info["team_reward"]
+            if hier is not None and idx.size:
+                hier.reset(done_game)  # new episodes: option 0, a decision on their first step
             if idx.size:
                 win = info["winner"][idx]
                 wins += int((win == team).sum())
@@ -227,7 +261,19 @@ class Trainer:
             "time_env_s": t_env,
             "time_policy_s": t_pol,
             **{f"win_{o}": (w / g if g else nan) for o, (w, g) in per_opp.items()},
+            **(self._hc_stats(uses, switches, alive_steps, unc) if hier is not None else {}),
         }
+
+    def _hc_stats(self, uses: np.ndarray, switches: int, alive_steps: int, unc: list[float]) -> dict[str, float]:
+        assert self.hier is not None
+        nan = float("nan")
+        rate = switches / alive_steps if alive_steps else nan
+        out = {"hc_switch_rate": rate, "hc_segment_length": 1.0 / rate if rate else nan,
+               "hc_uncertainty": float(np.nanmean(unc)) if unc else nan}
+        total = uses.sum()
+        for k, name in enumerate(self.hier.library.names):
+            out[f"use_{name}"] = float(uses[k] / total) if total else nan
+        return out
 
     def _potential(self, state: Any, shaping: Any) -> np.ndarray:
         return potential(state, self.base.team, self._flag_dist.fields(state), shaping)
@@ -239,11 +285,15 @@ class Trainer:
         with torch.no_grad():
             obs_last = torch.from_numpy(self.obs).reshape(-1, *self.obs_shape)
             _, last_v = self._policy(obs_last)
-        adv, ret = gae(self.buf_rew, self.buf_val, self.buf_done, last_v, p.gamma, p.gae_lambda)
+        if self.hier is None:
+            adv, ret = gae(self.buf_rew, self.buf_val, self.buf_done, last_v, p.gamma, p.gae_lambda)
+        else:  # one HC sample per decision, rewarded by what its segment gathered
+            adv, ret = segmented_gae(self.buf_rew, self.buf_val, self.buf_done, self.buf_start, last_v, p.gamma,
+                                     p.gae_lambda)
         b_obs = self.buf_obs.reshape(-1, *self.obs_shape)
         b_act, b_logp = self.buf_act.reshape(-1), self.buf_logp.reshape(-1)
         b_adv, b_ret, b_val = adv.reshape(-1), ret.reshape(-1), self.buf_val.reshape(-1)
-        valid = torch.nonzero(self.buf_mask.reshape(-1)).squeeze(1).numpy()
+        valid = torch.nonzero((self.buf_mask & self.buf_start).reshape(-1)).squeeze(1).numpy()
         if self.cfg.ppo.lr_schedule == "linear":
             frac = 1.0 - self.global_step / self.cfg.total_steps
             for g in self.opt.param_groups:
@@ -276,7 +326,7 @@ class Trainer:
                     break
             if stop:
                 break
-        m = self.buf_mask.reshape(-1)
+        m = (self.buf_mask & self.buf_start).reshape(-1)
         out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
         out["explained_variance"] = explained_variance(b_val[m], b_ret[m]) if m.any() else float("nan")
         out["lr"] = self.opt.param_groups[0]["lr"]
@@ -302,6 +352,7 @@ class Trainer:
             "agent_samples_per_s": steps * self.n_agents / dt, "time_env_s": roll["time_env_s"],
             "time_policy_s": roll["time_policy_s"], "time_update_s": upd["time_update_s"],
             **{f"win_{o}": roll[f"win_{o}"] for o in self.opponent_names},
+            **{k: roll[k] for k in self.fields[len(CSV_FIELDS) + len(self.opponent_names):]},
         }
         self._log(row)
         return row
@@ -363,7 +414,7 @@ class Trainer:
             "format_version": 1,
             "hrlctf": __version__,
             "config": to_dict(self.cfg),
-            "net": {"obs_shape": list(self.obs_shape), "n_actions": 5, "n_agents": self.n_agents},
+            "net": {"obs_shape": list(self.obs_shape), "n_actions": self.n_outputs, "n_agents": self.n_agents},
             "model": self.net.state_dict(),
             "optimizer": self.opt.state_dict(),
             "iteration": self.iteration,
@@ -375,6 +426,7 @@ class Trainer:
             "env": state_to_tensors(self.env.get_state()),
             "obs": torch.from_numpy(np.ascontiguousarray(self.obs)),
             "ep_return": torch.from_numpy(self._ep_return.copy()),
+            **({"hc": self.hier.get_state(), "library": self.hier.library.state_dict()} if self.hier else {}),
         }
 
     def save(self, path: str | Path | None = None) -> Path:
@@ -387,7 +439,7 @@ class Trainer:
 
     def load_state_dict(self, ck: dict[str, Any]) -> None:
         """Restore from :meth:`state_dict` output (validated by :func:`load_checkpoint`)."""
-        want = {"obs_shape": list(self.obs_shape), "n_actions": 5, "n_agents": self.n_agents}
+        want = {"obs_shape": list(self.obs_shape), "n_actions": self.n_outputs, "n_agents": self.n_agents}
         if ck["net"] != want:
             raise CheckpointError(f"checkpoint network {ck['net']} does not match this config's {want}")
         try:
@@ -404,6 +456,10 @@ class Trainer:
         self.env.set_state(state_from_tensors(ck["env"]))
         self.obs = ck["obs"].numpy().copy()
         self._ep_return = ck["ep_return"].numpy().copy()
+        if self.hier is not None:
+            if "hc" not in ck:
+                raise CheckpointError("the checkpoint holds no controller state but this config trains an HC")
+            self.hier.set_state(ck["hc"])
 
     @classmethod
     def resume(cls, out: str | Path) -> Trainer:

@@ -1,0 +1,212 @@
+"""Hierarchical control (thesis chapter 4): a library of frozen sub-policies and the controller acting over them.
+
+**Sub-policy library.** One file holding ``K`` trained sub-policies (attack, scout, defend, or a user's own),
+each with its network and metadata: the partial game it was trained in, its sub-reward, the network preset,
+its training steps and frame stack. Written atomically, read with ``torch.load(weights_only=True)``.
+:meth:`SubPolicyLibrary.from_runs` builds it from training run folders (``hrlctf train`` with
+``sub_reward = "attack"`` and a partial-game config). Every sub-policy must see the same observations (shape
+and frame stack) as the controller; a mismatch is refused with a message naming it.
+
+**Hierarchical actor.** Per agent the controller (HC) picks an option ``k`` (which sub-policy acts) whenever
+its switching rule (:mod:`hrlctf.rl.switching`) says so; in between, the running sub-policy keeps acting.
+The chosen sub-policy maps the agent's observation to a primitive action. The actor keeps the current
+option and the rule's state per agent, resets both per episode (a new episode starts with option 0 and a
+decision on its first step), and reports where decisions were made (the HC's samples for PPO).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from .. import __version__
+from ..game.config import ConfigError, from_dict, to_dict
+from ..registration import ENV_VERSION
+from .checkpoint import CheckpointError, save_checkpoint
+from .networks import ActorCritic, NetConfig, build_network
+from .switching import SwitchRule, uncertainty
+
+__all__ = ["SubPolicyLibrary", "HierarchicalActor", "LIBRARY_FORMAT"]
+
+LIBRARY_FORMAT = "hrlctf-subpolicies"
+
+
+class SubPolicyLibrary:
+    """Frozen sub-policies by name, all for observations of ``obs_shape`` with ``frame_stack`` frames."""
+
+    def __init__(self, names: list[str], nets: list[ActorCritic], meta: list[dict[str, Any]],
+                 obs_shape: tuple[int, int, int], frame_stack: int) -> None:
+        if not names or len(names) != len(nets) or len(names) != len(meta):
+            raise ValueError("a sub-policy library needs at least one sub-policy, with a network and metadata each")
+        if len(set(names)) != len(names):
+            raise ValueError(f"sub-policy names must be unique; got {names}")
+        for name, net in zip(names, nets, strict=True):
+            if tuple(net.obs_shape) != tuple(obs_shape) or net.n_actions != 5:
+                raise ValueError(f"sub-policy {name!r} takes {net.obs_shape} observations and gives {net.n_actions} "
+                                 f"actions; the library needs {tuple(obs_shape)} and 5")
+        self.names = list(names)
+        self.nets = [n.eval().requires_grad_(False) for n in nets]
+        self.meta = meta
+        self.obs_shape = tuple(int(x) for x in obs_shape)
+        self.frame_stack = int(frame_stack)
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def to(self, device: torch.device | str) -> SubPolicyLibrary:
+        """Move every network to ``device``."""
+        self.nets = [n.to(device) for n in self.nets]
+        return self
+
+    # ------------------------------------------------------------------ building and files
+    @classmethod
+    def from_runs(cls, runs: dict[str, str | Path]) -> SubPolicyLibrary:
+        """Build from training run folders (or checkpoint files), e.g. ``{"attack": "runs/attack", ...}``."""
+        from .checkpoint import load_checkpoint
+        from .config import TrainConfig
+        from .policy import run_checkpoint_path
+
+        names, nets, meta, shapes, stacks = [], [], [], set(), set()
+        for name, path in runs.items():
+            ck = load_checkpoint(run_checkpoint_path(path))
+            cfg = from_dict(TrainConfig, ck["config"])
+            if cfg.hc.enabled:
+                raise CheckpointError(f"run {str(path)!r} trained a hierarchical controller, not a sub-policy")
+            shape = tuple(int(x) for x in ck["net"]["obs_shape"])
+            net = build_network(cfg.net, shape, int(ck["net"]["n_actions"]))
+            net.load_state_dict(ck["model"])
+            names.append(name)
+            nets.append(net)
+            shapes.add(shape)
+            stacks.add(cfg.frame_stack)
+            meta.append({"run": str(path), "game": to_dict(cfg.game), "sub_reward": cfg.sub_reward,
+                         "sub_reward_weight": cfg.sub_reward_weight, "net": to_dict(cfg.net),
+                         "opponents": list(cfg.opponents), "steps": int(ck["global_step"]),
+                         "frame_stack": cfg.frame_stack})
+        if len(shapes) != 1 or len(stacks) != 1:
+            raise CheckpointError(f"the sub-policies see different observations (shapes {sorted(shapes)}, frame "
+                                  f"stacks {sorted(stacks)}); train them all on one map size and frame stack")
+        return cls(names, nets, meta, shapes.pop(), stacks.pop())
+
+    def state_dict(self) -> dict[str, Any]:
+        """The library as plain data (for :meth:`save` and for embedding in an HC checkpoint)."""
+        return {
+            "format": LIBRARY_FORMAT, "format_version": 1, "hrlctf": __version__, "env_version": ENV_VERSION,
+            "names": list(self.names), "obs_shape": list(self.obs_shape), "frame_stack": self.frame_stack,
+            "policies": [{"net": to_dict(n.cfg), "model": n.state_dict(), "meta": m}
+                         for n, m in zip(self.nets, self.meta, strict=True)],
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the library atomically."""
+        return save_checkpoint(self.state_dict(), path)
+
+    @classmethod
+    def from_state_dict(cls, data: dict[str, Any], where: str = "sub-policy library") -> SubPolicyLibrary:
+        """Rebuild from :meth:`state_dict` output, refusing other formats, game versions or broken networks."""
+        if not isinstance(data, dict) or data.get("format") != LIBRARY_FORMAT:
+            raise CheckpointError(f"{where} is not a sub-policy library (format {data.get('format')!r})"
+                                  if isinstance(data, dict) else f"{where} is not a sub-policy library")
+        if data.get("format_version") != 1:
+            raise CheckpointError(f"{where} has format_version {data.get('format_version')!r}; this hrlctf reads 1")
+        if data.get("env_version") != ENV_VERSION:
+            raise CheckpointError(f"{where} was trained on game version {data.get('env_version')!r}; this hrlctf "
+                                  f"plays version {ENV_VERSION}: retrain the sub-policies")
+        missing = [k for k in ("names", "obs_shape", "frame_stack", "policies") if k not in data]
+        if missing:
+            raise CheckpointError(f"{where} lacks {', '.join(missing)}")
+        shape = tuple(int(x) for x in data["obs_shape"])
+        nets = []
+        for name, p in zip(data["names"], data["policies"], strict=True):
+            try:
+                net = build_network(from_dict(NetConfig, p["net"]), shape, 5)
+                net.load_state_dict(p["model"])
+            except (ConfigError, RuntimeError, KeyError) as e:
+                raise CheckpointError(f"{where}: sub-policy {name!r} does not load: {e}") from None
+            nets.append(net)
+        return cls(list(data["names"]), nets, [p["meta"] for p in data["policies"]], shape, int(data["frame_stack"]))
+
+    @classmethod
+    def load(cls, path: str | Path) -> SubPolicyLibrary:
+        """Read a library file written by :meth:`save`."""
+        from .checkpoint import load_checkpoint
+
+        return cls.from_state_dict(load_checkpoint(path, kind=LIBRARY_FORMAT), f"sub-policy library {str(path)!r}")
+
+    def check_compatible(self, obs_shape: tuple[int, ...], frame_stack: int) -> None:
+        """Raise :class:`ConfigError` unless the controller's observations match the sub-policies'."""
+        if tuple(obs_shape) != self.obs_shape or frame_stack != self.frame_stack:
+            raise ConfigError(f"the sub-policies were trained on {self.obs_shape} observations with frame_stack = "
+                              f"{self.frame_stack}; this game gives {tuple(obs_shape)} with frame_stack = "
+                              f"{frame_stack}: use the same map size, observation settings and frame stack")
+
+    # ------------------------------------------------------------------ acting
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, options: torch.Tensor, gen: torch.Generator,
+            deterministic: bool = False) -> torch.Tensor:
+        """Primitive actions ``(B,)`` for observations ``(B, C, H, W)``, sub-policy ``options[b]`` acting."""
+        out = torch.zeros(obs.shape[0], dtype=torch.int64)
+        for k, net in enumerate(self.nets):
+            idx = torch.nonzero(options == k).squeeze(1)
+            if idx.numel() == 0:
+                continue
+            device = next(net.parameters()).device
+            logits, _ = net(obs[idx].to(device))
+            logits = logits.float().cpu()
+            if deterministic:
+                out[idx] = logits.argmax(-1)
+            else:
+                out[idx] = torch.multinomial(torch.softmax(logits, -1), 1, generator=gen).squeeze(1)
+        return out
+
+
+class HierarchicalActor:
+    """The HC's per-agent option state over ``n_games`` x ``n_agents`` (flattened game-major, as the trainer)."""
+
+    def __init__(self, library: SubPolicyLibrary, rule: SwitchRule, n_games: int, n_agents: int) -> None:
+        self.library = library
+        self.rule = rule
+        self.n_games, self.n_agents = int(n_games), int(n_agents)
+        rule.allocate(self.n_games, self.n_agents)
+        self.options = torch.zeros(self.n_games * self.n_agents, dtype=torch.int64)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """New episodes in the games of ``mask`` (all when None): option 0 and the rule's episode start."""
+        self.rule.reset(mask)
+        if mask is None:
+            self.options.zero_()
+        else:
+            per_agent = torch.from_numpy(np.repeat(np.asarray(mask, bool), self.n_agents))
+            self.options[per_agent] = 0
+
+    def decide(self, hc_logits: torch.Tensor, gen: torch.Generator,
+               deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step of the controller: ``(options (B,), log-prob of each option under the HC (B,), starts (B,))``.
+
+        Where the rule says switch, a new option is sampled from the HC's distribution (it may equal the old one;
+        ``deterministic``: the most likely option). The rule always sees the HC's real distribution.
+        """
+        logp_all = torch.log_softmax(hc_logits.float(), dim=-1)
+        probs = logp_all.exp()
+        start = torch.from_numpy(self.rule.step(probs.view(self.n_games, self.n_agents, -1).numpy()).reshape(-1))
+        if start.any():
+            if deterministic:
+                new = probs[start].argmax(-1)
+            else:
+                new = torch.multinomial(probs[start], 1, generator=gen).squeeze(1)
+            self.options[start] = new
+        self.last_uncertainty = uncertainty(probs.numpy())
+        return self.options.clone(), logp_all.gather(1, self.options[:, None]).squeeze(1), start
+
+    def get_state(self) -> dict[str, Any]:
+        """The options and the rule's state, as tensors (for checkpoints)."""
+        return {"options": self.options.clone(),
+                "rule": {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in self.rule.get_state().items()}}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state` output."""
+        self.options = state["options"].clone()
+        self.rule.set_state({k: v.numpy() for k, v in state["rule"].items()})
