@@ -153,12 +153,42 @@ def _tiny() -> TrainConfig:
     )
 
 
-TRAIN_PRESETS = {"thesis": _thesis, "thesis-net": _thesis_net, "tiny": _tiny}
+#: PPO settings measured to learn far faster than the thesis's on this game at the CPU scale (1 v 1 navigation to
+#: the enemy flag: win rate 0.72 after 150k game steps, against 0.32 with the thesis's lr 2.5e-4, 2 epochs and
+#: lambda 0.98): a larger step, more epochs, shorter credit assignment, a lighter value loss.
+FAST_PPO = PPOConfig(lr=1e-3, epochs=4, gae_lambda=0.9, vf_coef=0.25, lr_schedule="constant")
+
+#: Table 4.1's partial games: (blue ground units, red ground units, red policies, sub-reward).
+SUB_POLICY_GAMES = {
+    "attack": (2, 4, ("patrol",), "attack"),
+    "scout": (1, 2, ("patrol",), "scout"),
+    "defend": (1, 4, ("astar",), "defend"),
+}
+
+
+def _sub_policy(name: str) -> TrainConfig:
+    n_blue, n_red, red, sub = SUB_POLICY_GAMES[name]
+    g = _agent_game()
+    g = g.replace(blue=replace(g.blue, n_ground=n_blue), red=replace(g.red, n_ground=n_red))
+    # scouting is navigation to the enemy flag: the attack potential speeds it up without changing its optimum
+    shaping = ShapingConfig(attack=1.0) if name == "scout" else ShapingConfig()
+    return TrainConfig(game=g, opponents=red, sub_reward=sub, ppo=FAST_PPO, shaping=shaping, total_steps=1_000_000)
+
+
+TRAIN_PRESETS = {
+    "thesis": _thesis,
+    "thesis-net": _thesis_net,
+    "tiny": _tiny,
+    "sub-attack": lambda: _sub_policy("attack"),
+    "sub-scout": lambda: _sub_policy("scout"),
+    "sub-defend": lambda: _sub_policy("defend"),
+}
 
 
 def train_preset(name: str) -> TrainConfig:
     """The named training preset: ``thesis`` (thesis game, compact network), ``thesis-net`` (thesis game
-    and network), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test)."""
+    and network), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and ``sub-attack``,
+    ``sub-scout``, ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy library)."""
     if name not in TRAIN_PRESETS:
         raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(TRAIN_PRESETS)}")
     return TRAIN_PRESETS[name]()

@@ -1,0 +1,139 @@
+"""The adaptation protocol (thesis §4.3.4): target environments, win-rate curves, convergence, online adaptation.
+
+**Targets.** The enemy (red) changes: strength {weaker, same, stronger} x speed {slower, same, faster} minus
+(same, same), eight targets named as the rows of Table 4.2: ``weak-fast``, ``fast``, ``strong-fast``, ``weak``,
+``strong``, ``weak-slow``, ``slow``, ``strong-slow``. Built with the engine's knobs on any source game:
+"faster" = red ground units move 2 cells per step, "slower" = they act every 2nd step, "weaker" = +1 strength
+bias to blue, "stronger" = +1 strength bias to red (the thesis's definitions).
+
+**Curves.** A run's ``progress.csv`` gives, per iteration, the episodes that ended and the win rate among
+them; :func:`win_curve` turns that into a moving-average win rate over the last ``window`` episodes, sampled
+every ``every`` episodes (the published code: 256 and 1024).
+
+**Convergence.** :func:`converged` says whether a curve has reached steady state: the mean of its last
+``window`` episodes differs from the mean of the ``window`` before by at most ``tol``, at ``checks``
+consecutive points. Source runs train until it holds (or their budget ends, which the report states).
+
+**Adaptation.** :func:`adapt_run` continues a trained run (flat PPO or HC; for an HC only the controller
+learns, its sub-policies stay frozen) in a target game, starting from the source's network and optimiser.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..game.config import ConfigError, GameConfig, from_dict
+from ..rl.checkpoint import load_checkpoint
+from ..rl.config import TrainConfig
+from ..rl.trainer import Trainer
+
+__all__ = ["TARGETS", "target_game", "win_curve", "converged", "adapt_config", "adapt_run"]
+
+#: Target name -> (strength change, speed change) of the enemy.
+TARGETS: dict[str, tuple[str, str]] = {
+    "weak-fast": ("weaker", "faster"),
+    "fast": ("same", "faster"),
+    "strong-fast": ("stronger", "faster"),
+    "weak": ("weaker", "same"),
+    "strong": ("stronger", "same"),
+    "weak-slow": ("weaker", "slower"),
+    "slow": ("same", "slower"),
+    "strong-slow": ("stronger", "slower"),
+}
+
+
+def target_game(source: GameConfig, target: str, enemy: str = "red") -> GameConfig:
+    """The game ``source`` with the enemy changed as ``target`` names (module docstring)."""
+    if target not in TARGETS:
+        raise ConfigError(f"target = {target!r} is not allowed; expected one of {', '.join(TARGETS)}")
+    if enemy not in ("red", "blue"):
+        raise ConfigError(f"enemy = {enemy!r} is not allowed; expected 'red' or 'blue'")
+    strength, speed = TARGETS[target]
+    own = "blue" if enemy == "red" else "red"
+    foe, mine = getattr(source, enemy), getattr(source, own)
+    if speed == "faster":
+        foe = replace(foe, ground=replace(foe.ground, speed=foe.ground.speed * 2))
+    elif speed == "slower":
+        foe = replace(foe, ground=replace(foe.ground, period=foe.ground.period * 2))
+    if strength == "stronger":
+        foe = replace(foe, strength_bias=foe.strength_bias + 1.0)
+    elif strength == "weaker":
+        mine = replace(mine, strength_bias=mine.strength_bias + 1.0)
+    return source.replace(**{enemy: foe, own: mine})
+
+
+def win_curve(progress_csv: str | Path, window: int = 256, every: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """``(episodes, win rate)``: the win rate over the last ``window`` episodes, every ``every`` episodes.
+
+    Episodes are counted from the run's start; an iteration's wins are spread evenly over its episodes.
+    """
+    if window < 1 or every < 1:
+        raise ValueError("window and every must be >= 1")
+    with open(progress_csv, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{progress_csv} has no rows")
+    ep = np.array([int(r["episodes"]) for r in rows], np.int64)
+    wr = np.array([float(r["win_rate"]) for r in rows])
+    counts = np.diff(np.concatenate([[0], ep]))  # the column is cumulative from the run's start
+    wins = np.where(counts > 0, np.nan_to_num(wr) * counts, 0.0)
+    # per-episode outcomes (fractional within an iteration), then a running window
+    outcome = np.repeat(np.divide(wins, counts, out=np.zeros_like(wins), where=counts > 0), counts)
+    if outcome.size < window:
+        raise ValueError(f"{progress_csv} logs {outcome.size} episodes; the curve needs at least window = {window}")
+    csum = np.concatenate([[0.0], np.cumsum(outcome)])
+    points = np.arange(window, outcome.size + 1, every)
+    return points.astype(np.float64), (csum[points] - csum[points - window]) / window
+
+
+def converged(win: np.ndarray, window_points: int, tol: float = 0.02, checks: int = 2) -> bool:
+    """Steady state: ``|mean(last window) - mean(window before)| <= tol`` at ``checks`` consecutive points."""
+    y = np.asarray(win, np.float64)
+    need = 2 * window_points + checks - 1
+    if window_points < 1 or y.size < need:
+        return False
+    for j in range(checks):
+        end = y.size - j
+        a = y[end - window_points:end].mean()
+        b = y[end - 2 * window_points:end - window_points].mean()
+        if abs(a - b) > tol:
+            return False
+    return True
+
+
+def adapt_config(source_cfg: TrainConfig, target: str) -> TrainConfig:
+    """The source run's :class:`~hrlctf.rl.config.TrainConfig` with its game changed to ``target``."""
+    return replace(source_cfg, game=target_game(source_cfg.game, target))
+
+
+def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, seed: int = 0,
+              progress: bool = False) -> Path:
+    """Continue the run in folder ``source`` online in ``target`` for at least ``episodes`` episodes.
+
+    The new run folder ``out`` starts from the source's network and optimiser state (the env, counters and
+    RNG streams are new, seeded by ``seed``); its ``progress.csv`` is the adaptation curve. Finished runs are
+    skipped (``out/done.json`` exists), so an interrupted sweep resumes; a run interrupted mid-way resumes
+    from its own checkpoint.
+    """
+    out = Path(out)
+    if (out / "done.json").exists():
+        return out
+    if (out / "checkpoint.pt").exists():
+        tr = Trainer.resume(out)
+    else:
+        ck = load_checkpoint(Path(source) / "checkpoint.pt")
+        cfg = replace(adapt_config(from_dict(TrainConfig, ck["config"]), target), seed=seed, total_steps=10**13)
+        tr = Trainer(cfg, out)
+        tr.net.load_state_dict(ck["model"])
+        tr.opt.load_state_dict(ck["optimizer"])
+    while tr.episodes < episodes:
+        tr.train(progress=progress, max_iterations=tr.cfg.checkpoint_every)
+    tr.save()
+    (out / "done.json").write_text(json.dumps({"source": str(source), "target": target, "episodes": tr.episodes,
+                                               "global_step": tr.global_step}, indent=2))
+    return out
