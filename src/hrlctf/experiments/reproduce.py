@@ -1,0 +1,309 @@
+"""``hrlctf reproduce``: the thesis's adaptation experiment from nothing to a report (Table 4.2).
+
+Stages, each a set of independent runs under ``<out>/``:
+
+1. ``sub/<name>``: the sub-policies (attack, scout, defend), each trained in its partial game on its sub-reward
+   (Table 4.1), then ``library.pt``, the sub-policy library;
+2. ``source/<method>-r<k>``: the source policies, for the methods ``confidence`` (HC, confidence switching),
+   ``fixed`` (HC, fixed-step switching) and ``ppo`` (flat PPO), trained until their win-rate curve is steady
+   (:func:`~hrlctf.experiments.adaptation.converged`) or their step budget ends;
+3. ``adapt/<method>/<target>/r<k>``: every method x target x replicate, trained online in the target from
+   source replicate ``k mod source_replicates`` (HRL: the controller only; PPO: the whole network);
+4. ``report/``: Table 4.2 (Markdown, CSV, JSON) with delta, tau, sigma (mean and 95 % interval over
+   replicates) and the figures.
+
+Every run is skipped when it has finished (its ``done.json``) and resumed from its checkpoint when it was cut
+off, so an interrupted reproduction continues where it stopped. ``backend = "ray"`` runs the independent runs
+of a stage as Ray tasks (``ray.init(address=...)``), ``local`` one after another.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..game.config import ConfigError, _check, dump_toml
+from ..game.config import preset as game_preset
+from ..rl.config import FAST_PPO, SUB_POLICY_GAMES, TrainConfig, train_preset
+from ..rl.hierarchy import SubPolicyLibrary
+from ..rl.networks import NetConfig
+from ..rl.switching import HCConfig
+from ..rl.trainer import Trainer
+from .adaptation import TARGETS, adapt_run, converged, win_curve
+from .metrics import AdaptationMetrics, adaptation_metrics, summarise
+
+__all__ = ["ReproduceConfig", "SCALES", "scale_config", "reproduce", "METHODS"]
+
+#: The compared methods: confidence HC, fixed-step HC, flat PPO.
+METHODS = ("confidence", "fixed", "ppo")
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    """Budgets and settings of one reproduction (:data:`SCALES` holds the named ones)."""
+
+    game: str = "thesis"
+    net: str = "compact"
+    frame_stack: int = 4
+    sub_steps: int = 150_000
+    source_steps: int = 300_000
+    adapt_episodes: int = 200
+    replicates: int = 4
+    source_replicates: int = 1
+    targets: tuple[str, ...] = tuple(TARGETS)
+    methods: tuple[str, ...] = METHODS
+    fixed_steps: int = 4
+    curve_window: int = 64
+    curve_every: int = 16
+    steady_points: int = 8
+    steady_tol: float = 0.02
+    num_envs: int = 16
+    seed: int = 0
+    backend: str = "local"
+    ray_address: str = ""
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first bad field."""
+        _check(self.net in ("compact", "thesis"), "net", "compact or thesis", self.net)
+        for name in ("sub_steps", "source_steps", "adapt_episodes", "replicates", "source_replicates",
+                     "curve_window", "curve_every", "steady_points", "num_envs", "frame_stack", "fixed_steps"):
+            v = getattr(self, name)
+            _check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "an integer >= 1", v)
+        _check(self.source_replicates <= self.replicates, "source_replicates", f"at most replicates = "
+               f"{self.replicates}", self.source_replicates)
+        bad = [t for t in self.targets if t not in TARGETS]
+        if bad or not self.targets:
+            raise ConfigError(f"targets = {list(self.targets)} is not allowed; expected a non-empty subset of "
+                              f"{', '.join(TARGETS)}")
+        bad = [m for m in self.methods if m not in METHODS]
+        if bad or not self.methods:
+            raise ConfigError(f"methods = {list(self.methods)} is not allowed; expected a non-empty subset of "
+                              f"{', '.join(METHODS)}")
+        _check(self.backend in ("local", "ray"), "backend", "local or ray", self.backend)
+
+
+#: Named scales. ``tiny`` is the test scale (7x7, 1 v 1, seconds per run); ``quick`` the 2-core CPU scale;
+#: ``paper`` the thesis's budgets and network (a GPU or cluster job).
+SCALES: dict[str, ReproduceConfig] = {
+    "tiny": ReproduceConfig(game="tiny", frame_stack=1, sub_steps=1024, source_steps=2048, adapt_episodes=24,
+                            replicates=2, curve_window=8, curve_every=4, steady_points=2, num_envs=8),
+    "quick": ReproduceConfig(),
+    "paper": ReproduceConfig(net="thesis", sub_steps=5_000_000, source_steps=30_000_000, adapt_episodes=50_000,
+                             replicates=4, source_replicates=4, curve_window=256, curve_every=1024,
+                             steady_points=20, num_envs=64),
+}
+
+
+def scale_config(scale: str, **overrides: Any) -> ReproduceConfig:
+    """The named scale with field overrides, validated."""
+    if scale not in SCALES:
+        raise ConfigError(f"scale = {scale!r} is not allowed; expected one of {', '.join(SCALES)}")
+    cfg = replace(SCALES[scale], **overrides)
+    cfg.validate()
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------------- configs
+def _base_train(cfg: ReproduceConfig, seed: int) -> TrainConfig:
+    g = game_preset(cfg.game)
+    g = g.replace(obs=replace(g.obs, mode="agent"))
+    ppo = replace(FAST_PPO, num_envs=cfg.num_envs)
+    return TrainConfig(game=g, net=NetConfig(preset=cfg.net), ppo=ppo, frame_stack=cfg.frame_stack, seed=seed,
+                       total_steps=cfg.source_steps, tensorboard=False, opponents=("random", "patrol", "astar"))
+
+
+def sub_policy_config(cfg: ReproduceConfig, name: str) -> TrainConfig:
+    """Training config of sub-policy ``name`` at this scale (Table 4.1's partial game, clipped to the game)."""
+    n_blue, n_red, red, _ = SUB_POLICY_GAMES[name]
+    sub = train_preset(f"sub-{name}")
+    base = _base_train(cfg, cfg.seed + 101 * (1 + list(SUB_POLICY_GAMES).index(name)))
+    g = base.game
+    g = g.replace(blue=replace(g.blue, n_ground=min(n_blue, g.blue.n_ground)),
+                  red=replace(g.red, n_ground=min(n_red, g.red.n_ground)))
+    return replace(base, game=g, opponents=red, sub_reward=sub.sub_reward, shaping=sub.shaping,
+                   total_steps=cfg.sub_steps)
+
+
+def source_config(cfg: ReproduceConfig, method: str, library: Path, replicate: int) -> TrainConfig:
+    """Training config of the source run of ``method`` (an HC over ``library``, or flat PPO)."""
+    base = _base_train(cfg, cfg.seed + 1000 * (1 + METHODS.index(method)) + replicate)
+    if method == "ppo":
+        return base
+    return replace(base, hc=HCConfig(library=str(library), switching=method, fixed_steps=cfg.fixed_steps))
+
+
+# ---------------------------------------------------------------------------------------------- runs
+def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: bool) -> Path:
+    """Train (or resume) the run in ``out`` to its budget, stopping early at steady state when ``steady``."""
+    if (out / "done.json").exists():
+        return out
+    tr = Trainer.resume(out) if (out / "checkpoint.pt").exists() else Trainer(tcfg, out)
+    per_iter = tcfg.ppo.num_envs * tcfg.ppo.rollout_steps
+    reason = "budget"
+    while tr.global_step + per_iter <= tcfg.total_steps:
+        tr.train(progress=False, max_iterations=tcfg.checkpoint_every)
+        if steady and tr.episodes >= 2 * cfg.curve_window:
+            _, y = win_curve(out / "progress.csv", cfg.curve_window, cfg.curve_every)
+            if converged(y, cfg.steady_points, cfg.steady_tol):
+                reason = "steady state"
+                break
+    tr.save()
+    (out / "done.json").write_text(json.dumps({"global_step": tr.global_step, "episodes": tr.episodes,
+                                               "stopped": reason}, indent=2))
+    return out
+
+
+def _run_job(job: dict[str, Any]) -> str:
+    """One independent run (a picklable job description), for either backend."""
+    cfg: ReproduceConfig = job["cfg"]
+    out = Path(job["out"])
+    if job["kind"] == "train":
+        _train_until(job["train"], out, cfg, job["steady"])
+    else:
+        adapt_run(job["source"], job["target"], out, cfg.adapt_episodes, seed=job["seed"])
+    return str(out)
+
+
+def _map(cfg: ReproduceConfig, jobs: list[dict[str, Any]], log: Callable[[str], None]) -> list[str]:
+    if cfg.backend == "ray":
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(address=cfg.ray_address or None, include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=1)(_run_job)
+        return list(ray.get([remote.remote(j) for j in jobs]))
+    done = []
+    for j in jobs:
+        t0 = time.time()
+        done.append(_run_job(j))
+        log(f"  {Path(j['out']).relative_to(j['root'])} ({time.time() - t0:.0f} s)")
+    return done
+
+
+# ---------------------------------------------------------------------------------------------- pipeline
+def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run (or resume) the whole experiment into ``out``; returns the report's data (also written)."""
+    cfg.validate()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "reproduce.toml").write_text(dump_toml(cfg))
+    t0 = time.time()
+    common = {"cfg": cfg, "root": str(out)}
+    log("stage 1: sub-policies")
+    names = list(SUB_POLICY_GAMES)
+    _map(cfg, [{**common, "kind": "train", "train": sub_policy_config(cfg, n), "out": str(out / "sub" / n),
+                "steady": False} for n in names], log)
+    library = out / "library.pt"
+    if not library.exists():
+        SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names}).save(library)
+    log("stage 2: source policies")
+    jobs = []
+    for m in cfg.methods:
+        for k in range(cfg.source_replicates):
+            jobs.append({**common, "kind": "train", "train": source_config(cfg, m, library, k),
+                         "out": str(out / "source" / f"{m}-r{k}"), "steady": True})
+    _map(cfg, jobs, log)
+    log("stage 3: adaptation")
+    jobs = []
+    for m in cfg.methods:
+        for target in cfg.targets:
+            for r in range(cfg.replicates):
+                src = out / "source" / f"{m}-r{r % cfg.source_replicates}"
+                jobs.append({**common, "kind": "adapt", "source": str(src), "target": target,
+                             "seed": cfg.seed + 7919 * (r + 1), "out": str(out / "adapt" / m / target / f"r{r}")})
+    _map(cfg, jobs, log)
+    log("stage 4: report")
+    report = build_report(cfg, out)
+    report["minutes"] = (time.time() - t0) / 60
+    (out / "report" / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
+    return report
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(type(o).__name__)
+
+
+def _tail_mean(y: np.ndarray, tail: float = 0.2) -> float:
+    k = max(1, int(np.ceil(tail * y.size)))
+    return float(y[-k:].mean())
+
+
+def run_metrics(cfg: ReproduceConfig, out: Path, method: str, target: str) -> list[AdaptationMetrics]:
+    """delta, tau, sigma of each replicate of ``method`` in ``target``."""
+    res = []
+    for r in range(cfg.replicates):
+        src = out / "source" / f"{method}-r{r % cfg.source_replicates}" / "progress.csv"
+        _, ys = win_curve(src, cfg.curve_window, cfg.curve_every)
+        x, y = win_curve(out / "adapt" / method / target / f"r{r}" / "progress.csv", cfg.curve_window,
+                         cfg.curve_every)
+        res.append(adaptation_metrics(x, y, source=_tail_mean(ys)))
+    return res
+
+
+def build_report(cfg: ReproduceConfig, out: str | Path) -> dict[str, Any]:
+    """Table 4.2 from the finished runs in ``out``: ``report/table.md``, ``table.csv`` and the data."""
+    out = Path(out)
+    rep = out / "report"
+    rep.mkdir(exist_ok=True)
+    rows = []
+    for target in cfg.targets:
+        row: dict[str, Any] = {"target": target, "strength": TARGETS[target][0], "speed": TARGETS[target][1]}
+        for m in cfg.methods:
+            row[m] = summarise(run_metrics(cfg, out, m, target))
+        rows.append(row)
+    (rep / "table.md").write_text(format_table(rows, cfg.methods))
+    with open(rep / "table.csv", "w") as f:
+        cols = ["target", "strength", "speed"] + [f"{m}_{k}" for m in cfg.methods
+                                                  for k in ("delta", "delta_lo", "delta_hi", "tau", "tau_lo",
+                                                            "tau_hi", "tau_defined", "sigma", "sigma_lo", "sigma_hi")]
+        f.write(",".join(cols) + "\n")
+        for row in rows:
+            vals = [row["target"], row["strength"], row["speed"]]
+            for c in cols[3:]:
+                m, k = c.split("_", 1)
+                vals.append(f"{row[m][k]:.6g}")
+            f.write(",".join(str(v) for v in vals) + "\n")
+    return {"config": asdict(cfg), "rows": rows}
+
+
+_LABEL = {"weaker": "Weak", "stronger": "Strong", "faster": "Fast", "slower": "Slow", "same": "-"}
+_TITLE = {"confidence": "Confidence HC", "fixed": "Fixed HC", "ppo": "Baseline PPO"}
+
+
+def format_table(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:
+    """Table 4.2's layout in Markdown: per target, delta / tau / sigma per method, the best in bold
+    (lowest delta and tau, highest sigma); tau is N/A when no replicate recovered."""
+    head = "| Strength | Speed | " + " | ".join(f"{_TITLE[m]} δ | τ | σ" for m in methods) + " |"
+    sep = "|---|---|" + "---|---|---|" * len(methods)
+    lines = [head, sep]
+    for row in rows:
+        cells = [_LABEL[row["strength"]], _LABEL[row["speed"]]]
+        best = {
+            "delta": min(row[m]["delta"] for m in methods),
+            "tau": min((row[m]["tau"] for m in methods if row[m]["tau_defined"]), default=None),
+            "sigma": max(row[m]["sigma"] for m in methods),
+        }
+        for m in methods:
+            s = row[m]
+            d = f"{s['delta']:.3f}"
+            t = "N/A" if not s["tau_defined"] else f"{s['tau']:.0f}"
+            g = f"{s['sigma']:.3f}"
+            if len(methods) > 1:
+                d = f"**{d}**" if s["delta"] == best["delta"] else d
+                t = f"**{t}**" if s["tau_defined"] and s["tau"] == best["tau"] else t
+                g = f"**{g}**" if s["sigma"] == best["sigma"] else g
+            cells += [d, t, g]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("δ: source steady-state win rate minus the win rate right after the change; τ: episodes until the "
+                 "win rate stays within 0.02 of σ (N/A: never above the drop); σ: steady-state win rate. Means over "
+                 "replicates; intervals in table.csv / report.json.")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,52 @@
+"""A tiny end-to-end reproduction: sub-policies, both HCs and PPO, adaptation runs and Table 4.2."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("scipy")
+
+from hrlctf.experiments.reproduce import reproduce, scale_config  # noqa: E402
+from hrlctf.game.config import ConfigError  # noqa: E402
+
+
+def test_tiny_reproduction_writes_the_table_and_resumes(tmp_path):
+    torch.set_num_threads(2)
+    cfg = scale_config("tiny", targets=("strong", "slow"), game="tiny")
+    logs: list[str] = []
+    rep = reproduce(cfg, tmp_path / "r", log=logs.append)
+    out = tmp_path / "r"
+    assert (out / "library.pt").exists()
+    for m in ("confidence", "fixed", "ppo"):
+        assert json.loads((out / "source" / f"{m}-r0" / "done.json").read_text())["stopped"] in ("budget",
+                                                                                                  "steady state")
+        for t in ("strong", "slow"):
+            for r in range(2):
+                assert (out / "adapt" / m / t / f"r{r}" / "done.json").exists()
+    table = (out / "report" / "table.md").read_text()
+    assert "Confidence HC δ" in table and "| Strong | - |" in table and "| - | Slow |" in table
+    rows = rep["rows"]
+    assert [r["target"] for r in rows] == ["strong", "slow"]
+    for r in rows:
+        for m in ("confidence", "fixed", "ppo"):
+            s = r[m]
+            assert s["replicates"] == 2 and 0.0 <= s["sigma"] <= 1.0 and -1.0 <= s["delta"] <= 1.0
+    assert (out / "report" / "table.csv").read_text().count("\n") == 3
+    # a second call finds every run finished: nothing is retrained, the report is rebuilt identically
+    stamps = {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")}
+    assert len(stamps) == 3 + 3 + 12
+    again = reproduce(cfg, out, log=lambda _: None)
+    assert again["rows"] == rows
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")} == stamps
+
+
+def test_bad_reproduction_settings_are_refused():
+    with pytest.raises(ConfigError, match="targets"):
+        scale_config("tiny", targets=("sideways",))
+    with pytest.raises(ConfigError, match="scale"):
+        scale_config("huge")
+    with pytest.raises(ConfigError, match="source_replicates"):
+        scale_config("tiny", replicates=1, source_replicates=2)
