@@ -461,7 +461,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train PPO for the blue team against heuristic opponents; writes a run folder.",
         epilog="example: hrlctf train --preset thesis --steps 5e6 --out runs/ppo-1",
     )
-    p.add_argument("--preset", default=None, help="training preset: thesis (default), thesis-net, tiny")
+    p.add_argument("--preset", default=None, help="training preset: thesis (default), thesis-net, tiny, sub-attack, "
+                                                  "sub-scout, sub-defend (Table 4.1's sub-policies)")
     p.add_argument("--config", default=None, help="a training config TOML file (may start with preset = ...)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. ppo.lr=1e-4 or game.max_steps=100 (repeatable)")
@@ -484,6 +485,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deterministic", action="store_true", help="take the most likely action instead of sampling")
     p.add_argument("--out", default=None, help="folder for eval.md / eval.json (default: the run folder)")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser(
+        "library",
+        help="bundle trained sub-policy runs into a sub-policy library for the hierarchical controller",
+        description="Read the named sub-policy runs (checkpoints with their game, sub-reward, network and steps) and "
+                    "write one library file; train an HC over it with --set hc.library=FILE.",
+        epilog="example: hrlctf library attack=runs/attack scout=runs/scout defend=runs/defend --out lib.pt",
+    )
+    p.add_argument("runs", nargs="+", metavar="NAME=RUN", help="a sub-policy name and its run folder (repeatable)")
+    p.add_argument("--out", default="subpolicies.pt", help="library file (default: subpolicies.pt)")
+    p.set_defaults(func=_cmd_library)
+
+    p = sub.add_parser(
+        "reproduce",
+        help="the thesis's adaptation experiment end to end: sub-policies, HCs, PPO, 8 targets, Table 4.2",
+        description="Train the sub-policies, the confidence and fixed-step HCs and flat PPO in the source game, adapt "
+                    "each online to the target games, and write Table 4.2 (report/table.md, .csv, report.json). "
+                    "Finished runs are skipped, so rerunning the command resumes an interrupted reproduction.",
+        epilog="example: hrlctf reproduce --scale quick --out runs/reproduce",
+    )
+    p.add_argument("--scale", default="quick", help="tiny (minutes, tests), quick (2-core CPU), paper (thesis budgets)")
+    p.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
+    p.add_argument("--targets", default=None, help="comma-separated subset of the 8 targets (default: all)")
+    p.add_argument("--methods", default=None, help="comma-separated subset of confidence,fixed,ppo (default: all)")
+    p.add_argument("--replicates", type=int, default=None, help="replicates per method and target")
+    p.add_argument("--backend", default="local", help="local (default) or ray")
+    p.add_argument("--address", default="", help="Ray cluster address for --backend ray (default: a local Ray)")
+    p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser(
         "sim3d",
@@ -581,6 +610,52 @@ def _cmd_train(args: argparse.Namespace) -> int:
         print(f"done: step {tr.global_step:,}, iteration {tr.iteration}, last win rate {last['win_rate']:.3f}, "
               f"{last['agent_samples_per_s']:,.0f} agent samples/s; checkpoint {out / 'checkpoint.pt'}")
     return 0
+
+
+def _cmd_library(args: argparse.Namespace) -> int:
+    from .rl.hierarchy import SubPolicyLibrary
+
+    runs: dict[str, str] = {}
+    for item in args.runs:
+        name, sep, run = item.partition("=")
+        if not sep or not name or not run:
+            raise ValueError(f"{item!r} is not allowed; expected NAME=RUN_FOLDER, e.g. attack=runs/attack")
+        if name in runs:
+            raise ValueError(f"sub-policy {name!r} is given twice")
+        runs[name] = run
+    lib = SubPolicyLibrary.from_runs(runs)
+    path = lib.save(args.out)
+    for name, meta in zip(lib.names, lib.meta, strict=True):
+        g = meta["game"]
+        print(f"  {name}: {g['blue']['n_ground']} v {g['red']['n_ground']} against {', '.join(meta['opponents'])}, "
+              f"sub-reward {meta['sub_reward'] or 'env'}, {meta['steps']:,} steps")
+    print(f"wrote {path} ({len(lib)} sub-policies, observations {lib.obs_shape})")
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from .experiments.reproduce import reproduce as run_reproduction
+    from .experiments.reproduce import scale_config
+
+    over: dict[str, Any] = {"backend": args.backend, "ray_address": args.address}
+    if args.targets:
+        over["targets"] = tuple(t.strip() for t in args.targets.split(",") if t.strip())
+    if args.methods:
+        over["methods"] = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    if args.replicates is not None:
+        over["replicates"] = args.replicates
+        over["source_replicates"] = min(args.replicates, _scale_source_replicates(args.scale))
+    cfg = scale_config(args.scale, **over)
+    rep = run_reproduction(cfg, args.out)
+    print((Path(args.out) / "report" / "table.md").read_text())
+    print(f"done in {rep['minutes']:.1f} min; report in {Path(args.out) / 'report'}")
+    return 0
+
+
+def _scale_source_replicates(scale: str) -> int:
+    from .experiments.reproduce import SCALES
+
+    return SCALES[scale].source_replicates if scale in SCALES else 1
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
