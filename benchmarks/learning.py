@@ -6,7 +6,8 @@ The bar (issue "Learning"): win rate >= 0.9 against each, lower bound >= 0.85.
 
 Writes into ``--out`` (default ``benchmarks/results/learning``): the run folder (config, progress.csv,
 checkpoint), ``curve.png`` (rollout win rate against game steps), ``eval.md`` / ``eval.json`` and
-``<out>.json`` beside it (default ``benchmarks/results/learning.json``) with the figures. Run: ``python benchmarks/learning.py [--minutes M]``.
+``<out>.json`` beside it (default ``benchmarks/results/learning.json``) with the figures.
+Run: ``python benchmarks/learning.py [--minutes M] [--set key=value ...]``.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"trained {tr.global_step:,} game steps in {train_s / 60:.1f} min; bar {'met' if met else 'NOT met'}")
     report = {
         "benchmark": "learning", "game_steps": tr.global_step, "iterations": tr.iteration,
-        "train_minutes": train_s / 60, "net": cfg.net.preset, "overrides": args.set, "opponents": OPPONENTS, "eval": rows,
+        "train_minutes": train_s / 60, "net": cfg.net.preset, "overrides": args.set, "opponents": OPPONENTS,
+        "eval": rows,
         "bar_met": met, "machine": machine_info(torch=torch.__version__),
     }
     summary = out.parent / f"{out.name}.json"
