@@ -50,3 +50,17 @@ def test_bad_reproduction_settings_are_refused():
         scale_config("huge")
     with pytest.raises(ConfigError, match="source_replicates"):
         scale_config("tiny", replicates=1, source_replicates=2)
+
+
+def test_ray_backend_runs_the_stages_as_tasks(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        cfg = scale_config("tiny", targets=("weak",), methods=("ppo",), replicates=2, backend="ray")
+        rep = reproduce(cfg, tmp_path / "r", log=lambda _: None)
+    finally:
+        ray.shutdown()
+    assert not (tmp_path / "r" / "library.pt").exists()  # flat PPO alone trains no sub-policies
+    assert rep["rows"][0]["ppo"]["replicates"] == 2
+    for r in range(2):
+        assert (tmp_path / "r" / "adapt" / "ppo" / "weak" / f"r{r}" / "done.json").exists()

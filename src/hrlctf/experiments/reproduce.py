@@ -195,13 +195,14 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
     (out / "reproduce.toml").write_text(dump_toml(cfg))
     t0 = time.time()
     common = {"cfg": cfg, "root": str(out)}
-    log("stage 1: sub-policies")
-    names = list(SUB_POLICY_GAMES)
-    _map(cfg, [{**common, "kind": "train", "train": sub_policy_config(cfg, n), "out": str(out / "sub" / n),
-                "steady": False} for n in names], log)
     library = out / "library.pt"
-    if not library.exists():
-        SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names}).save(library)
+    if any(m != "ppo" for m in cfg.methods):  # flat PPO alone needs no sub-policies
+        log("stage 1: sub-policies")
+        names = list(SUB_POLICY_GAMES)
+        _map(cfg, [{**common, "kind": "train", "train": sub_policy_config(cfg, n), "out": str(out / "sub" / n),
+                    "steady": False} for n in names], log)
+        if not library.exists():
+            SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names}).save(library)
     log("stage 2: source policies")
     jobs = []
     for m in cfg.methods:
