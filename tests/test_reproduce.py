@@ -35,6 +35,9 @@ def test_tiny_reproduction_writes_the_table_and_resumes(tmp_path):
             s = r[m]
             assert s["replicates"] == 2 and 0.0 <= s["sigma"] <= 1.0 and -1.0 <= s["delta"] <= 1.0
     assert (out / "report" / "table.csv").read_text().count("\n") == 3
+    figs = sorted(p.name for p in (out / "report").glob("fig*.png"))
+    assert figs == ["fig4_4_metrics.png", "fig4_5_delta_heatmaps.png", "fig4_6_transient.png", "fig4_7_usage.png"]
+    assert rep["figures"] == [f"report/{f}" for f in figs]
     # a second call finds every run finished: nothing is retrained, the report is rebuilt identically
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")}
     assert len(stamps) == 3 + 3 + 12

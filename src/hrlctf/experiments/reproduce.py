@@ -261,6 +261,7 @@ def build_report(cfg: ReproduceConfig, out: str | Path) -> dict[str, Any]:
             row[m] = summarise(run_metrics(cfg, out, m, target))
         rows.append(row)
     (rep / "table.md").write_text(format_table(rows, cfg.methods))
+    figures = _figures(cfg, out, rows)
     with open(rep / "table.csv", "w") as f:
         cols = ["target", "strength", "speed"] + [f"{m}_{k}" for m in cfg.methods
                                                   for k in ("delta", "delta_lo", "delta_hi", "tau", "tau_lo",
@@ -272,7 +273,31 @@ def build_report(cfg: ReproduceConfig, out: str | Path) -> dict[str, Any]:
                 m, k = c.split("_", 1)
                 vals.append(f"{row[m][k]:.6g}")
             f.write(",".join(str(v) for v in vals) + "\n")
-    return {"config": asdict(cfg), "rows": rows}
+    return {"config": asdict(cfg), "rows": rows, "figures": [str(f.relative_to(out)) for f in figures]}
+
+
+def _figures(cfg: ReproduceConfig, out: Path, rows: list[dict[str, Any]]) -> list[Path]:
+    """Figures 4.4-4.7 of this reproduction into ``out/report``."""
+    from . import figures as fg
+
+    rep = out / "report"
+    made: list[Path | None] = []
+    m0, t0 = cfg.methods[0], cfg.targets[0]
+    xs, ys = win_curve(out / "source" / f"{m0}-r0" / "progress.csv", cfg.curve_window, cfg.curve_every)
+    x, y = win_curve(out / "adapt" / m0 / t0 / "r0" / "progress.csv", cfg.curve_window, cfg.curve_every)
+    met = run_metrics(cfg, out, m0, t0)[0]
+    made.append(fg.plot_metrics(xs, ys, x, y, met, rep / "fig4_4_metrics.png", f"{m0}, target {t0}, replicate 0"))
+    made.append(fg.plot_delta_heatmaps(rows, cfg.methods, rep / "fig4_5_delta_heatmaps.png"))
+    hcs = [m for m in ("confidence", "fixed") if m in cfg.methods]
+    if hcs:
+        wanted = [t for t in ("weak-slow", "slow") if t in cfg.targets] or list(cfg.targets[:2])
+        curves = {t: {m: [win_curve(out / "adapt" / m / t / f"r{r}" / "progress.csv", cfg.curve_window,
+                                    cfg.curve_every) for r in range(cfg.replicates)] for m in hcs} for t in wanted}
+        made.append(fg.plot_transient(curves, rep / "fig4_6_transient.png"))
+        made.append(fg.plot_usage(out / "source" / f"{hcs[0]}-r0" / "progress.csv",
+                                  out / "adapt" / hcs[0] / t0 / "r0" / "progress.csv", rep / "fig4_7_usage.png",
+                                  f"{hcs[0]} HC sub-policy usage, target {t0}"))
+    return [f for f in made if f is not None]
 
 
 _LABEL = {"weaker": "Weak", "stronger": "Strong", "faster": "Fast", "slower": "Slow", "same": "-"}

@@ -1,0 +1,137 @@
+"""The report's figures, after the thesis's: 4.4 (delta, tau, sigma on a real curve), 4.5 (delta differences
+between methods over the targets), 4.6 (transient win rate of the confidence and fixed-step HCs) and 4.7 (the
+HC's sub-policy usage before and after the change). All are written as PNG with matplotlib's Agg backend."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import AdaptationMetrics
+
+__all__ = ["plot_metrics", "plot_delta_heatmaps", "plot_transient", "plot_usage"]
+
+_STRENGTH = ("weaker", "same", "stronger")
+_SPEED = ("slower", "same", "faster")
+_TITLE = {"confidence": "confidence HC", "fixed": "fixed HC", "ppo": "PPO"}
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_metrics(x_src: np.ndarray, y_src: np.ndarray, x: np.ndarray, y: np.ndarray, m: AdaptationMetrics,
+                 path: str | Path, title: str = "") -> Path:
+    """Figure 4.4: the source curve, the change, the target curve, and delta, tau, sigma marked on them."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    shift = float(x_src[-1])
+    ax.plot(x_src - shift, y_src, color="0.5", label="source")
+    ax.plot(x, y, color="C0", label="target (online)")
+    ax.axvline(0, color="k", lw=0.8)
+    ax.axhline(m.source, color="0.5", ls=":", lw=0.8)
+    ax.axhline(m.sigma, color="C2", ls="--", lw=1, label=f"σ = {m.sigma:.3f}")
+    ax.annotate("", xy=(0, m.after_change), xytext=(0, m.source), arrowprops={"arrowstyle": "<->", "color": "C3"})
+    ax.text(0.01 * (x[-1] - x_src[0] + shift), (m.source + m.after_change) / 2, f" δ = {m.delta:.3f}", color="C3")
+    if m.tau is not None:
+        ax.axvline(m.tau, color="C1", ls="--", lw=1, label=f"τ = {m.tau:.0f} episodes")
+    ax.set_xlabel("episodes since the change")
+    ax.set_ylabel("win rate")
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_delta_heatmaps(rows: Sequence[dict[str, Any]], methods: Sequence[str], path: str | Path) -> Path | None:
+    """Figure 4.5: ``delta(other) - delta(confidence)`` over strength x speed (positive: confidence dropped less)."""
+    if "confidence" not in methods or len(methods) < 2:
+        return None
+    others = [m for m in methods if m != "confidence"]
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(others), figsize=(4.2 * len(others), 3.8), squeeze=False)
+    for ax, other in zip(axes[0], others, strict=True):
+        grid = np.full((3, 3), np.nan)
+        for r in rows:
+            i, j = _SPEED.index(r["speed"]), _STRENGTH.index(r["strength"])
+            grid[i, j] = r[other]["delta"] - r["confidence"]["delta"]
+        lim = max(0.05, float(np.nanmax(np.abs(grid)))) if np.isfinite(grid).any() else 0.05
+        im = ax.imshow(grid, cmap="RdBu", vmin=-lim, vmax=lim, origin="lower")
+        for i in range(3):
+            for j in range(3):
+                if np.isfinite(grid[i, j]):
+                    ax.text(j, i, f"{grid[i, j]:+.3f}", ha="center", va="center", fontsize=8)
+        ax.set_xticks(range(3), [s.capitalize() for s in _STRENGTH])
+        ax.set_yticks(range(3), [s.capitalize() for s in _SPEED])
+        ax.set_xlabel("enemy strength")
+        ax.set_ylabel("enemy speed")
+        ax.set_title(f"δ({_TITLE[other]}) − δ(confidence HC)", fontsize=9)
+        fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_transient(curves: dict[str, dict[str, list[tuple[np.ndarray, np.ndarray]]]], path: str | Path) -> Path:
+    """Figure 4.6: every replicate's win-rate curve in the target, per method (``curves[target][method]``)."""
+    plt = _plt()
+    targets = list(curves)
+    fig, axes = plt.subplots(1, len(targets), figsize=(5 * len(targets), 3.8), squeeze=False)
+    for ax, target in zip(axes[0], targets, strict=True):
+        for c, (method, reps) in enumerate(curves[target].items()):
+            for k, (x, y) in enumerate(reps):
+                ax.plot(x, y, color=f"C{c}", alpha=0.8, lw=1, label=_TITLE[method] if k == 0 else None)
+        ax.set_title(f"target {target}")
+        ax.set_xlabel("episodes since the change")
+        ax.set_ylabel("win rate")
+        ax.set_ylim(0, 1)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def _usage(progress: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    with open(progress, newline="") as f:
+        rows = list(csv.DictReader(f))
+    x = np.array([float(r["episodes"]) for r in rows])
+    cols = [c for c in (rows[0] if rows else {}) if c.startswith("use_")]
+    return x, {c[4:]: np.array([float(r[c]) for r in rows]) for c in cols}
+
+
+def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, title: str = "") -> Path | None:
+    """Figure 4.7 (HC part): the share of agent-steps each sub-policy acted, before and after the change."""
+    xs, us = _usage(source_progress)
+    xt, ut = _usage(target_progress)
+    if not us or not ut:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8))
+    shift = xs[-1] if xs.size else 0.0
+    for c, name in enumerate(us):
+        ax.plot(np.r_[xs - shift, xt], np.r_[us[name], ut.get(name, np.full(xt.size, np.nan))], color=f"C{c}",
+                label=name)
+    ax.axvline(0, color="k", lw=0.8)
+    ax.set_xlabel("episodes since the change")
+    ax.set_ylabel("share of agent-steps")
+    ax.set_ylim(0, 1)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
