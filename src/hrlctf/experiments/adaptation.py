@@ -131,8 +131,8 @@ def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, s
         tr = Trainer(cfg, out)
         tr.net.load_state_dict(ck["model"])
         tr.opt.load_state_dict(ck["optimizer"])
-    while tr.episodes < episodes:
-        tr.train(progress=progress, max_iterations=tr.cfg.checkpoint_every)
+    while tr.episodes < episodes:  # one iteration at a time: stop as soon as the episodes are there
+        tr.train(progress=progress, max_iterations=1)
     tr.save()
     (out / "done.json").write_text(json.dumps({"source": str(source), "target": target, "episodes": tr.episodes,
                                                "global_step": tr.global_step}, indent=2))
