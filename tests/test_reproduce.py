@@ -26,6 +26,9 @@ def test_tiny_reproduction_writes_the_table_and_resumes(tmp_path):
         for t in ("strong", "slow"):
             for r in range(2):
                 assert (out / "adapt" / m / t / f"r{r}" / "done.json").exists()
+    adapted = out / "adapt" / "confidence" / "strong" / "r0"
+    assert (adapted / "library.pt").exists()  # the HC's sub-policies travel with the run
+    assert str(adapted / "library.pt") in (adapted / "config.toml").read_text()
     table = (out / "report" / "table.md").read_text()
     assert "Confidence HC δ" in table and "| Strong | - |" in table and "| - | Slow |" in table
     rows = rep["rows"]

@@ -30,6 +30,7 @@ import numpy as np
 from ..game.config import ConfigError, GameConfig, from_dict
 from ..rl.checkpoint import load_checkpoint
 from ..rl.config import TrainConfig
+from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.trainer import Trainer
 
 __all__ = ["TARGETS", "target_game", "win_curve", "converged", "adapt_config", "adapt_run"]
@@ -116,7 +117,9 @@ def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, s
     """Continue the run in folder ``source`` online in ``target`` for at least ``episodes`` episodes.
 
     The new run folder ``out`` starts from the source's network and optimiser state (the env, counters and
-    RNG streams are new, seeded by ``seed``); its ``progress.csv`` is the adaptation curve. Finished runs are
+    RNG streams are new, seeded by ``seed``); its ``progress.csv`` is the adaptation curve. An HC's
+    sub-policies come from the library embedded in the source checkpoint (copied to ``out/library.pt``), so
+    the run does not depend on where the source's library file was. Finished runs are
     skipped (``out/done.json`` exists), so an interrupted sweep resumes; a run interrupted mid-way resumes
     from its own checkpoint.
     """
@@ -128,6 +131,10 @@ def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, s
     else:
         ck = load_checkpoint(Path(source) / "checkpoint.pt")
         cfg = replace(adapt_config(from_dict(TrainConfig, ck["config"]), target), seed=seed, total_steps=10**13)
+        if cfg.hc.enabled and "library" in ck:  # the HC's sub-policies, from the source checkpoint itself
+            out.mkdir(parents=True, exist_ok=True)
+            lib = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {source}")
+            cfg = replace(cfg, hc=replace(cfg.hc, library=str(lib.save(out / "library.pt"))))
         tr = Trainer(cfg, out)
         tr.net.load_state_dict(ck["model"])
         tr.opt.load_state_dict(ck["optimizer"])
