@@ -81,13 +81,14 @@ def evaluate(make_player: Callable[[GameConfig, int], Any], cfg: GameConfig, opp
     return rows
 
 
-def format_markdown(rows: list[dict[str, Any]], title: str = "Evaluation") -> str:
-    """A Markdown table of :func:`evaluate` rows (rates with Wilson 95 % intervals)."""
-    out = [f"## {title}", "", "| opponent | games | win [95% CI] | draw [95% CI] | loss [95% CI] | mean length |",
+def format_markdown(rows: list[dict[str, Any]], title: str = "Evaluation", key: str = "opponent",
+                    length: str = "mean length") -> str:
+    """A Markdown table of :func:`evaluate` rows (rates with Wilson 95 % intervals), one row per ``row[key]``."""
+    out = [f"## {title}", "", f"| {key} | games | win [95% CI] | draw [95% CI] | loss [95% CI] | {length} |",
            "|---|---:|---|---|---|---:|"]
     for r in rows:
         cells = [f"{r[k]:.3f} [{r[k + '_lo']:.3f}, {r[k + '_hi']:.3f}]" for k in ("win", "draw", "loss")]
-        out.append(f"| {r['opponent']} | {r['games']} | " + " | ".join(cells) + f" | {r['mean_length']:.1f} |")
+        out.append(f"| {r[key]} | {r['games']} | " + " | ".join(cells) + f" | {r['mean_length']:.1f} |")
     return "\n".join(out) + "\n"
 
 

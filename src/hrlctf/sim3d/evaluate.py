@@ -18,6 +18,7 @@ import numpy as np
 
 from ..game.config import GameConfig
 from ..game.engine import Engine
+from ..rl.evaluate import format_markdown as _table
 from ..rl.evaluate import play_games, wilson_interval
 from .config import SimConfig
 from .match import Sim3DMatch
@@ -79,11 +80,7 @@ def sim_to_sim(cfg: GameConfig, blue: PolicyMaker, red: PolicyMaker, games: int,
 
 def format_markdown(rows: list[dict[str, Any]], title: str = "2D vs 3D") -> str:
     """A Markdown table of :func:`sim_to_sim` rows (blue's rates with Wilson 95 % intervals) and the gap."""
-    out = [f"## {title}", "", "| world | games | win [95% CI] | draw [95% CI] | loss [95% CI] | mean steps |",
-           "|---|---:|---|---|---|---:|"]
-    for r in rows:
-        cells = [f"{r[k]:.3f} [{r[k + '_lo']:.3f}, {r[k + '_hi']:.3f}]" for k in ("win", "draw", "loss")]
-        out.append(f"| {r['world']} | {r['games']} | " + " | ".join(cells) + f" | {r['mean_length']:.1f} |")
+    out = [_table(rows, title, key="world", length="mean steps").rstrip("\n")]
     by = {r["world"]: r for r in rows}
     if "2d" in by and "3d" in by:
         r3 = by["3d"]
