@@ -82,7 +82,11 @@ def test_confidence_hc_resumes_exactly_and_plays(library, tmp_path):
     straight.train(progress=False, max_iterations=3)
     run = Trainer(cfg, tmp_path / "b")
     run.train(progress=False, max_iterations=1)
-    again = Trainer.resume(tmp_path / "b")
+    library.rename(library.with_suffix(".gone"))  # resuming needs only the library embedded in the checkpoint
+    try:
+        again = Trainer.resume(tmp_path / "b")
+    finally:
+        library.with_suffix(".gone").rename(library)
     again.train(progress=False, max_iterations=2)
     for a, b in zip(straight.net.state_dict().values(), again.net.state_dict().values(), strict=True):
         assert torch.equal(a, b)

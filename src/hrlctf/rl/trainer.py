@@ -77,7 +77,8 @@ class Trainer:
     bit for bit as if it had never stopped (same machine, same thread count).
     """
 
-    def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, _resuming: bool = False):
+    def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, _resuming: bool = False,
+                 _library: SubPolicyLibrary | None = None):
         self.cfg = cfg
         self.out = Path(out) if out is not None else None
         torch.manual_seed(cfg.seed)
@@ -93,7 +94,7 @@ class Trainer:
         self.hier: HierarchicalActor | None = None
         n_out = 5
         if cfg.hc.enabled:
-            library = SubPolicyLibrary.load(cfg.hc.library)
+            library = _library if _library is not None else SubPolicyLibrary.load(cfg.hc.library)
             library.check_compatible(self.obs_shape, cfg.frame_stack)
             self.hier = HierarchicalActor(library.to(self.device), cfg.hc.rule(), p.num_envs, self.n_agents)
             n_out = len(library)
@@ -469,7 +470,10 @@ class Trainer:
         out = Path(out)
         ck = load_checkpoint(out / "checkpoint.pt")
         cfg = from_dict(TrainConfig, ck["config"])
-        tr = cls(cfg, out, _resuming=True)
+        # an HC run resumes with the sub-policies embedded in its checkpoint, wherever the library file went
+        lib = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {out}") \
+            if cfg.hc.enabled and "library" in ck else None
+        tr = cls(cfg, out, _resuming=True, _library=lib)
         tr.load_state_dict(ck)
         tr._truncate_csv()
         return tr
