@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import csv
 import json
+import math
+from dataclasses import replace
 
 import pytest
 
@@ -15,7 +18,8 @@ from hrlctf.game.config import ConfigError  # noqa: E402
 
 def test_tiny_reproduction_writes_the_table_and_resumes(tmp_path):
     torch.set_num_threads(2)
-    cfg = scale_config("tiny", targets=("strong", "slow"), game="tiny")
+    # two worker processes (the quick scale's local backend); the resuming call below runs them in-process
+    cfg = scale_config("tiny", targets=("strong", "slow"), game="tiny", workers=2)
     logs: list[str] = []
     rep = reproduce(cfg, tmp_path / "r", log=logs.append)
     out = tmp_path / "r"
@@ -41,10 +45,16 @@ def test_tiny_reproduction_writes_the_table_and_resumes(tmp_path):
     figs = sorted(p.name for p in (out / "report").glob("fig*.png"))
     assert figs == ["fig4_4_metrics.png", "fig4_5_delta_heatmaps.png", "fig4_6_transient.png", "fig4_7_usage.png"]
     assert rep["figures"] == [f"report/{f}" for f in figs]
+    assert set(rep["stage_minutes"]) == {"sub-policies", "source policies", "adaptation", "report"}
+    # flat PPO logs its estimated sub-policy usage (shares of the sub-rewards its play earned) for Figure 4.7
+    with open(out / "adapt" / "ppo" / "strong" / "r0" / "progress.csv") as f:
+        rows_csv = list(csv.DictReader(f))
+    shares = [[float(r[f"est_{k}"]) for k in ("attack", "scout", "defend")] for r in rows_csv]
+    assert all(abs(sum(x) - 1.0) < 1e-9 for x in shares if not any(map(math.isnan, x)))
     # a second call finds every run finished: nothing is retrained, the report is rebuilt identically
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")}
     assert len(stamps) == 3 + 3 + 12
-    again = reproduce(cfg, out, log=lambda _: None)
+    again = reproduce(replace(cfg, workers=1), out, log=lambda _: None)
     assert again["rows"] == rows
     assert {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")} == stamps
 
@@ -56,6 +66,20 @@ def test_bad_reproduction_settings_are_refused():
         scale_config("huge")
     with pytest.raises(ConfigError, match="source_replicates"):
         scale_config("tiny", replicates=1, source_replicates=2)
+    with pytest.raises(ConfigError, match="workers"):
+        scale_config("tiny", workers=0)
+    with pytest.raises(ConfigError, match="map.height"):
+        scale_config("tiny", game_overrides=("map.height=2",))
+
+
+def test_quick_scale_plays_the_thesis_rules_on_a_smaller_field():
+    from hrlctf.experiments.reproduce import source_game
+    from hrlctf.game.config import preset
+
+    g, thesis = source_game(scale_config("quick")), preset("thesis")
+    assert (g.map.height, g.map.width, g.max_steps) == (12, 12, 100)
+    assert g.blue == thesis.blue and g.red == thesis.red and g.territory_bias == thesis.territory_bias
+    assert g.obs.full and g.obs.mode == "agent"
 
 
 def test_ray_backend_runs_the_stages_as_tasks(tmp_path):

@@ -17,7 +17,7 @@ from hrlctf.rl.checkpoint import CheckpointError, load_checkpoint  # noqa: E402
 from hrlctf.rl.config import train_preset  # noqa: E402
 from hrlctf.rl.evaluate import evaluate, wilson_interval  # noqa: E402
 from hrlctf.rl.policy import load_player  # noqa: E402
-from hrlctf.rl.trainer import CSV_FIELDS, Trainer  # noqa: E402
+from hrlctf.rl.trainer import CSV_FIELDS, EST_FIELDS, Trainer  # noqa: E402
 
 TIMING = {"steps_per_s", "agent_samples_per_s", "time_env_s", "time_policy_s", "time_update_s"}
 
@@ -65,7 +65,7 @@ def test_checkpoint_resume_is_exact(tmp_path):
     assert len(rows(tmp_path / "a")) == 4
     assert rows(tmp_path / "a") == rows(tmp_path / "b")
     with open(tmp_path / "a" / "progress.csv", newline="") as f:
-        assert tuple(next(csv.reader(f))) == (*CSV_FIELDS, "win_stay")  # a win-rate column per opponent
+        assert tuple(next(csv.reader(f))) == (*CSV_FIELDS, "win_stay", *EST_FIELDS)  # win rate per opponent
     for r in rows(tmp_path / "a"):
         assert r["win_stay"] == r["win_rate"]  # one opponent: its win rate is the rollout's
 

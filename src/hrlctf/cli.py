@@ -511,6 +511,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", default=None, help="comma-separated subset of confidence,fixed,ppo (default: all)")
     p.add_argument("--replicates", type=int, default=None, help="replicates per method and target")
     p.add_argument("--backend", default="local", help="local (default) or ray")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes of the local backend (default: the scale's; quick: 2)")
     p.add_argument("--address", default="", help="Ray cluster address for --backend ray (default: a local Ray)")
     p.set_defaults(func=_cmd_reproduce)
 
@@ -642,6 +644,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         over["targets"] = tuple(t.strip() for t in args.targets.split(",") if t.strip())
     if args.methods:
         over["methods"] = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    if args.workers is not None:
+        over["workers"] = args.workers
     if args.replicates is not None:
         over["replicates"] = args.replicates
         over["source_replicates"] = min(args.replicates, _scale_source_replicates(args.scale))

@@ -105,32 +105,45 @@ def plot_transient(curves: dict[str, dict[str, list[tuple[np.ndarray, np.ndarray
     return Path(path)
 
 
-def _usage(progress: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+def _usage(progress: Path, prefix: str = "use_") -> tuple[np.ndarray, dict[str, np.ndarray]]:
     with open(progress, newline="") as f:
         rows = list(csv.DictReader(f))
     x = np.array([float(r["episodes"]) for r in rows])
-    cols = [c for c in (rows[0] if rows else {}) if c.startswith("use_")]
-    return x, {c[4:]: np.array([float(r[c]) for r in rows]) for c in cols}
+    cols = [c for c in (rows[0] if rows else {}) if c.startswith(prefix)]
+    return x, {c[len(prefix):]: np.array([float(r[c]) for r in rows]) for c in cols}
 
 
-def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, title: str = "") -> Path | None:
-    """Figure 4.7 (HC part): the share of agent-steps each sub-policy acted, before and after the change."""
-    xs, us = _usage(source_progress)
-    xt, ut = _usage(target_progress)
-    if not us or not ut:
-        return None
+def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, title: str = "",
+               ppo: tuple[Path, Path] | None = None) -> Path | None:
+    """Figure 4.7: the share of agent-steps each sub-policy acted for an HC, before and after the change (top),
+    and, when ``ppo = (source progress, target progress)`` of a flat run is given, flat PPO's estimated usage,
+    the share of each sub-reward its play earned (bottom; the trainer's ``est_`` columns)."""
+    panels = [("use_", source_progress, target_progress, title or "HC sub-policy usage", "share of agent-steps")]
+    if ppo is not None:
+        panels.append(("est_", ppo[0], ppo[1], "Flat PPO: estimated usage (share of sub-rewards earned)",
+                       "share of sub-rewards"))
+    data = []
+    for prefix, src, tgt, ptitle, ylabel in panels:
+        xs, us = _usage(src, prefix)
+        xt, ut = _usage(tgt, prefix)
+        if not us or not ut:
+            if prefix == "use_":
+                return None
+            continue
+        data.append((xs, us, xt, ut, ptitle, ylabel))
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3.8))
-    shift = xs[-1] if xs.size else 0.0
-    for c, name in enumerate(us):
-        ax.plot(np.r_[xs - shift, xt], np.r_[us[name], ut.get(name, np.full(xt.size, np.nan))], color=f"C{c}",
-                label=name)
-    ax.axvline(0, color="k", lw=0.8)
-    ax.set_xlabel("episodes since the change")
-    ax.set_ylabel("share of agent-steps")
-    ax.set_ylim(0, 1)
-    ax.set_title(title)
-    ax.legend(fontsize=8)
+    fig, axes = plt.subplots(len(data), 1, figsize=(7, 3.6 * len(data)), squeeze=False, sharex=True)
+    for ax, (xs, us, xt, ut, ptitle, ylabel) in zip(axes[:, 0], data, strict=True):
+        shift = xs[-1] if xs.size else 0.0
+        for c, name in enumerate(us):
+            ax.plot(np.r_[xs - shift, xt], np.r_[us[name], ut.get(name, np.full(xt.size, np.nan))],
+                    color=f"C{c}", label=name)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_ylabel(ylabel)
+        ax.set_ylim(0, 1)
+        ax.set_title(ptitle, fontsize=10)
+        ax.legend(fontsize=8)
+    axes[-1, 0].set_xlabel("episodes since the change")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

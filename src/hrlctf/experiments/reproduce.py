@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ..game.config import ConfigError, _check, dump_toml
+from ..game.config import ConfigError, GameConfig, _check, apply_overrides, dump_toml
 from ..game.config import preset as game_preset
 from ..rl.config import FAST_PPO, SUB_POLICY_GAMES, TrainConfig, train_preset
 from ..rl.hierarchy import SubPolicyLibrary
@@ -38,7 +38,7 @@ from ..rl.trainer import Trainer
 from .adaptation import TARGETS, adapt_run, converged, win_curve
 from .metrics import AdaptationMetrics, adaptation_metrics, summarise
 
-__all__ = ["ReproduceConfig", "SCALES", "scale_config", "reproduce", "METHODS"]
+__all__ = ["ReproduceConfig", "SCALES", "scale_config", "source_game", "reproduce", "METHODS"]
 
 #: The compared methods: confidence HC, fixed-step HC, flat PPO.
 METHODS = ("confidence", "fixed", "ppo")
@@ -49,6 +49,7 @@ class ReproduceConfig:
     """Budgets and settings of one reproduction (:data:`SCALES` holds the named ones)."""
 
     game: str = "thesis"
+    game_overrides: tuple[str, ...] = ()
     net: str = "compact"
     frame_stack: int = 4
     sub_steps: int = 100_000
@@ -64,15 +65,18 @@ class ReproduceConfig:
     steady_points: int = 6
     steady_tol: float = 0.02
     num_envs: int = 16
+    rollout_steps: int = 64
     seed: int = 0
     backend: str = "local"
+    workers: int = 1
     ray_address: str = ""
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first bad field."""
         _check(self.net in ("compact", "thesis"), "net", "compact or thesis", self.net)
         for name in ("sub_steps", "source_steps", "adapt_episodes", "replicates", "source_replicates",
-                     "curve_window", "curve_every", "steady_points", "num_envs", "frame_stack", "fixed_steps"):
+                     "curve_window", "curve_every", "steady_points", "num_envs", "rollout_steps", "frame_stack",
+                     "fixed_steps", "workers"):
             v = getattr(self, name)
             _check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "an integer >= 1", v)
         _check(self.source_replicates <= self.replicates, "source_replicates", f"at most replicates = "
@@ -86,14 +90,18 @@ class ReproduceConfig:
             raise ConfigError(f"methods = {list(self.methods)} is not allowed; expected a non-empty subset of "
                               f"{', '.join(METHODS)}")
         _check(self.backend in ("local", "ray"), "backend", "local or ray", self.backend)
+        source_game(self)  # the game preset and its overrides must make a valid game
 
 
-#: Named scales. ``tiny`` is the test scale (7x7, 1 v 1, seconds per run); ``quick`` the 2-core CPU scale;
-#: ``paper`` the thesis's budgets and network (a GPU or cluster job).
+#: Named scales. ``tiny`` is the test scale (7x7, 1 v 1, seconds per run); ``quick`` the 2-core CPU scale (the thesis
+#: game's rules, 4 v 4 and its heuristic pool, on a 12x12 field with 100-step games, two worker processes: about
+#: 3.5x cheaper per step than 20x20, see docs/hierarchy.md); ``paper`` the thesis's budgets and network (a GPU or
+#: cluster job).
 SCALES: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(game="tiny", frame_stack=1, sub_steps=1024, source_steps=2048, adapt_episodes=24,
                             replicates=2, curve_window=8, curve_every=4, steady_points=2, num_envs=8),
-    "quick": ReproduceConfig(),
+    "quick": ReproduceConfig(game_overrides=("map.height=12", "map.width=12", "max_steps=100"), sub_steps=150_000,
+                             source_steps=500_000, adapt_episodes=384, rollout_steps=32, workers=2),
     "paper": ReproduceConfig(net="thesis", sub_steps=5_000_000, source_steps=30_000_000, adapt_episodes=50_000,
                              replicates=4, source_replicates=4, curve_window=256, curve_every=1024,
                              steady_points=20, num_envs=64),
@@ -110,10 +118,15 @@ def scale_config(scale: str, **overrides: Any) -> ReproduceConfig:
 
 
 # ---------------------------------------------------------------------------------------------- configs
+def source_game(cfg: ReproduceConfig) -> GameConfig:
+    """The source game: the ``game`` preset with ``game_overrides`` applied, per-agent observations."""
+    g = apply_overrides(game_preset(cfg.game), cfg.game_overrides)
+    return g.replace(obs=replace(g.obs, mode="agent"))
+
+
 def _base_train(cfg: ReproduceConfig, seed: int) -> TrainConfig:
-    g = game_preset(cfg.game)
-    g = g.replace(obs=replace(g.obs, mode="agent"))
-    ppo = replace(FAST_PPO, num_envs=cfg.num_envs)
+    g = source_game(cfg)
+    ppo = replace(FAST_PPO, num_envs=cfg.num_envs, rollout_steps=cfg.rollout_steps)
     return TrainConfig(game=g, net=NetConfig(preset=cfg.net), ppo=ppo, frame_stack=cfg.frame_stack, seed=seed,
                        total_steps=cfg.source_steps, tensorboard=False, opponents=("random", "patrol", "astar"))
 
@@ -178,12 +191,31 @@ def _map(cfg: ReproduceConfig, jobs: list[dict[str, Any]], log: Callable[[str], 
             ray.init(address=cfg.ray_address or None, include_dashboard=False, log_to_driver=False)
         remote = ray.remote(num_cpus=1)(_run_job)
         return list(ray.get([remote.remote(j) for j in jobs]))
+    if cfg.workers > 1 and len(jobs) > 1:  # worker processes with one torch thread each
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        t0 = time.time()
+        with ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs)), mp_context=mp.get_context("spawn"),
+                                 initializer=_one_thread) as pool:
+            futures = {pool.submit(_run_job, j): j for j in jobs}
+            for fut in as_completed(futures):
+                fut.result()  # re-raises a worker's error here
+                j = futures[fut]
+                log(f"  {Path(j['out']).relative_to(j['root'])} (stage at {time.time() - t0:.0f} s)")
+        return [j["out"] for j in jobs]
     done = []
     for j in jobs:
         t0 = time.time()
         done.append(_run_job(j))
         log(f"  {Path(j['out']).relative_to(j['root'])} ({time.time() - t0:.0f} s)")
     return done
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)
 
 
 # ---------------------------------------------------------------------------------------------- pipeline
@@ -194,23 +226,29 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
     out.mkdir(parents=True, exist_ok=True)
     (out / "reproduce.toml").write_text(dump_toml(cfg))
     t0 = time.time()
+    marks: dict[str, float] = {}
+
+    def stage(name: str) -> str:
+        marks[name] = time.time()
+        return f"stage {len(marks)}: {name} (at {(marks[name] - t0) / 60:.1f} min)"
+
     common = {"cfg": cfg, "root": str(out)}
     library = out / "library.pt"
     if any(m != "ppo" for m in cfg.methods):  # flat PPO alone needs no sub-policies
-        log("stage 1: sub-policies")
+        log(stage("sub-policies"))
         names = list(SUB_POLICY_GAMES)
         _map(cfg, [{**common, "kind": "train", "train": sub_policy_config(cfg, n), "out": str(out / "sub" / n),
                     "steady": False} for n in names], log)
         if not library.exists():
             SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names}).save(library)
-    log("stage 2: source policies")
+    log(stage("source policies"))
     jobs = []
-    for m in cfg.methods:
+    for m in sorted(cfg.methods, key=("ppo", "confidence", "fixed").index):  # the slowest first, for workers
         for k in range(cfg.source_replicates):
             jobs.append({**common, "kind": "train", "train": source_config(cfg, m, library, k),
                          "out": str(out / "source" / f"{m}-r{k}"), "steady": True})
     _map(cfg, jobs, log)
-    log("stage 3: adaptation")
+    log(stage("adaptation"))
     jobs = []
     for m in cfg.methods:
         for target in cfg.targets:
@@ -219,9 +257,12 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
                 jobs.append({**common, "kind": "adapt", "source": str(src), "target": target,
                              "seed": cfg.seed + 7919 * (r + 1), "out": str(out / "adapt" / m / target / f"r{r}")})
     _map(cfg, jobs, log)
-    log("stage 4: report")
+    log(stage("report"))
     report = build_report(cfg, out)
-    report["minutes"] = (time.time() - t0) / 60
+    end = time.time()
+    report["minutes"] = (end - t0) / 60  # of this call: a resumed reproduction counts only what it ran
+    names, times = list(marks), [*marks.values(), end]
+    report["stage_minutes"] = {k: (times[i + 1] - times[i]) / 60 for i, k in enumerate(names)}
     (out / "report" / "report.json").write_text(json.dumps(report, indent=2, default=_json_default))
     return report
 
@@ -294,9 +335,11 @@ def _figures(cfg: ReproduceConfig, out: Path, rows: list[dict[str, Any]]) -> lis
         curves = {t: {m: [win_curve(out / "adapt" / m / t / f"r{r}" / "progress.csv", cfg.curve_window,
                                     cfg.curve_every) for r in range(cfg.replicates)] for m in hcs} for t in wanted}
         made.append(fg.plot_transient(curves, rep / "fig4_6_transient.png"))
+        ppo = ((out / "source" / "ppo-r0" / "progress.csv", out / "adapt" / "ppo" / t0 / "r0" / "progress.csv")
+               if "ppo" in cfg.methods else None)
         made.append(fg.plot_usage(out / "source" / f"{hcs[0]}-r0" / "progress.csv",
                                   out / "adapt" / hcs[0] / t0 / "r0" / "progress.csv", rep / "fig4_7_usage.png",
-                                  f"{hcs[0]} HC sub-policy usage, target {t0}"))
+                                  f"{_TITLE[hcs[0]]}: sub-policy usage, target {t0}", ppo=ppo))
     return [f for f in made if f is not None]
 
 

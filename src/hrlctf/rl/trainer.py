@@ -34,12 +34,16 @@ from .hierarchy import HierarchicalActor, SubPolicyLibrary
 from .networks import ActorCritic, build_network
 from .ppo import explained_variance, gae, ppo_loss, segmented_gae
 from .shaping import FlagDistances, potential
-from .subrewards import StepInfo, resolve_sub_reward
+from .subrewards import SUB_REWARDS, StepInfo, resolve_sub_reward
 
-__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS"]
+__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS", "EST_FIELDS"]
 
 #: Extra log columns of a hierarchical run (plus ``use_<sub-policy>``: the share of agent-steps it acted).
 HC_FIELDS = ("hc_switch_rate", "hc_segment_length", "hc_uncertainty")
+#: Extra log columns of a flat run: ``est_<sub-reward>``, the share of the built-in sub-rewards (attack, scout,
+#: defend; positive parts, per game) that the flat policy's play would have earned in the iteration: the thesis's
+#: estimate of a flat policy's "sub-policy usage" (Figure 4.7, bottom).
+EST_FIELDS = tuple(f"est_{k}" for k in SUB_REWARDS)
 
 CSV_FIELDS = (
     "iteration", "global_step", "episodes", "win_rate", "draw_rate", "loss_rate", "episode_length",
@@ -122,6 +126,8 @@ class Trainer:
         self.fields: tuple[str, ...] = CSV_FIELDS + tuple(f"win_{o}" for o in self.opponent_names)
         if self.hier is not None:
             self.fields += HC_FIELDS + tuple(f"use_{k}" for k in self.hier.library.names)
+        else:
+            self.fields += EST_FIELDS
         self._writer = None
         self._flag_dist = FlagDistances()
         self._sub_reward = resolve_sub_reward(cfg.sub_reward)
@@ -179,6 +185,10 @@ class Trainer:
             uses = np.zeros(len(hier.library))
             switches = alive_steps = 0
             unc: list[float] = []
+        else:
+            earned = np.zeros(len(SUB_REWARDS))
+        enemies = self.base.enemy_units
+        enemy_is_air = self.base.layout.is_air[enemies]
         for t in range(p.rollout_steps):
             alive = self.base.state.alive[:, agents].reshape(-1)
             if shaping is not None:
@@ -207,10 +217,12 @@ class Trainer:
             died = info["died"][:, agents]
             done_game = term | trunc
             rew = rew.astype(np.float32)
+            step = StepInfo(team, agents, enemies, enemy_is_air, rew, term, trunc, info)
+            if hier is None:
+                for k, fn in enumerate(SUB_REWARDS.values()):
+                    earned[k] += np.clip(fn(step)[:, 0], 0.0, None).sum()
             if self._sub_reward is not None:
                 w = self.cfg.sub_reward_weight
-                enemies = self.base.enemy_units
-                step = StepInfo(team, agents, enemies, self.base.layout.is_air[enemies], rew, term, trunc, info)
                 rew = (w * np.asarray(self._sub_reward(step), np.float32) + (1.0 - w) * rew).astype(np.float32)
             idx = info["final_idx"]
             trunc_idx = idx[trunc[idx]]
@@ -263,6 +275,8 @@ class Trainer:
             "time_policy_s": t_pol,
             **{f"win_{o}": (w / g if g else nan) for o, (w, g) in per_opp.items()},
             **(self._hc_stats(uses, switches, alive_steps, unc) if hier is not None else {}),
+            **({f: (e / earned.sum() if earned.sum() else nan) for f, e in zip(EST_FIELDS, earned, strict=True)}
+               if hier is None else {}),
         }
 
     def _hc_stats(self, uses: np.ndarray, switches: int, alive_steps: int, unc: list[float]) -> dict[str, float]:
