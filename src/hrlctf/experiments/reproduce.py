@@ -64,6 +64,8 @@ class ReproduceConfig:
     curve_every: int = 8
     steady_points: int = 6
     steady_tol: float = 0.02
+    steady_window: int = 0
+    source_min_steps: int = 0
     num_envs: int = 16
     rollout_steps: int = 64
     seed: int = 0
@@ -79,6 +81,10 @@ class ReproduceConfig:
                      "fixed_steps", "workers"):
             v = getattr(self, name)
             _check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "an integer >= 1", v)
+        _check(isinstance(self.steady_window, int) and self.steady_window >= 0, "steady_window",
+               "an integer >= 0 (0 = curve_window)", self.steady_window)
+        _check(isinstance(self.source_min_steps, int) and 0 <= self.source_min_steps <= self.source_steps,
+               "source_min_steps", f"an integer in 0..source_steps = {self.source_steps}", self.source_min_steps)
         _check(self.source_replicates <= self.replicates, "source_replicates", f"at most replicates = "
                f"{self.replicates}", self.source_replicates)
         bad = [t for t in self.targets if t not in TARGETS]
@@ -101,7 +107,8 @@ SCALES: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(game="tiny", frame_stack=1, sub_steps=1024, source_steps=2048, adapt_episodes=24,
                             replicates=2, curve_window=8, curve_every=4, steady_points=2, num_envs=8),
     "quick": ReproduceConfig(game_overrides=("map.height=12", "map.width=12", "max_steps=100"), sub_steps=150_000,
-                             source_steps=500_000, adapt_episodes=384, rollout_steps=32, workers=2),
+                             source_steps=500_000, source_min_steps=300_000, steady_window=128, adapt_episodes=384,
+                             rollout_steps=32, workers=2),
     "paper": ReproduceConfig(net="thesis", sub_steps=5_000_000, source_steps=30_000_000, adapt_episodes=50_000,
                              replicates=4, source_replicates=4, curve_window=256, curve_every=1024,
                              steady_points=20, num_envs=64),
@@ -161,8 +168,9 @@ def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: boo
     reason = "budget"
     while tr.global_step + per_iter <= tcfg.total_steps:
         tr.train(progress=False, max_iterations=tcfg.checkpoint_every)
-        if steady and tr.episodes >= 2 * cfg.curve_window:
-            _, y = win_curve(out / "progress.csv", cfg.curve_window, cfg.curve_every)
+        window = cfg.steady_window or cfg.curve_window
+        if steady and tr.global_step >= cfg.source_min_steps and tr.episodes >= 2 * window:
+            _, y = win_curve(out / "progress.csv", window, cfg.curve_every)
             if converged(y, cfg.steady_points, cfg.steady_tol):
                 reason = "steady state"
                 break
