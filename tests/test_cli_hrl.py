@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-pytest.importorskip("torch")
+torch = pytest.importorskip("torch")
 pytest.importorskip("scipy")
 
 from hrlctf.cli import main  # noqa: E402
@@ -28,6 +28,19 @@ def test_library_then_hc_train_then_play(tmp_path, capsys, monkeypatch):
     assert main(["play", "--preset", "tiny", "--blue", str(tmp_path / "hc"), "--red", "stay", "--seed", "1",
                  "--out", str(gif), "--set", "map.bank_size=8"]) == 0
     assert gif.stat().st_size > 0
+    # export: a small policy file (no optimiser or env state) that plays on its training game without --preset
+    pol = tmp_path / "hc-policy.pt"
+    assert main(["export", str(tmp_path / "hc"), "--out", str(pol)]) == 0
+    ck = torch.load(pol, weights_only=True)
+    assert "optimizer" not in ck and "env" not in ck and "library" in ck
+    assert ck["provenance"]["global_step"] == 2048 and ck["provenance"]["source"] == str(tmp_path / "hc")
+    assert pol.stat().st_size < (tmp_path / "hc" / "checkpoint.pt").stat().st_size
+    capsys.readouterr()
+    assert main(["play", "--blue", str(pol), "--red", "stay", "--seed", "1", "--out", str(gif),
+                 "--set", "map.bank_size=8"]) == 0
+    assert "(stay)" in capsys.readouterr().out  # it played: on the 20x20 thesis game the policy would not fit
+    assert main(["eval", str(pol), "--opponents", "stay", "--games", "4", "--out", str(tmp_path / "ev")]) == 0
+    assert (tmp_path / "ev" / "eval.json").exists()
 
 
 def test_library_and_reproduce_errors(tmp_path, capsys):

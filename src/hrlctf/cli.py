@@ -118,11 +118,41 @@ def _trained(name: str, cfg: GameConfig, team: int) -> PolicySource | None:
     return load_player(path, cfg, team)
 
 
+def _pretrained_names() -> list[str]:
+    from .rl.pretrained import PRETRAINED
+
+    return list(PRETRAINED)
+
+
+def _pretrained(name: str, cfg: GameConfig, team: int) -> PolicySource | None:
+    """A policy shipped with hrlctf (``hrl``, ``hrl-fixed``, ``ppo``; needs the ``rl`` extra)."""
+    if name not in _pretrained_names() or Path(name).exists():
+        return None
+    from .rl.policy import load_player
+    from .rl.pretrained import pretrained_path
+
+    return load_player(pretrained_path(name), cfg, team)
+
+
+def policy_path(name: str) -> Path | None:
+    """The policy file behind ``name`` when it is a trained policy (a run folder, a ``.pt`` file or a shipped
+    policy's name), else ``None`` (a heuristic)."""
+    path = Path(name)
+    if (path.is_dir() and (path / "checkpoint.pt").exists()) or (path.is_file() and path.suffix == ".pt"):
+        return path
+    if name in _pretrained_names():
+        from .rl.pretrained import pretrained_path
+
+        return pretrained_path(name)
+    return None
+
+
 #: Resolvers tried in order by :func:`resolve_policy`.
 POLICY_SOURCES: list[PolicyResolver] = [
     PolicyResolver(
         "heuristic", _heuristic, _heuristic_names, hint="or a comma-separated mixture such as random,patrol:2"
     ),
+    PolicyResolver("pretrained", _pretrained, _pretrained_names, hint="(shipped: hrl, hrl-fixed, ppo)"),
     PolicyResolver("trained", _trained, lambda: ["runs/<run>"], hint="or a run folder / checkpoint.pt of hrlctf train"),
 ]
 
@@ -277,10 +307,31 @@ def play_match(
     )
 
 
+def _policy_game(names: Iterable[str]) -> GameConfig | None:
+    """The training game of the first trained policy among ``names`` (None: all are heuristics)."""
+    for name in names:
+        path = policy_path(name)
+        if path is not None:
+            from .rl.policy import load_player
+
+            return load_player(path, None, 0).train_cfg.game
+    return None
+
+
+def _game_for(args: argparse.Namespace, names: Iterable[str]) -> GameConfig:
+    """``--preset`` / ``--config`` when given; otherwise the game a trained policy among ``names`` was trained
+    on (its field size and units are what it can play), else the thesis preset; then ``--set``."""
+    if args.preset is None and args.config is None:
+        g = _policy_game(names)
+        if g is not None:
+            return apply_overrides(g, list(args.set or ()))
+    return _args_config(args)
+
+
 def _cmd_play(args: argparse.Namespace) -> int:
     from .game.render import save_animation
 
-    cfg = _args_config(args)
+    cfg = _game_for(args, (args.blue, args.red))
     if args.max_steps is not None:
         cfg = cfg.replace(max_steps=args.max_steps)
     if args.fps <= 0:
@@ -478,7 +529,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Play --games games against each opponent; print and write eval.md / eval.json.",
         epilog="example: hrlctf eval runs/ppo-1 --opponents random,patrol,astar,defend,roomba --games 500",
     )
-    p.add_argument("run", help="run folder or checkpoint file")
+    p.add_argument("run", help="run folder, checkpoint or policy file, or a shipped policy: hrl, hrl-fixed, ppo")
     p.add_argument("--opponents", default="random,patrol,astar,defend,roomba", help="comma-separated names")
     p.add_argument("--games", type=int, default=500, help="games per opponent (default: 500)")
     p.add_argument("--seed", type=int, default=10_000, help="seed of the first game (default: 10000)")
@@ -496,6 +547,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", metavar="NAME=RUN", help="a sub-policy name and its run folder (repeatable)")
     p.add_argument("--out", default="subpolicies.pt", help="library file (default: subpolicies.pt)")
     p.set_defaults(func=_cmd_library)
+
+    p = sub.add_parser(
+        "sweep",
+        help="a full-factorial hyperparameter sweep with heat maps of win rate and training time (Figure 4.3)",
+        description="Train one run per combination of the --grid values for the same budget and write sweep.csv, "
+                    "sweep.json and, for two keys, fig4_3_sweep.png. Defaults: the thesis's factorials, "
+                    "ppo.minibatch x ppo.lr (--method ppo) or hc.c_floor (c_max) x hc.c_delta (--method hc, "
+                    "needs --set hc.library=FILE). Finished runs are skipped on a rerun.",
+        epilog="example: hrlctf sweep --method ppo --steps 2e5 --out runs/sweep-ppo",
+    )
+    p.add_argument("--method", choices=["ppo", "hc"], default="ppo", help="which default grid (default: ppo)")
+    p.add_argument("--preset", default=None, help="training preset of the base config (default: thesis)")
+    p.add_argument("--config", default=None, help="a training config TOML file for the base config")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override the base config")
+    p.add_argument("--steps", default=None, help="game steps per run (e.g. 2e5)")
+    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="a swept key and its values (repeatable; default: the method's factorial)")
+    p.add_argument("--window", type=int, default=64, help="episodes of the moving win rate (default: 64)")
+    p.add_argument("--target", type=float, default=0.5, help="win rate that counts as trained (default: 0.5)")
+    p.add_argument("--workers", type=int, default=1, help="local worker processes (default: 1)")
+    p.add_argument("--backend", default="local", help="local (default) or ray")
+    p.add_argument("--address", default="", help="Ray cluster address for --backend ray")
+    p.add_argument("--out", default="runs/sweep", help="output folder (default: runs/sweep)")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser(
+        "export",
+        help="strip a run to a small policy file for playing (network, config, an HC's sub-policies)",
+        description="Write the playable part of a run (training config, network, an HC's embedded sub-policy "
+                    "library, and its step counts) to one file that play, eval and sim3d read like a run folder.",
+        epilog="example: hrlctf export runs/ppo-1 --out ppo-1.pt",
+    )
+    p.add_argument("run", help="run folder or checkpoint file")
+    p.add_argument("--out", required=True, help="policy file to write (.pt)")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser(
         "reproduce",
@@ -635,6 +721,31 @@ def _cmd_library(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from .experiments.sweep import DEFAULT_GRIDS, parse_grid, sweep
+
+    base = _train_config(args)
+    if args.method == "hc" and not base.hc.enabled:
+        raise ValueError("--method hc sweeps a hierarchical controller: give its sub-policies with "
+                         "--set hc.library=FILE (from hrlctf library)")
+    grid = parse_grid(args.grid) if args.grid else DEFAULT_GRIDS[args.method]
+    rows = sweep(base, grid, args.out, window=args.window, target=args.target, backend=args.backend,
+                 workers=args.workers, address=args.address)
+    print((Path(args.out) / "sweep.csv").read_text())
+    best = max(rows, key=lambda r: r["win_rate"])
+    print(f"best win rate {best['win_rate']:.3f} with {', '.join(f'{k}={v}' for k, v in best['combo'].items())}; "
+          f"results in {args.out}")
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .rl.pretrained import export_policy
+
+    path = export_policy(args.run, args.out, source=args.run)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from .experiments.reproduce import reproduce as run_reproduction
     from .experiments.reproduce import scale_config
@@ -669,6 +780,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     names = [n.strip() for n in args.opponents.split(",") if n.strip()]
     if args.games < 1:
         raise ValueError(f"--games {args.games} is not allowed; expected at least 1")
+    shipped = args.run in _pretrained_names() and not Path(args.run).exists()
+    args.run = str(policy_path(args.run) or args.run)  # a shipped policy's name (hrl, ppo, ...) works too
     probe = load_player(args.run, None, 0, args.deterministic)
     team = 0 if probe.train_cfg.team == "blue" else 1
     cfg = probe.train_cfg.game
@@ -679,7 +792,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     rows = evaluate(make, cfg, names, args.games, team=team, seed=args.seed)
     title = f"{args.run} vs heuristics ({args.games} games each)"
     print(format_markdown(rows, title))
-    out = Path(args.out) if args.out else run_checkpoint_path(args.run).parent
+    out = Path(args.out) if args.out else (Path(f"eval-{Path(args.run).stem}") if shipped
+                                           else run_checkpoint_path(args.run).parent)
     for f in write_report(rows, out, title):
         print(f"wrote {f}")
     return 0
@@ -693,7 +807,7 @@ def _sim3d_setup(args: argparse.Namespace) -> tuple[GameConfig, Any]:
         import_mujoco()
     except ImportError as e:
         raise _Sim3DMissing(str(e)) from None
-    cfg = _args_config(args)
+    cfg = _game_for(args, (args.blue, args.red))
     if args.max_steps is not None:
         cfg = cfg.replace(max_steps=args.max_steps)
     return cfg, sim_config(args.sim)

@@ -1,6 +1,7 @@
 """The report's figures, after the thesis's: 4.4 (delta, tau, sigma on a real curve), 4.5 (delta differences
 between methods over the targets), 4.6 (transient win rate of the confidence and fixed-step HCs) and 4.7 (the
-HC's sub-policy usage before and after the change). All are written as PNG with matplotlib's Agg backend."""
+HC's sub-policy usage before and after the change, beside flat PPO's estimated usage), and 4.3 (a sweep's heat
+maps). All are written as PNG with matplotlib's Agg backend."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import numpy as np
 
 from .metrics import AdaptationMetrics
 
-__all__ = ["plot_metrics", "plot_delta_heatmaps", "plot_transient", "plot_usage"]
+__all__ = ["plot_metrics", "plot_delta_heatmaps", "plot_transient", "plot_usage", "plot_sweep"]
 
 _STRENGTH = ("weaker", "same", "stronger")
 _SPEED = ("slower", "same", "faster")
@@ -144,6 +145,44 @@ def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, t
         ax.set_title(ptitle, fontsize=10)
         ax.legend(fontsize=8)
     axes[-1, 0].set_xlabel("episodes since the change")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_sweep(results: Sequence[dict[str, Any]], keys: Sequence[str], grid: dict[str, list[str]],
+               path: str | Path, target: float) -> Path:
+    """Figure 4.3: heat maps over a two-key grid of the final win rate and of the episodes until the win rate
+    first reached ``target`` (lighter is better in both, as in the thesis; hatched: never reached)."""
+    plt = _plt()
+    ky, kx = keys
+    ys, xs = grid[ky], grid[kx]
+    win = np.full((len(ys), len(xs)), np.nan)
+    eps = np.full((len(ys), len(xs)), np.nan)
+    for r in results:
+        i, j = ys.index(r["combo"][ky]), xs.index(r["combo"][kx])
+        win[i, j] = r["win_rate"]
+        if r["episodes_to_target"] is not None:
+            eps[i, j] = r["episodes_to_target"]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    panels = ((win, "final win rate", "gray", "{:.2f}"),
+              (eps, f"episodes to win rate {target:g}", "gray_r", "{:.0f}"))
+    for ax, (data, title, cmap, fmt) in zip(axes, panels, strict=True):
+        finite = data[np.isfinite(data)]
+        im = ax.imshow(data, cmap=cmap, origin="lower", aspect="auto",
+                       vmin=finite.min() if finite.size else 0, vmax=finite.max() if finite.size else 1)
+        for i in range(len(ys)):
+            for j in range(len(xs)):
+                v = data[i, j]
+                ax.text(j, i, "never" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=8,
+                        color="C3")
+        ax.set_xticks(range(len(xs)), xs)
+        ax.set_yticks(range(len(ys)), ys)
+        ax.set_xlabel(kx)
+        ax.set_ylabel(ky)
+        ax.set_title(title)
+        fig.colorbar(im, ax=ax)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

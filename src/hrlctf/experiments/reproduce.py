@@ -36,6 +36,7 @@ from ..rl.networks import NetConfig
 from ..rl.switching import HCConfig
 from ..rl.trainer import Trainer
 from .adaptation import TARGETS, adapt_run, converged, win_curve
+from .jobs import run_jobs
 from .metrics import AdaptationMetrics, adaptation_metrics, summarise
 
 __all__ = ["ReproduceConfig", "SCALES", "scale_config", "source_game", "reproduce", "METHODS"]
@@ -192,38 +193,7 @@ def _run_job(job: dict[str, Any]) -> str:
 
 
 def _map(cfg: ReproduceConfig, jobs: list[dict[str, Any]], log: Callable[[str], None]) -> list[str]:
-    if cfg.backend == "ray":
-        import ray
-
-        if not ray.is_initialized():
-            ray.init(address=cfg.ray_address or None, include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=1)(_run_job)
-        return list(ray.get([remote.remote(j) for j in jobs]))
-    if cfg.workers > 1 and len(jobs) > 1:  # worker processes with one torch thread each
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        t0 = time.time()
-        with ProcessPoolExecutor(max_workers=min(cfg.workers, len(jobs)), mp_context=mp.get_context("spawn"),
-                                 initializer=_one_thread) as pool:
-            futures = {pool.submit(_run_job, j): j for j in jobs}
-            for fut in as_completed(futures):
-                fut.result()  # re-raises a worker's error here
-                j = futures[fut]
-                log(f"  {Path(j['out']).relative_to(j['root'])} (stage at {time.time() - t0:.0f} s)")
-        return [j["out"] for j in jobs]
-    done = []
-    for j in jobs:
-        t0 = time.time()
-        done.append(_run_job(j))
-        log(f"  {Path(j['out']).relative_to(j['root'])} ({time.time() - t0:.0f} s)")
-    return done
-
-
-def _one_thread() -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    return run_jobs(_run_job, jobs, backend=cfg.backend, workers=cfg.workers, address=cfg.ray_address, log=log)
 
 
 # ---------------------------------------------------------------------------------------------- pipeline
