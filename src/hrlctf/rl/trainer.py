@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from .. import __version__
-from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors
+from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors, team_index
 from ..envs.wrappers import FrameStack
 from ..game.config import dump_toml, to_dict
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -79,17 +79,30 @@ class Trainer:
 
     ``Trainer(cfg, out)`` starts a run; ``Trainer.resume(out)`` continues one from its checkpoint,
     bit for bit as if it had never stopped (same machine, same thread count).
+
+    ``env``: a pre-built batched env to train on instead of the :class:`CTFVectorEnv` the trainer builds from
+    ``cfg`` (e.g. :class:`hrlctf.sim3d.vector_env.Sim3DVectorEnv`). It must have ``CTFVectorEnv``'s interface as
+    the trainer uses it (``reset`` / ``step`` with same-step autoreset and its ``info`` keys, ``state``,
+    ``agents``, ``enemy_units``, ``layout``, ``get_state`` / ``set_state``), ``cfg.ppo.num_envs`` games and
+    ``cfg.team``; the trainer wraps it in ``FrameStack`` and resets it with ``cfg.seed`` as usual.
     """
 
-    def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, _resuming: bool = False,
-                 _library: SubPolicyLibrary | None = None):
+    def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, env: Any | None = None,
+                 _resuming: bool = False, _library: SubPolicyLibrary | None = None):
         self.cfg = cfg
         self.out = Path(out) if out is not None else None
         torch.manual_seed(cfg.seed)
         self.device = resolve_device(cfg.device)
         self.bf16 = use_bf16(cfg.precision, self.device)
         p = cfg.ppo
-        base = CTFVectorEnv(cfg.game, num_envs=p.num_envs, team=cfg.team, opponent=list(cfg.opponents), seed=cfg.seed)
+        if env is None:
+            base = CTFVectorEnv(cfg.game, num_envs=p.num_envs, team=cfg.team, opponent=list(cfg.opponents),
+                                seed=cfg.seed)
+        elif env.num_envs != p.num_envs or env.team != team_index(cfg.team):
+            raise ValueError(f"env= plays {env.num_envs} games as team {env.team}; this config trains "
+                             f"ppo.num_envs = {p.num_envs} games as {cfg.team}")
+        else:
+            base = env
         self.env = FrameStack(base, cfg.frame_stack)
         self.base = base
         shape = self.env.single_observation_space.shape  # (A, C, H, W)
@@ -477,8 +490,9 @@ class Trainer:
             self.hier.set_state(ck["hc"])
 
     @classmethod
-    def resume(cls, out: str | Path) -> Trainer:
-        """Continue the run in folder ``out`` from its checkpoint (its saved config is used)."""
+    def resume(cls, out: str | Path, env: Any | None = None) -> Trainer:
+        """Continue the run in folder ``out`` from its checkpoint (its saved config is used). ``env``: the
+        pre-built env the run trained on (see the class docstring), rebuilt with the same settings."""
         from ..game.config import from_dict
 
         out = Path(out)
@@ -487,7 +501,7 @@ class Trainer:
         # an HC run resumes with the sub-policies embedded in its checkpoint, wherever the library file went
         lib = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {out}") \
             if cfg.hc.enabled and "library" in ck else None
-        tr = cls(cfg, out, _resuming=True, _library=lib)
+        tr = cls(cfg, out, env=env, _resuming=True, _library=lib)
         tr.load_state_dict(ck)
         tr._truncate_csv()
         return tr
