@@ -294,3 +294,20 @@ def test_hc_run_finetunes_with_its_embedded_library(run2d, tmp_path):
     with open(out / "progress.csv", newline="") as f:
         assert float(next(csv.DictReader(f))["use_a"]) >= 0.0
     assert load_player(out, None, 0).library is not None
+
+
+def test_sim3d_finetune_command(tmp_path, capsys):
+    from hrlctf.cli import main
+
+    tiny = ["--preset", "tiny", "--steps", "1024", "--no-progress", "--set", "game.map.bank_size=4",
+            "--set", "game.max_steps=12", "--set", "ppo.num_envs=8", "--set", "ppo.rollout_steps=16"]
+    assert main(["train", *tiny, "--out", str(tmp_path / "2d")]) == 0
+    args = ["sim3d-finetune", str(tmp_path / "2d"), "--steps", "32", "--num-envs", "2", "--rollout-steps", "8",
+            "--sim", "interaction=decision", "--no-progress", "--out", str(tmp_path / "3d")]
+    assert main(args) == 0
+    assert "fine-tuned" in capsys.readouterr().out
+    with open(tmp_path / "3d" / "progress.csv", newline="") as f:
+        assert int(list(csv.DictReader(f))[-1]["global_step"]) == 32
+    assert (tmp_path / "3d" / "done.json").exists()
+    assert main([*args[:3], "0", *args[4:-1], str(tmp_path / "3d-bad")]) == 2  # --steps 0
+    assert "steps" in capsys.readouterr().err

@@ -642,6 +642,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the first game (default: 0)")
     p.add_argument("--out", default=None, metavar="FILE.json", help="also write the rows as JSON")
     p.set_defaults(func=_cmd_sim3d_eval)
+
+    p = sub.add_parser(
+        "sim3d-finetune",
+        help="continue PPO training of a 2D-trained run on the simulated robots (3D fine-tuning)",
+        description="Fine-tune the network of a 2D run (flat PPO or HC) with PPO in the 3D simulation of its game. "
+                    "The result is a normal run folder (play, eval, sim3d-eval take it); rerunning the command on "
+                    "an unfinished --out resumes it exactly, a finished one is left as it is.",
+        epilog="example: hrlctf sim3d-finetune runs/ppo-1 --steps 2000 --out runs/ppo-1-3d",
+    )
+    p.add_argument("run", help="the 2D run folder (or checkpoint) to start from")
+    p.add_argument("--steps", required=True, help="decisions to train, summed over the games (e.g. 2e3)")
+    p.add_argument("--out", required=True, help="run folder of the fine-tuned policy")
+    p.add_argument("--num-envs", type=int, default=4, help="3D games played at once (default: 4)")
+    p.add_argument("--rollout-steps", type=int, default=None, help="decisions per game per update (default: the run's)")
+    p.add_argument("--opponents", default=None, help="comma-separated opponents (default: the run's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fine-tuning run (default: 0)")
+    p.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE", help="override a 3D setting")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_sim3d_errors(_cmd_sim3d_finetune))
     return parser
 
 
@@ -735,6 +754,24 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     best = max(rows, key=lambda r: r["win_rate"])
     print(f"best win rate {best['win_rate']:.3f} with {', '.join(f'{k}={v}' for k, v in best['combo'].items())}; "
           f"results in {args.out}")
+    return 0
+
+
+def _cmd_sim3d_finetune(args: argparse.Namespace) -> int:
+    from .sim3d.finetune import finetune
+    from .sim3d.world import import_mujoco
+
+    try:
+        import_mujoco()
+    except ImportError as e:
+        raise _Sim3DMissing(str(e)) from None
+    try:
+        steps = int(float(args.steps))
+    except ValueError:
+        raise ValueError(f"--steps {args.steps!r} is not allowed; expected a number such as 2e3") from None
+    out = finetune(args.run, args.out, steps, num_envs=args.num_envs, sim_overrides=args.sim, seed=args.seed,
+                   opponents=args.opponents, progress=not args.no_progress, rollout_steps=args.rollout_steps)
+    print(f"fine-tuned {args.run} in 3D for {steps:,} decisions: run folder {out}")
     return 0
 
 
