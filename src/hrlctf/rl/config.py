@@ -16,7 +16,7 @@ from .networks import NetConfig
 from .shaping import ShapingConfig
 from .switching import HCConfig
 
-__all__ = ["PPOConfig", "TrainConfig", "TRAIN_PRESETS", "train_preset"]
+__all__ = ["PPOConfig", "SelfPlayConfig", "TrainConfig", "TRAIN_PRESETS", "train_preset"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,39 @@ class PPOConfig:
         _check(0.0 <= self.target_kl <= 10.0, f"{name}.target_kl", "a number in [0, 10] (0 = off)", self.target_kl)
 
 
+@dataclass(frozen=True)
+class SelfPlayConfig:
+    """Self-play against frozen past checkpoints (``TrainConfig.self_play``; :mod:`hrlctf.rl.selfplay`).
+
+    Per game per episode the opponent is, with probability ``weight``, a frozen snapshot of the learner's own
+    network (drawn uniformly from the ``pool_size`` most recent snapshots; the initial network is the first, then
+    one every ``snapshot_every`` iterations), and otherwise a heuristic of ``TrainConfig.opponents`` as usual.
+    ``weight = 0`` (the default) turns self-play off. ``deterministic`` makes the snapshots take their most likely
+    action (option, for an HC) instead of sampling.
+    """
+
+    weight: float = 0.0
+    snapshot_every: int = 10
+    pool_size: int = 5
+    deterministic: bool = False
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any episode plays a past snapshot."""
+        return self.weight > 0.0
+
+    def validate(self, name: str) -> None:
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first bad field."""
+        _check(isinstance(self.weight, int | float) and not isinstance(self.weight, bool)
+               and 0.0 <= self.weight <= 1.0, f"{name}.weight", "a number in [0, 1] (0 = off)", self.weight)
+        _check(isinstance(self.snapshot_every, int) and not isinstance(self.snapshot_every, bool)
+               and 1 <= self.snapshot_every <= 10**9, f"{name}.snapshot_every", "an integer >= 1 (iterations)",
+               self.snapshot_every)
+        _check(isinstance(self.pool_size, int) and not isinstance(self.pool_size, bool)
+               and 1 <= self.pool_size <= 1000, f"{name}.pool_size", "an integer in 1..1000", self.pool_size)
+        _check(isinstance(self.deterministic, bool), f"{name}.deterministic", "true or false", self.deterministic)
+
+
 def _agent_game() -> GameConfig:
     g = game_preset("thesis")
     return g.replace(obs=replace(g.obs, mode="agent"))
@@ -73,7 +106,8 @@ class TrainConfig:
     ``sub_reward_weight * sub-reward + (1 - sub_reward_weight) * env reward``
     (:mod:`hrlctf.rl.subrewards`; ``""`` = the env reward alone). ``shaping`` adds potential-based reward
     shaping (:mod:`hrlctf.rl.shaping`; off by default).
-    ``opponents`` are sampled uniformly per game per episode. ``device``: ``auto`` picks CUDA when
+    ``opponents`` are sampled uniformly per game per episode; ``self_play`` mixes in frozen snapshots of the
+    learner's own network (:class:`SelfPlayConfig`; off by default). ``device``: ``auto`` picks CUDA when
     present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast (``auto``: bf16 on
     CUDA and on CPUs with AMX/AVX-512-BF16, else fp32).
     """
@@ -83,6 +117,7 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
     hc: HCConfig = field(default_factory=HCConfig)
+    self_play: SelfPlayConfig = field(default_factory=SelfPlayConfig)
     sub_reward: str = ""
     sub_reward_weight: float = 0.8
     team: Literal["blue", "red"] = "blue"
@@ -105,6 +140,7 @@ class TrainConfig:
         self.ppo.validate("ppo")
         self.shaping.validate("shaping")
         self.hc.validate()
+        self.self_play.validate("self_play")
         _check(isinstance(self.sub_reward_weight, int | float) and 0.0 <= self.sub_reward_weight <= 1.0,
                "sub_reward_weight", "a number in [0, 1]", self.sub_reward_weight)
         from .subrewards import resolve_sub_reward

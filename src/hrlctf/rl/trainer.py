@@ -27,12 +27,13 @@ import torch
 from .. import __version__
 from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors, team_index
 from ..envs.wrappers import FrameStack
-from ..game.config import dump_toml, to_dict
+from ..game.config import ConfigError, dump_toml, to_dict
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import TrainConfig
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
 from .networks import ActorCritic, build_network
 from .ppo import explained_variance, gae, ppo_loss, segmented_gae
+from .selfplay import SELF_NAME, SelfPlay
 from .shaping import FlagDistances, potential
 from .subrewards import SUB_REWARDS, StepInfo, resolve_sub_reward
 
@@ -84,7 +85,11 @@ class Trainer:
     ``cfg`` (e.g. :class:`hrlctf.sim3d.vector_env.Sim3DVectorEnv`). It must have ``CTFVectorEnv``'s interface as
     the trainer uses it (``reset`` / ``step`` with same-step autoreset and its ``info`` keys, ``state``,
     ``agents``, ``enemy_units``, ``layout``, ``get_state`` / ``set_state``), ``cfg.ppo.num_envs`` games and
-    ``cfg.team``; the trainer wraps it in ``FrameStack`` and resets it with ``cfg.seed`` as usual.
+    ``cfg.team``; the trainer wraps it in ``FrameStack`` and resets it with ``cfg.seed`` as usual. Self-play
+    (``cfg.self_play``) needs the trainer's own env (it builds the opponent pool) and refuses ``env=``.
+
+    With ``cfg.self_play`` on, :attr:`self_play` (:class:`~hrlctf.rl.selfplay.SelfPlay`) holds the frozen snapshots
+    of :attr:`net` that play some of the episodes (logged as opponent ``self``); else it is None.
     """
 
     def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, env: Any | None = None,
@@ -95,9 +100,15 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         self.bf16 = use_bf16(cfg.precision, self.device)
         p = cfg.ppo
+        self.self_play: SelfPlay | None = None
+        if cfg.self_play.enabled:
+            if env is not None:
+                raise ConfigError(f"self_play.weight = {cfg.self_play.weight} needs the trainer's own CTFVectorEnv "
+                                  "(it builds the opponent pool), but an env= was given; set self_play.weight = 0")
+            self.self_play = SelfPlay(cfg, 1 - team_index(cfg.team))
         if env is None:
-            base = CTFVectorEnv(cfg.game, num_envs=p.num_envs, team=cfg.team, opponent=list(cfg.opponents),
-                                seed=cfg.seed)
+            opponent = self.self_play.env_opponent if self.self_play is not None else list(cfg.opponents)
+            base = CTFVectorEnv(cfg.game, num_envs=p.num_envs, team=cfg.team, opponent=opponent, seed=cfg.seed)
         elif env.num_envs != p.num_envs or env.team != team_index(cfg.team):
             raise ValueError(f"env= plays {env.num_envs} games as team {env.team}; this config trains "
                              f"ppo.num_envs = {p.num_envs} games as {cfg.team}")
@@ -119,6 +130,8 @@ class Trainer:
         self.net: ActorCritic = build_network(cfg.net, self.obs_shape, n_out).to(self.device)
         self.opt = torch.optim.Adam(self.net.parameters(), lr=p.lr, eps=1e-5)
         self.forward = torch.compile(self.net) if cfg.compile else self.net
+        if self.self_play is not None:  # the initial network is the first snapshot
+            self.self_play.start(self.net, self.hier.library if self.hier is not None else None)
         self.gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.np_rng = np.random.default_rng(cfg.seed + 2)
         self.iteration = 0
@@ -136,6 +149,8 @@ class Trainer:
         self._ep_return = np.zeros(p.num_envs)
         #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
         self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(cfg.opponents))
+        if self.self_play is not None:
+            self.opponent_names += (SELF_NAME,)
         self.fields: tuple[str, ...] = CSV_FIELDS + tuple(f"win_{o}" for o in self.opponent_names)
         if self.hier is not None:
             self.fields += HC_FIELDS + tuple(f"use_{k}" for k in self.hier.library.names)
@@ -368,6 +383,8 @@ class Trainer:
         roll = self.collect()
         upd = self.update()
         self.iteration += 1
+        if self.self_play is not None:
+            self.self_play.after_iteration(self.net, self.iteration)
         dt = time.perf_counter() - t0
         steps = self.cfg.ppo.num_envs * self.cfg.ppo.rollout_steps
         row = {
@@ -436,7 +453,8 @@ class Trainer:
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly: model, optimiser, RNG streams, env stack, counters."""
+        """Everything needed to continue exactly: model, optimiser, RNG streams, env stack, counters (and the
+        snapshot pool of a self-play run)."""
         return {
             "format": "hrlctf-ppo",
             "format_version": 1,
@@ -455,6 +473,7 @@ class Trainer:
             "obs": torch.from_numpy(np.ascontiguousarray(self.obs)),
             "ep_return": torch.from_numpy(self._ep_return.copy()),
             **({"hc": self.hier.get_state(), "library": self.hier.library.state_dict()} if self.hier else {}),
+            **({"self_play": self.self_play.state_dict()} if self.self_play is not None else {}),
         }
 
     def save(self, path: str | Path | None = None) -> Path:
@@ -481,6 +500,10 @@ class Trainer:
         torch.set_rng_state(ck["torch_rng"])
         self.gen.set_state(ck["sample_rng"])
         self.np_rng.bit_generator.state = json.loads(ck["numpy_rng"])
+        if self.self_play is not None:  # the snapshots first: the env state names the ones its games play
+            if "self_play" not in ck:
+                raise CheckpointError("the checkpoint holds no self-play snapshots but this config plays against them")
+            self.self_play.load_state_dict(ck["self_play"])
         self.env.set_state(state_from_tensors(ck["env"]))
         self.obs = ck["obs"].numpy().copy()
         self._ep_return = ck["ep_return"].numpy().copy()

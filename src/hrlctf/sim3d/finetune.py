@@ -51,14 +51,16 @@ def finetune_config(source: TrainConfig, steps: int, num_envs: int = 4, seed: in
                     checkpoint_every: int = 1) -> TrainConfig:
     """The fine-tuning run's config: ``source`` with ``total_steps = steps``, ``ppo.num_envs``, ``seed``,
     ``checkpoint_every`` and, when given, ``opponents`` (names or a comma-separated string) and
-    ``ppo.rollout_steps`` replaced; everything else (game, network, PPO, shaping, HC) as the source trained."""
+    ``ppo.rollout_steps`` replaced; everything else (game, network, PPO, shaping, HC) as the source trained,
+    except self-play: the 3D games are played against the heuristic ``opponents`` only (``self_play.weight = 0``)."""
     _positive_int("steps", steps, 1, 10**13)
     _positive_int("num_envs", num_envs, 1, 1 << 16)
     _positive_int("checkpoint_every", checkpoint_every)
     ppo = replace(source.ppo, num_envs=num_envs)
     if rollout_steps is not None:
         ppo = replace(ppo, rollout_steps=_positive_int("rollout_steps", rollout_steps, 1, 100_000))
-    cfg = replace(source, total_steps=steps, seed=seed, ppo=ppo, checkpoint_every=checkpoint_every)
+    cfg = replace(source, total_steps=steps, seed=seed, ppo=ppo, checkpoint_every=checkpoint_every,
+                  self_play=replace(source.self_play, weight=0.0))
     if opponents is not None:
         names = [s.strip() for s in opponents.split(",")] if isinstance(opponents, str) else list(opponents)
         cfg = replace(cfg, opponents=tuple(n for n in names if n))
