@@ -10,7 +10,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hrlctf.experiments.adaptation import TARGETS, adapt_run, converged, target_game, win_curve  # noqa: E402
+from hrlctf.experiments.adaptation import TARGETS, adapt_run, steady_state, target_game, win_curve  # noqa: E402
 from hrlctf.game.config import ConfigError, apply_overrides, preset  # noqa: E402
 from hrlctf.rl.checkpoint import load_checkpoint  # noqa: E402
 from hrlctf.rl.config import train_preset  # noqa: E402
@@ -52,11 +52,20 @@ def test_win_curve_is_a_moving_window_over_episodes(tmp_path):
         win_curve(p, window=100)
 
 
-def test_converged_needs_two_flat_windows():
-    flat = np.r_[np.linspace(0.1, 0.7, 20), np.full(12, 0.7)]
-    assert converged(flat, window_points=5)
-    assert not converged(np.linspace(0.1, 0.9, 40), window_points=5)
-    assert not converged(flat[:8], window_points=5)  # too short to judge
+def test_steady_state_tells_a_flat_noisy_curve_from_a_rising_one():
+    rng = np.random.default_rng(0)
+    flat = (rng.random(4000) < 0.4).astype(float)
+    assert steady_state(flat, block=1000)
+    rising = (rng.random(4000) < np.linspace(0.2, 0.8, 4000)).astype(float)  # +0.15 per 1000 episodes
+    assert not steady_state(rising, block=1000)
+    assert not steady_state(flat[:2400], block=1000)  # two blocks and a half-block shift are needed
+    # the noise allowance: 2 * sqrt(2 * 0.25 / 100) = 0.14 with blocks of 100 episodes, so a step of 0.1 passes
+    # there but not with blocks of 2000 episodes (allowance 0.032)
+    step = np.r_[np.full(3000, 0.4), np.full(3000, 0.5)]
+    assert steady_state(step[:3100], block=100, checks=1)
+    assert not steady_state(step, block=2000, checks=1)
+    with pytest.raises(ValueError):
+        steady_state(flat, block=0)
 
 
 def test_adaptation_run_starts_from_the_source_and_skips_when_done(tmp_path):

@@ -10,9 +10,10 @@ bias to blue, "stronger" = +1 strength bias to red (the thesis's definitions).
 them; :func:`win_curve` turns that into a moving-average win rate over the last ``window`` episodes, sampled
 every ``every`` episodes (the published code: 256 and 1024).
 
-**Convergence.** :func:`converged` says whether a curve has reached steady state: the mean of its last
-``window`` episodes differs from the mean of the ``window`` before by at most ``tol``, at ``checks``
-consecutive points. Source runs train until it holds (or their budget ends, which the report states).
+**Convergence.** :func:`steady_state` says whether a curve has reached steady state: the win rates of its last
+two disjoint blocks of episodes differ by no more than ``tol`` or than twice the noise of that difference,
+whichever is larger, at two ends half a block apart. Source runs train until it holds (or their budget
+ends, which ``done.json`` states).
 
 **Adaptation.** :func:`adapt_run` continues a trained run (flat PPO or HC; for an HC only the controller
 learns, its sub-policies stay frozen) in a target game, starting from the source's network and optimiser.
@@ -33,7 +34,7 @@ from ..rl.config import TrainConfig
 from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.trainer import Trainer
 
-__all__ = ["TARGETS", "target_game", "win_curve", "converged", "adapt_config", "adapt_run"]
+__all__ = ["TARGETS", "target_game", "win_curve", "episode_outcomes", "steady_state", "adapt_config", "adapt_run"]
 
 #: Target name -> (strength change, speed change) of the enemy.
 TARGETS: dict[str, tuple[str, str]] = {
@@ -92,17 +93,32 @@ def win_curve(progress_csv: str | Path, window: int = 256, every: int = 64) -> t
     return points.astype(np.float64), (csum[points] - csum[points - window]) / window
 
 
-def converged(win: np.ndarray, window_points: int, tol: float = 0.02, checks: int = 2) -> bool:
-    """Steady state: ``|mean(last window) - mean(window before)| <= tol`` at ``checks`` consecutive points."""
-    y = np.asarray(win, np.float64)
-    need = 2 * window_points + checks - 1
-    if window_points < 1 or y.size < need:
+def episode_outcomes(progress_csv: str | Path) -> np.ndarray:
+    """Per-episode win outcomes of a run (an iteration's wins spread evenly over its episodes)."""
+    return win_curve(progress_csv, 1, 1)[1]
+
+
+def steady_state(outcomes: np.ndarray, block: int, tol: float = 0.02, z: float = 2.0, checks: int = 2) -> bool:
+    """Steady state of a learning curve, from its per-episode win outcomes.
+
+    The mean of the last ``block`` episodes and of the ``block`` before must differ by at most
+    ``max(tol, z * se)``, where ``se = sqrt(2 p (1 - p) / block)`` is the standard error of that difference for a
+    win rate ``p`` that does not move; and this must hold at ``checks`` ends, ``block // 2`` episodes apart. So a
+    curve still rising by more than the noise of two ``block``-episode means (or than ``tol``, once blocks are
+    long enough to resolve it) is not steady, and a flat but noisy curve is, whatever the scale.
+    """
+    y = np.asarray(outcomes, np.float64)
+    if block < 1 or checks < 1:
+        raise ValueError("block and checks must be >= 1")
+    step = max(1, block // 2)
+    if y.size < 2 * block + (checks - 1) * step:
         return False
-    for j in range(checks):
-        end = y.size - j
-        a = y[end - window_points:end].mean()
-        b = y[end - 2 * window_points:end - window_points].mean()
-        if abs(a - b) > tol:
+    for k in range(checks):
+        end = y.size - k * step
+        a, b = y[end - block:end].mean(), y[end - 2 * block:end - block].mean()
+        p = 0.5 * (a + b)
+        se = np.sqrt(2.0 * p * (1.0 - p) / block)
+        if abs(a - b) > max(tol, z * se):
             return False
     return True
 

@@ -6,7 +6,8 @@ Stages, each a set of independent runs under ``<out>/``:
    (Table 4.1), then ``library.pt``, the sub-policy library;
 2. ``source/<method>-r<k>``: the source policies, for the methods ``confidence`` (HC, confidence switching),
    ``fixed`` (HC, fixed-step switching) and ``ppo`` (flat PPO), trained until their win-rate curve is steady
-   (:func:`~hrlctf.experiments.adaptation.converged`) or their step budget ends;
+   (:func:`~hrlctf.experiments.adaptation.steady_state` on blocks of ``steady_window`` episodes, tested from
+   ``source_min_steps`` on) or their step budget ends;
 3. ``adapt/<method>/<target>/r<k>``: every method x target x replicate, trained online in the target from
    source replicate ``k mod source_replicates`` (HRL: the controller only; PPO: the whole network);
 4. ``report/``: Table 4.2 (Markdown, CSV, JSON) with delta, tau, sigma (mean and 95 % interval over
@@ -35,7 +36,7 @@ from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.networks import NetConfig
 from ..rl.switching import HCConfig
 from ..rl.trainer import Trainer
-from .adaptation import TARGETS, adapt_run, converged, win_curve
+from .adaptation import TARGETS, adapt_run, episode_outcomes, steady_state, win_curve
 from .jobs import run_jobs
 from .metrics import AdaptationMetrics, adaptation_metrics, summarise
 
@@ -63,7 +64,6 @@ class ReproduceConfig:
     fixed_steps: int = 4
     curve_window: int = 32
     curve_every: int = 8
-    steady_points: int = 6
     steady_tol: float = 0.02
     steady_window: int = 0
     source_min_steps: int = 0
@@ -78,12 +78,12 @@ class ReproduceConfig:
         """Raise :class:`ConfigError` naming the first bad field."""
         _check(self.net in ("compact", "thesis"), "net", "compact or thesis", self.net)
         for name in ("sub_steps", "source_steps", "adapt_episodes", "replicates", "source_replicates",
-                     "curve_window", "curve_every", "steady_points", "num_envs", "rollout_steps", "frame_stack",
+                     "curve_window", "curve_every", "num_envs", "rollout_steps", "frame_stack",
                      "fixed_steps", "workers"):
             v = getattr(self, name)
             _check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "an integer >= 1", v)
         _check(isinstance(self.steady_window, int) and self.steady_window >= 0, "steady_window",
-               "an integer >= 0 (0 = curve_window)", self.steady_window)
+               "an integer >= 0 (0 = 8 x curve_window)", self.steady_window)
         _check(isinstance(self.source_min_steps, int) and 0 <= self.source_min_steps <= self.source_steps,
                "source_min_steps", f"an integer in 0..source_steps = {self.source_steps}", self.source_min_steps)
         _check(self.source_replicates <= self.replicates, "source_replicates", f"at most replicates = "
@@ -106,13 +106,13 @@ class ReproduceConfig:
 #: cluster job).
 SCALES: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(game="tiny", frame_stack=1, sub_steps=1024, source_steps=2048, adapt_episodes=24,
-                            replicates=2, curve_window=8, curve_every=4, steady_points=2, num_envs=8),
+                            replicates=2, curve_window=8, curve_every=4, steady_window=16, num_envs=8),
     "quick": ReproduceConfig(game_overrides=("map.height=12", "map.width=12", "max_steps=100"), sub_steps=150_000,
-                             source_steps=500_000, source_min_steps=300_000, steady_window=128, adapt_episodes=384,
+                             source_steps=600_000, source_min_steps=250_000, steady_window=1024, adapt_episodes=384,
                              rollout_steps=32, workers=2),
     "paper": ReproduceConfig(net="thesis", sub_steps=5_000_000, source_steps=30_000_000, adapt_episodes=50_000,
                              replicates=4, source_replicates=4, curve_window=256, curve_every=1024,
-                             steady_points=20, num_envs=64),
+                             steady_window=8192, num_envs=64),
 }
 
 
@@ -169,10 +169,9 @@ def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: boo
     reason = "budget"
     while tr.global_step + per_iter <= tcfg.total_steps:
         tr.train(progress=False, max_iterations=tcfg.checkpoint_every)
-        window = cfg.steady_window or cfg.curve_window
-        if steady and tr.global_step >= cfg.source_min_steps and tr.episodes >= 2 * window:
-            _, y = win_curve(out / "progress.csv", window, cfg.curve_every)
-            if converged(y, cfg.steady_points, cfg.steady_tol):
+        block = cfg.steady_window or 8 * cfg.curve_window
+        if steady and tr.global_step >= cfg.source_min_steps and tr.episodes >= 2 * block:
+            if steady_state(episode_outcomes(out / "progress.csv"), block, cfg.steady_tol):
                 reason = "steady state"
                 break
     tr.save()
