@@ -154,7 +154,7 @@ def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, t
 def plot_sweep(results: Sequence[dict[str, Any]], keys: Sequence[str], grid: dict[str, list[str]],
                path: str | Path, target: float) -> Path:
     """Figure 4.3: heat maps over a two-key grid of the final win rate and of the episodes until the win rate
-    first reached ``target`` (lighter is better in both, as in the thesis; hatched: never reached)."""
+    first reached ``target`` (lighter is better in both, as in the thesis; pink: never reached)."""
     plt = _plt()
     ky, kx = keys
     ys, xs = grid[ky], grid[kx]
@@ -170,13 +170,15 @@ def plot_sweep(results: Sequence[dict[str, Any]], keys: Sequence[str], grid: dic
               (eps, f"episodes to win rate {target:g}", "gray_r", "{:.0f}"))
     for ax, (data, title, cmap, fmt) in zip(axes, panels, strict=True):
         finite = data[np.isfinite(data)]
-        im = ax.imshow(data, cmap=cmap, origin="lower", aspect="auto",
+        cm = plt.get_cmap(cmap).copy()
+        cm.set_bad("mistyrose")  # never reached: not to be read as the best shade
+        im = ax.imshow(np.ma.masked_invalid(data), cmap=cm, origin="lower", aspect="auto",
                        vmin=finite.min() if finite.size else 0, vmax=finite.max() if finite.size else 1)
         for i in range(len(ys)):
             for j in range(len(xs)):
                 v = data[i, j]
-                ax.text(j, i, "never" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=8,
-                        color="C3")
+                ax.text(j, i, "never" if np.isnan(v) else fmt.format(v), ha="center", va="center", fontsize=9,
+                        color="C3", fontweight="bold")
         ax.set_xticks(range(len(xs)), xs)
         ax.set_yticks(range(len(ys)), ys)
         ax.set_xlabel(kx)
