@@ -113,9 +113,17 @@ def _trained(name: str, cfg: GameConfig, team: int) -> PolicySource | None:
     path = Path(name)
     if not (path.is_dir() and (path / "checkpoint.pt").exists()) and not (path.is_file() and path.suffix == ".pt"):
         return None
+    _need_torch(name)
     from .rl.policy import load_player
 
     return load_player(path, cfg, team)
+
+
+def _need_torch(name: str) -> None:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise ValueError(f"policy {name!r} is a trained network, which needs PyTorch: pip install -e '.[rl]'") from None
 
 
 def _pretrained_names() -> list[str]:
@@ -128,6 +136,7 @@ def _pretrained(name: str, cfg: GameConfig, team: int) -> PolicySource | None:
     """A policy shipped with hrlctf (``hrl``, ``hrl-fixed``, ``ppo``; needs the ``rl`` extra)."""
     if name not in _pretrained_names() or Path(name).exists():
         return None
+    _need_torch(name)
     from .rl.policy import load_player
     from .rl.pretrained import pretrained_path
 
@@ -312,6 +321,7 @@ def _policy_game(names: Iterable[str]) -> GameConfig | None:
     for name in names:
         path = policy_path(name)
         if path is not None:
+            _need_torch(name)
             from .rl.policy import load_player
 
             return load_player(path, None, 0).train_cfg.game

@@ -17,8 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .policy import run_checkpoint_path
+# torch-free at import, so the CLI can list the shipped names without the rl extra
 
 __all__ = ["PRETRAINED", "export_policy", "pretrained_path"]
 
@@ -39,6 +38,9 @@ def export_policy(run: str | Path, path: str | Path, **provenance: Any) -> Path:
     ``provenance`` (e.g. ``source="runs/x"``) is stored beside the run's step, episode and iteration counts under
     ``"provenance"``. The optimiser, RNG and env states are dropped, so the file cannot resume training.
     """
+    from .checkpoint import load_checkpoint, save_checkpoint
+    from .policy import run_checkpoint_path
+
     ck = load_checkpoint(run_checkpoint_path(run))
     data = {k: ck[k] for k in _KEEP if k in ck}
     data["provenance"] = {**{k: int(ck[k]) for k in _PROVENANCE if k in ck}, **{k: str(v) for k, v in
@@ -48,6 +50,7 @@ def export_policy(run: str | Path, path: str | Path, **provenance: Any) -> Path:
 
 def pretrained_path(name: str) -> Path:
     """The shipped policy file called ``name`` (one of :data:`PRETRAINED`)."""
+    from .checkpoint import CheckpointError
     if name not in PRETRAINED:
         raise CheckpointError(f"pretrained policy {name!r} does not exist; expected one of {', '.join(PRETRAINED)}")
     path = Path(str(resources.files("hrlctf") / "pretrained" / PRETRAINED[name][0]))
