@@ -10,6 +10,7 @@ same code path as any heuristic.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -78,6 +79,45 @@ class PolicyPlayer:
             self._alloc(state)
         if mask is not None:
             self._episode[np.asarray(mask, np.bool_)] = -1
+
+    def get_state(self) -> dict[str, Any]:
+        """What the player carries from step to step, as numpy arrays and ints (checkpointable with
+        ``weights_only``): the sampling generator, and once it has played, the frame ring and its head, the
+        episode ids, the observer's buffers and an HC's options and switching-rule state. ``{"n": -1, ...}``
+        before its first use."""
+        st: dict[str, Any] = {"n": int(self._n), "gen": self._gen.get_state().numpy().copy()}
+        if self._n < 0:
+            return st
+        ob = self.observer
+        buffers = {k: getattr(ob, k).copy() for k in ("frames", "seen", "prev_pos", "prev_alive")}
+        if ob.out is not ob.frames:
+            buffers["out"] = ob.out.copy()
+        st.update(head=int(self._head), ring=self._ring.copy(), episode=self._episode.copy(), observer=buffers)
+        if self.hier is not None:
+            h = self.hier.get_state()
+            st["hier"] = {"options": h["options"].numpy().copy(),
+                          "rule": {k: v.numpy().copy() for k, v in h["rule"].items()}}
+        return st
+
+    def set_state(self, saved: dict[str, Any], state: GameState) -> None:
+        """Restore :meth:`get_state` output for the batch of games ``state``."""
+        if "gen" in saved:
+            self._gen.set_state(torch.from_numpy(np.array(saved["gen"], np.uint8)))
+        if int(saved["n"]) < 0:
+            self._n = -1  # allocates afresh at its next use
+            return
+        if int(saved["n"]) != state.n_games:
+            raise ValueError(f"the player state is for {saved['n']} games, this batch has {state.n_games}")
+        self._alloc(state)
+        self._ring[...] = saved["ring"]
+        self._head = int(saved["head"])
+        self._episode[...] = saved["episode"]
+        for k, v in saved["observer"].items():
+            getattr(self.observer, k)[...] = v
+        if self.hier is not None:
+            h = saved["hier"]
+            self.hier.set_state({"options": torch.from_numpy(np.array(h["options"], np.int64)),
+                                 "rule": {k: torch.from_numpy(np.array(v)) for k, v in h["rule"].items()}})
 
     @torch.no_grad()
     def act(self, state: GameState) -> np.ndarray:

@@ -273,22 +273,7 @@ class SnapshotOpponent(Opponent):
     def _player_state(self) -> dict[str, Any]:
         if self._saved_player is not None:
             return copy.deepcopy(self._saved_player)
-        p = self._player
-        if p is None:
-            return {"n": -1}
-        st: dict[str, Any] = {"n": int(p._n), "gen": p._gen.get_state().numpy().copy()}
-        if p._n < 0:
-            return st
-        ob = p.observer
-        buffers = {k: getattr(ob, k).copy() for k in ("frames", "seen", "prev_pos", "prev_alive")}
-        if ob.out is not ob.frames:
-            buffers["out"] = ob.out.copy()
-        st.update(head=int(p._head), ring=p._ring.copy(), episode=p._episode.copy(), observer=buffers)
-        if p.hier is not None:
-            h = p.hier.get_state()
-            st["hier"] = {"options": h["options"].numpy().copy(),
-                          "rule": {k: v.numpy().copy() for k, v in h["rule"].items()}}
-        return st
+        return self._player.get_state() if self._player is not None else {"n": -1}
 
     def _check_state(self, state: Any, where: str = "opponent") -> None:
         super()._check_state(state, where)
@@ -315,24 +300,7 @@ class SnapshotOpponent(Opponent):
     def _restore_player(self, state: GameState) -> None:
         saved, self._saved_player = self._saved_player, None
         assert saved is not None
-        p = self.player
-        if "gen" in saved:
-            p._gen.set_state(torch.from_numpy(np.array(saved["gen"], np.uint8)))
-        if int(saved["n"]) < 0:
-            p._n = -1  # allocates afresh at its next use
-            return
-        if int(saved["n"]) != state.n_games:
-            raise ValueError(f"the snapshot player state is for {saved['n']} games, this batch has {state.n_games}")
-        p._alloc(state)
-        p._ring[...] = saved["ring"]
-        p._head = int(saved["head"])
-        p._episode[...] = saved["episode"]
-        for k, v in saved["observer"].items():
-            getattr(p.observer, k)[...] = v
-        if p.hier is not None:
-            h = saved["hier"]
-            p.hier.set_state({"options": torch.from_numpy(np.array(h["options"], np.int64)),
-                              "rule": {k: torch.from_numpy(np.array(v)) for k, v in h["rule"].items()}})
+        self.player.set_state(saved, state)
 
 
 class SelfPlay:
