@@ -604,7 +604,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scale", default="quick", help="tiny (minutes, tests), quick (2-core CPU), paper (thesis budgets)")
     p.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
     p.add_argument("--targets", default=None, help="comma-separated subset of the 8 targets (default: all)")
-    p.add_argument("--methods", default=None, help="comma-separated subset of confidence,fixed,ppo (default: all)")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated subset of confidence,fixed,ppo,confidence-ft (default: confidence,fixed,ppo; "
+                        "confidence-ft: the confidence HC adapted with its sub-policies fine-tuned)")
     p.add_argument("--replicates", type=int, default=None, help="replicates per method and target")
     p.add_argument("--backend", default="local", help="local (default) or ray")
     p.add_argument("--workers", type=int, default=None,

@@ -16,7 +16,8 @@ whichever is larger, at two ends half a block apart. Source runs train until it 
 ends, which ``done.json`` states).
 
 **Adaptation.** :func:`adapt_run` continues a trained run (flat PPO or HC; for an HC only the controller
-learns, its sub-policies stay frozen) in a target game, starting from the source's network and optimiser.
+learns, its sub-policies stay frozen, unless ``finetune``: then they learn too, ``hc.finetune``) in a target game,
+starting from the source's network and optimiser.
 """
 
 from __future__ import annotations
@@ -129,13 +130,15 @@ def adapt_config(source_cfg: TrainConfig, target: str) -> TrainConfig:
 
 
 def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, seed: int = 0,
-              progress: bool = False) -> Path:
+              progress: bool = False, finetune: bool = False) -> Path:
     """Continue the run in folder ``source`` online in ``target`` for at least ``episodes`` episodes.
 
     The new run folder ``out`` starts from the source's network and optimiser state (the env, counters and
     RNG streams are new, seeded by ``seed``); its ``progress.csv`` is the adaptation curve. An HC's
     sub-policies come from the library embedded in the source checkpoint (copied to ``out/library.pt``), so
-    the run does not depend on where the source's library file was. Finished runs are
+    the run does not depend on where the source's library file was. ``finetune`` (an HC source only) sets
+    ``hc.finetune``: the sub-policies learn during the adaptation too, with a fresh Adam optimiser; ``library.pt``
+    then holds the sub-policies as they started, the checkpoint the fine-tuned ones. Finished runs are
     skipped (``out/done.json`` exists), so an interrupted sweep resumes; a run interrupted mid-way resumes
     from its own checkpoint.
     """
@@ -147,6 +150,11 @@ def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, s
     else:
         ck = load_checkpoint(Path(source) / "checkpoint.pt")
         cfg = replace(adapt_config(from_dict(TrainConfig, ck["config"]), target), seed=seed, total_steps=10**13)
+        if finetune:
+            if not cfg.hc.enabled:
+                raise ConfigError(f"finetune = true needs a hierarchical controller's source run; {str(source)!r} "
+                                  "trained flat PPO")
+            cfg = replace(cfg, hc=replace(cfg.hc, finetune=True))
         if cfg.hc.enabled and "library" in ck:  # the HC's sub-policies, from the source checkpoint itself
             out.mkdir(parents=True, exist_ok=True)
             lib = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {source}")

@@ -18,7 +18,8 @@ __all__ = ["plot_metrics", "plot_delta_heatmaps", "plot_transient", "plot_usage"
 
 _STRENGTH = ("weaker", "same", "stronger")
 _SPEED = ("slower", "same", "faster")
-_TITLE = {"confidence": "confidence HC", "fixed": "fixed HC", "ppo": "PPO"}
+_TITLE = {"confidence": "confidence HC", "fixed": "fixed HC", "ppo": "PPO",
+          "confidence-ft": "confidence HC + fine-tuned subs"}
 
 
 def _plt() -> Any:

@@ -10,6 +10,9 @@ Stages, each a set of independent runs under ``<out>/``:
    ``source_min_steps`` on) or their step budget ends;
 3. ``adapt/<method>/<target>/r<k>``: every method x target x replicate, trained online in the target from
    source replicate ``k mod source_replicates`` (HRL: the controller only; PPO: the whole network);
+   the optional method ``confidence-ft`` (not in the default ``methods``) adapts from the confidence HC's source
+   runs with its sub-policies fine-tuned too (``hc.finetune``), the thesis's guess at closing its steady-state gap
+   to flat PPO;
 4. ``report/``: Table 4.2 (Markdown, CSV, JSON) with delta, tau, sigma (mean and 95 % interval over
    replicates) and the figures.
 
@@ -40,10 +43,23 @@ from .adaptation import TARGETS, adapt_run, episode_outcomes, steady_state, win_
 from .jobs import run_jobs
 from .metrics import AdaptationMetrics, adaptation_metrics, summarise
 
-__all__ = ["ReproduceConfig", "SCALES", "scale_config", "source_game", "reproduce", "METHODS"]
+__all__ = ["ReproduceConfig", "SCALES", "scale_config", "source_game", "reproduce", "METHODS", "DEFAULT_METHODS",
+           "source_method"]
 
-#: The compared methods: confidence HC, fixed-step HC, flat PPO.
-METHODS = ("confidence", "fixed", "ppo")
+#: The methods a reproduction can compare: confidence HC, fixed-step HC, flat PPO (the thesis's three), and the
+#: confidence HC adapted with its sub-policies fine-tuned (``confidence-ft``, beyond the thesis).
+METHODS = ("confidence", "fixed", "ppo", "confidence-ft")
+#: The methods compared by default: the thesis's.
+DEFAULT_METHODS = ("confidence", "fixed", "ppo")
+#: Methods that adapt from another method's source runs, and with the sub-policies fine-tuned.
+_SOURCE_OF = {"confidence-ft": "confidence"}
+_FINETUNED = frozenset({"confidence-ft"})
+
+
+def source_method(method: str) -> str:
+    """The method whose source runs (``source/<method>-r<k>``) ``method`` adapts from (itself, or
+    ``confidence`` for ``confidence-ft``)."""
+    return _SOURCE_OF.get(method, method)
 
 
 @dataclass(frozen=True)
@@ -60,7 +76,7 @@ class ReproduceConfig:
     replicates: int = 4
     source_replicates: int = 1
     targets: tuple[str, ...] = tuple(TARGETS)
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = DEFAULT_METHODS
     fixed_steps: int = 4
     curve_window: int = 32
     curve_every: int = 8
@@ -152,7 +168,10 @@ def sub_policy_config(cfg: ReproduceConfig, name: str) -> TrainConfig:
 
 
 def source_config(cfg: ReproduceConfig, method: str, library: Path, replicate: int) -> TrainConfig:
-    """Training config of the source run of ``method`` (an HC over ``library``, or flat PPO)."""
+    """Training config of the source run of ``method`` (an HC over ``library``, or flat PPO; not ``confidence-ft``,
+    which adapts from the ``confidence`` source runs)."""
+    if method in _SOURCE_OF:
+        raise ConfigError(f"method {method!r} has no source runs of its own; it adapts from {_SOURCE_OF[method]!r}'s")
     base = _base_train(cfg, cfg.seed + 1000 * (1 + METHODS.index(method)) + replicate)
     if method == "ppo":
         return base
@@ -187,7 +206,8 @@ def _run_job(job: dict[str, Any]) -> str:
     if job["kind"] == "train":
         _train_until(job["train"], out, cfg, job["steady"])
     else:
-        adapt_run(job["source"], job["target"], out, cfg.adapt_episodes, seed=job["seed"])
+        adapt_run(job["source"], job["target"], out, cfg.adapt_episodes, seed=job["seed"],
+                  finetune=job.get("finetune", False))
     return str(out)
 
 
@@ -220,7 +240,8 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
             SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names}).save(library)
     log(stage("source policies"))
     jobs = []
-    for m in sorted(cfg.methods, key=("ppo", "confidence", "fixed").index):  # the slowest first, for workers
+    sources = {source_method(m) for m in cfg.methods}
+    for m in sorted(sources, key=("ppo", "confidence", "fixed").index):  # the slowest first, for workers
         for k in range(cfg.source_replicates):
             jobs.append({**common, "kind": "train", "train": source_config(cfg, m, library, k),
                          "out": str(out / "source" / f"{m}-r{k}"), "steady": True})
@@ -230,9 +251,10 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
     for m in cfg.methods:
         for target in cfg.targets:
             for r in range(cfg.replicates):
-                src = out / "source" / f"{m}-r{r % cfg.source_replicates}"
+                src = out / "source" / f"{source_method(m)}-r{r % cfg.source_replicates}"
                 jobs.append({**common, "kind": "adapt", "source": str(src), "target": target,
-                             "seed": cfg.seed + 7919 * (r + 1), "out": str(out / "adapt" / m / target / f"r{r}")})
+                             "seed": cfg.seed + 7919 * (r + 1), "out": str(out / "adapt" / m / target / f"r{r}"),
+                             "finetune": m in _FINETUNED})
     _map(cfg, jobs, log)
     log(stage("report"))
     report = build_report(cfg, out)
@@ -259,7 +281,7 @@ def run_metrics(cfg: ReproduceConfig, out: Path, method: str, target: str) -> li
     """delta, tau, sigma of each replicate of ``method`` in ``target``."""
     res = []
     for r in range(cfg.replicates):
-        src = out / "source" / f"{method}-r{r % cfg.source_replicates}" / "progress.csv"
+        src = out / "source" / f"{source_method(method)}-r{r % cfg.source_replicates}" / "progress.csv"
         _, ys = win_curve(src, cfg.curve_window, cfg.curve_every)
         x, y = win_curve(out / "adapt" / method / target / f"r{r}" / "progress.csv", cfg.curve_window,
                          cfg.curve_every)
@@ -301,7 +323,8 @@ def _figures(cfg: ReproduceConfig, out: Path, rows: list[dict[str, Any]]) -> lis
     rep = out / "report"
     made: list[Path | None] = []
     m0, t0 = cfg.methods[0], cfg.targets[0]
-    xs, ys = win_curve(out / "source" / f"{m0}-r0" / "progress.csv", cfg.curve_window, cfg.curve_every)
+    xs, ys = win_curve(out / "source" / f"{source_method(m0)}-r0" / "progress.csv", cfg.curve_window,
+                       cfg.curve_every)
     x, y = win_curve(out / "adapt" / m0 / t0 / "r0" / "progress.csv", cfg.curve_window, cfg.curve_every)
     met = run_metrics(cfg, out, m0, t0)[0]
     made.append(fg.plot_metrics(xs, ys, x, y, met, rep / "fig4_4_metrics.png", f"{m0}, target {t0}, replicate 0"))
@@ -321,7 +344,8 @@ def _figures(cfg: ReproduceConfig, out: Path, rows: list[dict[str, Any]]) -> lis
 
 
 _LABEL = {"weaker": "Weak", "stronger": "Strong", "faster": "Fast", "slower": "Slow", "same": "-"}
-_TITLE = {"confidence": "Confidence HC", "fixed": "Fixed HC", "ppo": "Baseline PPO"}
+_TITLE = {"confidence": "Confidence HC", "fixed": "Fixed HC", "ppo": "Baseline PPO",
+          "confidence-ft": "Confidence HC + fine-tuned subs"}
 
 
 def format_table(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:

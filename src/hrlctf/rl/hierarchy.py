@@ -12,6 +12,11 @@ its switching rule (:mod:`hrlctf.rl.switching`) says so; in between, the running
 The chosen sub-policy maps the agent's observation to a primitive action. The actor keeps the current
 option and the rule's state per agent, resets both per episode (a new episode starts with option 0 and a
 decision on its first step), and reports where decisions were made (the HC's samples for PPO).
+
+**Fine-tuning** (``hc.finetune``, off by default): the library's networks can be unfrozen
+(:meth:`SubPolicyLibrary.unfreeze`) and trained by the trainer on the steps where each acted;
+:meth:`SubPolicyLibrary.act_with_stats` records the log-prob and value they need, with the same random draws
+as :meth:`SubPolicyLibrary.act`.
 """
 
 from __future__ import annotations
@@ -148,19 +153,56 @@ class SubPolicyLibrary:
     def act(self, obs: torch.Tensor, options: torch.Tensor, gen: torch.Generator,
             deterministic: bool = False) -> torch.Tensor:
         """Primitive actions ``(B,)`` for observations ``(B, C, H, W)``, sub-policy ``options[b]`` acting."""
+        return self._act(obs, options, gen, deterministic, stats=False)[0]
+
+    @torch.no_grad()
+    def act_with_stats(self, obs: torch.Tensor, options: torch.Tensor,
+                       gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """:meth:`act` (sampled, the same draws from ``gen``) plus what fine-tuning records per step:
+        ``(actions (B,), log-prob of each action under its acting sub-policy (B,), that sub-policy's value (B,))``."""
+        out, logp, value = self._act(obs, options, gen, False, stats=True)
+        assert logp is not None and value is not None
+        return out, logp, value
+
+    def _act(self, obs: torch.Tensor, options: torch.Tensor, gen: torch.Generator, deterministic: bool,
+             stats: bool) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
         out = torch.zeros(obs.shape[0], dtype=torch.int64)
+        logp = torch.zeros(obs.shape[0]) if stats else None
+        values = torch.zeros(obs.shape[0]) if stats else None
         for k, net in enumerate(self.nets):
             idx = torch.nonzero(options == k).squeeze(1)
             if idx.numel() == 0:
                 continue
             device = next(net.parameters()).device
-            logits, _ = net(obs[idx].to(device))
+            logits, value = net(obs[idx].to(device))
             logits = logits.float().cpu()
             if deterministic:
                 out[idx] = logits.argmax(-1)
             else:
                 out[idx] = torch.multinomial(torch.softmax(logits, -1), 1, generator=gen).squeeze(1)
+            if logp is not None and values is not None:
+                logp[idx] = torch.log_softmax(logits, -1).gather(1, out[idx][:, None]).squeeze(1)
+                values[idx] = value.float().cpu()
+        return out, logp, values
+
+    @torch.no_grad()
+    def values(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
+        """The critic value ``(B,)`` of sub-policy ``options[b]`` for each observation ``obs[b]``."""
+        out = torch.zeros(obs.shape[0])
+        for k, net in enumerate(self.nets):
+            idx = torch.nonzero(options == k).squeeze(1)
+            if idx.numel():
+                out[idx] = net(obs[idx].to(next(net.parameters()).device))[1].float().cpu()
         return out
+
+    def unfreeze(self) -> list[torch.nn.Parameter]:
+        """Make every sub-policy's parameters trainable (for fine-tuning); returns them, sub-policy by sub-policy.
+        The networks stay in eval mode (they have no dropout or batch norm) and :meth:`act` stays gradient-free."""
+        params: list[torch.nn.Parameter] = []
+        for net in self.nets:
+            net.requires_grad_(True)
+            params += list(net.parameters())
+        return params
 
 
 class HierarchicalActor:

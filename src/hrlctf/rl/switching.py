@@ -183,6 +183,11 @@ class HCConfig:
     ``switching`` picks the rule (``confidence``, ``fixed``, ``every``); ``fixed_steps`` is the fixed rule's
     ``n``; ``c_delta`` / ``c_floor`` the confidence rule's parameters (module docstring).
     ``deterministic_subpolicies`` makes the frozen sub-policies take their most likely action.
+
+    ``finetune`` (off by default, as in the thesis) lets the sub-policies learn too: after the HC's own PPO update
+    each iteration, a PPO update of the sub-policies on every step they acted, on the env reward
+    (:meth:`hrlctf.rl.trainer.Trainer.update`). ``finetune_lr`` is their Adam's learning rate (0: the run's
+    ``ppo.lr``). Fine-tuning needs a library and stochastic sub-policies.
     """
 
     library: str = ""
@@ -191,6 +196,8 @@ class HCConfig:
     c_delta: float = 0.01
     c_floor: float = 0.10
     deterministic_subpolicies: bool = False
+    finetune: bool = False
+    finetune_lr: float = 0.0
 
     @property
     def enabled(self) -> bool:
@@ -200,6 +207,18 @@ class HCConfig:
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming ``hc.<field>`` for the first bad field."""
         self.rule()
+        if not isinstance(self.finetune, bool):
+            raise ConfigError(f"hc.finetune = {self.finetune!r} is not allowed; expected true or false")
+        lr = self.finetune_lr
+        if not (isinstance(lr, int | float) and not isinstance(lr, bool) and 0.0 <= lr <= 1.0):
+            raise ConfigError(f"hc.finetune_lr = {lr!r} is not allowed; expected a number in [0, 1] "
+                              "(0 = the run's ppo.lr)")
+        if self.finetune and not self.enabled:
+            raise ConfigError("hc.finetune = true is not allowed without hc.library: only the sub-policies of a "
+                              "hierarchical controller can be fine-tuned")
+        if self.finetune and self.deterministic_subpolicies:
+            raise ConfigError("hc.finetune = true is not allowed with hc.deterministic_subpolicies = true: PPO "
+                              "fine-tuning needs the sub-policies' sampled actions; set one of them to false")
 
     def rule(self) -> SwitchRule:
         """A fresh switching rule of this config (call :meth:`SwitchRule.allocate` before use)."""

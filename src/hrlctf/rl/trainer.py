@@ -37,10 +37,14 @@ from .selfplay import SELF_NAME, SelfPlay
 from .shaping import FlagDistances, potential
 from .subrewards import SUB_REWARDS, StepInfo, resolve_sub_reward
 
-__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS", "EST_FIELDS"]
+__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS", "FT_FIELDS", "EST_FIELDS"]
 
 #: Extra log columns of a hierarchical run (plus ``use_<sub-policy>``: the share of agent-steps it acted).
 HC_FIELDS = ("hc_switch_rate", "hc_segment_length", "hc_uncertainty")
+#: Extra log columns of a hierarchical run that fine-tunes its sub-policies (``hc.finetune``): their PPO update's
+#: losses, entropy, KL and clip fraction, and how well their critics explain the composite policy's returns.
+FT_FIELDS = ("sub_policy_loss", "sub_value_loss", "sub_entropy", "sub_approx_kl", "sub_clip_fraction",
+             "sub_explained_variance")
 #: Extra log columns of a flat run: ``est_<sub-reward>``, the share of the built-in sub-rewards (attack, scout,
 #: defend; positive parts, per game) that the flat policy's play would have earned in the iteration: the thesis's
 #: estimate of a flat policy's "sub-policy usage" (Figure 4.7, bottom).
@@ -90,6 +94,9 @@ class Trainer:
 
     With ``cfg.self_play`` on, :attr:`self_play` (:class:`~hrlctf.rl.selfplay.SelfPlay`) holds the frozen snapshots
     of :attr:`net` that play some of the episodes (logged as opponent ``self``); else it is None.
+
+    With ``cfg.hc.finetune`` on (an HC run), the sub-policies of the library learn too (:meth:`update`), with their
+    own Adam optimiser :attr:`sub_opt`; the checkpoint embeds the fine-tuned library and that optimiser's state.
     """
 
     def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, env: Any | None = None,
@@ -100,6 +107,11 @@ class Trainer:
         self.device = resolve_device(cfg.device)
         self.bf16 = use_bf16(cfg.precision, self.device)
         p = cfg.ppo
+        #: Whether the sub-policies are fine-tuned (``hc.finetune``; implies an HC run).
+        self.finetune = cfg.hc.enabled and cfg.hc.finetune
+        if self.finetune and cfg.self_play.enabled:
+            raise ConfigError(f"hc.finetune = true with self_play.weight = {cfg.self_play.weight} is not supported: "
+                              "the snapshots would play with the learner's changing sub-policies; set one of them off")
         self.self_play: SelfPlay | None = None
         if cfg.self_play.enabled:
             if env is not None:
@@ -129,6 +141,11 @@ class Trainer:
         self.n_outputs = n_out
         self.net: ActorCritic = build_network(cfg.net, self.obs_shape, n_out).to(self.device)
         self.opt = torch.optim.Adam(self.net.parameters(), lr=p.lr, eps=1e-5)
+        self.sub_opt: torch.optim.Adam | None = None
+        if self.finetune:
+            assert self.hier is not None
+            self.sub_lr = float(cfg.hc.finetune_lr or p.lr)
+            self.sub_opt = torch.optim.Adam(self.hier.library.unfreeze(), lr=self.sub_lr, eps=1e-5)
         self.forward = torch.compile(self.net) if cfg.compile else self.net
         if self.self_play is not None:  # the initial network is the first snapshot
             self.self_play.start(self.net, self.hier.library if self.hier is not None else None)
@@ -146,6 +163,13 @@ class Trainer:
         self.buf_done = torch.zeros((t, b))
         self.buf_mask = torch.zeros((t, b), dtype=torch.bool)
         self.buf_start = torch.ones((t, b), dtype=torch.bool)  # HC decision points (all steps for flat PPO)
+        if self.finetune:  # per step: the acting sub-policy's primitive action, its log-prob and value
+            self.buf_sub_act = torch.zeros((t, b), dtype=torch.int64)
+            self.buf_sub_logp = torch.zeros((t, b))
+            self.buf_sub_val = torch.zeros((t, b))
+            # at a truncation: gamma * (sub-policy value - HC value) of the final observation, so the sub-policies'
+            # returns bootstrap from their own critic where the HC's bootstrap from the HC's (added to buf_rew)
+            self.buf_sub_boot = torch.zeros((t, b))
         self._ep_return = np.zeros(p.num_envs)
         #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
         self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(cfg.opponents))
@@ -154,6 +178,8 @@ class Trainer:
         self.fields: tuple[str, ...] = CSV_FIELDS + tuple(f"win_{o}" for o in self.opponent_names)
         if self.hier is not None:
             self.fields += HC_FIELDS + tuple(f"use_{k}" for k in self.hier.library.names)
+            if self.finetune:
+                self.fields += FT_FIELDS
         else:
             self.fields += EST_FIELDS
         self._writer = None
@@ -230,7 +256,15 @@ class Trainer:
             else:  # the HC picks options where its rule says so; the chosen sub-policies act
                 logits, val = self._policy(self.buf_obs[t])
                 act, logp, start = hier.decide(logits, self.gen)
-                env_act = hier.library.act(self.buf_obs[t], act, self.gen, self.cfg.hc.deterministic_subpolicies)
+                if self.finetune:  # the same draws as act(), plus what the sub-policies' update needs
+                    env_act, sub_logp, sub_val = hier.library.act_with_stats(self.buf_obs[t], act, self.gen)
+                    self.buf_sub_act[t] = env_act
+                    self.buf_sub_logp[t] = sub_logp
+                    self.buf_sub_val[t] = sub_val
+                    sub_boot = np.zeros((n, a_n), np.float32)
+                else:
+                    env_act = hier.library.act(self.buf_obs[t], act, self.gen,
+                                               self.cfg.hc.deterministic_subpolicies)
                 self.buf_start[t] = start
                 al = torch.from_numpy(alive)
                 uses += np.bincount(act[al].numpy(), minlength=len(hier.library))
@@ -259,6 +293,10 @@ class Trainer:
                 _, v_final = self._policy(final)
                 survivors = alive.reshape(n, a_n)[trunc_idx] & ~died[trunc_idx]
                 rew[trunc_idx] += p.gamma * v_final.view(-1, a_n).numpy() * survivors
+                if self.finetune:  # the acting sub-policy's own value of the final observation
+                    assert hier is not None
+                    v_sub = hier.library.values(final, act.view(n, a_n)[torch.from_numpy(trunc_idx)].reshape(-1))
+                    sub_boot[trunc_idx] = p.gamma * (v_sub - v_final).view(-1, a_n).numpy() * survivors
             if shaping is not None:  # r + gamma * Phi(s') - Phi(s); Phi = 0 at a termination
                 phi1 = self._potential(self.base.state, shaping)
                 if idx.size:
@@ -273,6 +311,8 @@ class Trainer:
             self.buf_rew[t] = torch.from_numpy(rew.reshape(-1))
             self.buf_done[t] = torch.from_numpy((done_game[:, None] | died).reshape(-1).astype(np.float32))
             self.buf_mask[t] = torch.from_numpy(alive)
+            if self.finetune:
+                self.buf_sub_boot[t] = torch.from_numpy(sub_boot.reshape(-1))
             self._ep_return += info["team_reward"]
             if hier is not None and idx.size:
                 hier.reset(done_game)  # new episodes: option 0, a decision on their first step
@@ -373,7 +413,81 @@ class Trainer:
         out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
         out["explained_variance"] = explained_variance(b_val[m], b_ret[m]) if m.any() else float("nan")
         out["lr"] = self.opt.param_groups[0]["lr"]
+        if self.finetune:  # after the HC's own update: the sub-policies' PPO update on every step they acted
+            out.update(self._update_subpolicies(obs_last))
         out["time_update_s"] = time.perf_counter() - t0
+        return out
+
+    def _update_subpolicies(self, obs_last: torch.Tensor) -> dict[str, float]:
+        """PPO on the per-step stream of the sub-policies (``hc.finetune``); returns the ``FT_FIELDS`` stats.
+
+        Every living agent-step is a sample of the sub-policy that acted there (its option in ``buf_act``).
+        Advantages are ordinary GAE over every step on the reward the HC sees (``buf_rew``, with truncations
+        bootstrapped from the acting sub-policy's value instead of the HC's), the value at each step being the
+        acting sub-policy's critic, and after the rollout the value of the next observation under the sub-policy
+        holding each agent's option. So each critic learns the value of the *composite* policy (HC + all
+        sub-policies) from the states where its sub-policy acts, no longer its sub-reward's value. Each minibatch
+        is split by option (one forward per sub-policy) into one clipped-surrogate + value + entropy loss over the
+        minibatch; each sub-policy's gradient is clipped to ``ppo.max_grad_norm`` on its own, then one step of
+        :attr:`sub_opt`. Epochs, minibatch size, clip range, coefficients and ``target_kl`` are the run's. The
+        networks run in fp32, as when they act.
+        """
+        assert self.hier is not None and self.sub_opt is not None
+        p = self.cfg.ppo
+        lib = self.hier.library
+        last_v = lib.values(obs_last, self.hier.options)
+        adv, ret = gae(self.buf_rew + self.buf_sub_boot, self.buf_sub_val, self.buf_done, last_v, p.gamma,
+                       p.gae_lambda)
+        b_obs = self.buf_obs.reshape(-1, *self.obs_shape)
+        b_opt, b_act = self.buf_act.reshape(-1), self.buf_sub_act.reshape(-1)
+        b_logp, b_val = self.buf_sub_logp.reshape(-1), self.buf_sub_val.reshape(-1)
+        b_adv, b_ret = adv.reshape(-1), ret.reshape(-1)
+        m = self.buf_mask.reshape(-1)
+        valid = torch.nonzero(m).squeeze(1).numpy()
+        if p.lr_schedule == "linear":
+            frac = 1.0 - self.global_step / self.cfg.total_steps
+            for g in self.sub_opt.param_groups:
+                g["lr"] = self.sub_lr * max(frac, 0.0)
+        stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
+        stop = False
+        for _ in range(p.epochs):
+            order = self.np_rng.permutation(valid)
+            for start in range(0, len(order), p.minibatch):
+                mb = torch.from_numpy(order[start:start + p.minibatch])
+                opts = b_opt[mb]
+                rows, new_logp, new_val, entropy = [], [], [], []
+                for k, net in enumerate(lib.nets):  # group the minibatch by the sub-policy that acted
+                    sel = mb[opts == k]
+                    if sel.numel() == 0:
+                        continue
+                    logits, value = net(b_obs[sel].to(self.device, non_blocking=True))
+                    logp_all = torch.log_softmax(logits.float(), dim=-1)
+                    new_logp.append(logp_all.gather(1, b_act[sel].to(self.device)[:, None]).squeeze(1))
+                    new_val.append(value.float())
+                    entropy.append(-(logp_all.exp() * logp_all).sum(-1))
+                    rows.append(sel)
+                idx = torch.cat(rows)
+                loss = ppo_loss(torch.cat(new_logp), b_logp[idx].to(self.device), b_adv[idx].to(self.device),
+                                torch.cat(new_val), b_ret[idx].to(self.device), torch.cat(entropy), p.clip,
+                                p.vf_coef, p.ent_coef, normalize_advantages=p.normalize_advantages)
+                self.sub_opt.zero_grad(set_to_none=True)
+                loss.total.backward()
+                for net in lib.nets:
+                    if any(q.grad is not None for q in net.parameters()):
+                        torch.nn.utils.clip_grad_norm_(net.parameters(), p.max_grad_norm)
+                self.sub_opt.step()
+                for k in stats:
+                    stats[k].append(getattr(loss, k))
+                if p.target_kl and loss.approx_kl > p.target_kl:
+                    stop = True
+                    break
+            if stop:
+                break
+        nan = float("nan")
+        names = {"policy": "sub_policy_loss", "value": "sub_value_loss", "entropy": "sub_entropy",
+                 "approx_kl": "sub_approx_kl", "clip_fraction": "sub_clip_fraction"}
+        out = {names[k]: float(np.mean(v)) if v else nan for k, v in stats.items()}
+        out["sub_explained_variance"] = explained_variance(b_val[m], b_ret[m]) if m.any() else nan
         return out
 
     # ------------------------------------------------------------------ loop
@@ -387,6 +501,7 @@ class Trainer:
             self.self_play.after_iteration(self.net, self.iteration)
         dt = time.perf_counter() - t0
         steps = self.cfg.ppo.num_envs * self.cfg.ppo.rollout_steps
+        extra = {**roll, **upd}  # the run kind's own columns (HC, fine-tuning, flat PPO's estimates)
         row = {
             "iteration": self.iteration, "global_step": self.global_step, "episodes": self.episodes,
             "win_rate": roll["win_rate"], "draw_rate": roll["draw_rate"], "loss_rate": roll["loss_rate"],
@@ -397,7 +512,7 @@ class Trainer:
             "agent_samples_per_s": steps * self.n_agents / dt, "time_env_s": roll["time_env_s"],
             "time_policy_s": roll["time_policy_s"], "time_update_s": upd["time_update_s"],
             **{f"win_{o}": roll[f"win_{o}"] for o in self.opponent_names},
-            **{k: roll[k] for k in self.fields[len(CSV_FIELDS) + len(self.opponent_names):]},
+            **{k: extra[k] for k in self.fields[len(CSV_FIELDS) + len(self.opponent_names):]},
         }
         self._log(row)
         return row
@@ -473,6 +588,7 @@ class Trainer:
             "obs": torch.from_numpy(np.ascontiguousarray(self.obs)),
             "ep_return": torch.from_numpy(self._ep_return.copy()),
             **({"hc": self.hier.get_state(), "library": self.hier.library.state_dict()} if self.hier else {}),
+            **({"sub_optimizer": self.sub_opt.state_dict()} if self.sub_opt is not None else {}),
             **({"self_play": self.self_play.state_dict()} if self.self_play is not None else {}),
         }
 
@@ -511,6 +627,18 @@ class Trainer:
             if "hc" not in ck:
                 raise CheckpointError("the checkpoint holds no controller state but this config trains an HC")
             self.hier.set_state(ck["hc"])
+        if self.sub_opt is not None:  # the fine-tuned sub-policies: the embedded library's weights and their Adam
+            if "sub_optimizer" not in ck or "library" not in ck:
+                raise CheckpointError("the checkpoint holds no fine-tuned sub-policies (library and optimiser state) "
+                                      "but this config fine-tunes them (hc.finetune = true)")
+            assert self.hier is not None
+            lib = self.hier.library
+            if list(ck["library"]["names"]) != lib.names:
+                raise CheckpointError(f"the checkpoint's sub-policies {list(ck['library']['names'])} are not this "
+                                      f"run's {lib.names}")
+            for net, saved in zip(lib.nets, ck["library"]["policies"], strict=True):
+                net.load_state_dict(saved["model"])
+            self.sub_opt.load_state_dict(ck["sub_optimizer"])
 
     @classmethod
     def resume(cls, out: str | Path, env: Any | None = None) -> Trainer:

@@ -12,7 +12,7 @@ Calling :func:`finetune` again on the same ``out`` resumes an interrupted run fr
 rebuilt from ``config.toml`` and ``sim.toml`` and its games are replayed to where they were, see
 :mod:`hrlctf.sim3d.vector_env`) and returns a finished one (``done.json``) at once. Hierarchical (HC) runs are
 fine-tuned too: the controller trains, the sub-policies of the library embedded in the source checkpoint stay
-frozen (copied to ``out/library.pt``).
+frozen (copied to ``out/library.pt``), unless the source trained them as well (``hc.finetune``).
 """
 
 from __future__ import annotations
