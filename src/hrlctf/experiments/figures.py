@@ -171,8 +171,7 @@ def plot_sweep(results: Sequence[dict[str, Any]], keys: Sequence[str], grid: dic
               (eps, f"episodes to win rate {target:g}", "gray_r", "{:.0f}"))
     for ax, (data, title, cmap, fmt) in zip(axes, panels, strict=True):
         finite = data[np.isfinite(data)]
-        cm = plt.get_cmap(cmap).copy()
-        cm.set_bad("mistyrose")  # never reached: not to be read as the best shade
+        cm = plt.get_cmap(cmap).with_extremes(bad="mistyrose")  # never reached: not to be read as the best shade
         im = ax.imshow(np.ma.masked_invalid(data), cmap=cm, origin="lower", aspect="auto",
                        vmin=finite.min() if finite.size else 0, vmax=finite.max() if finite.size else 1)
         for i in range(len(ys)):
