@@ -50,3 +50,24 @@ def test_sweep_errors(tmp_path, capsys):
     assert "ppo.lr" in capsys.readouterr().err
     assert main(["sweep", "--method", "hc", *TINY, "--out", str(tmp_path / "x")]) == 2
     assert "hc.library" in capsys.readouterr().err
+
+
+def test_hc_sweep_over_the_switching_constants(tmp_path, capsys):
+    tiny = ["--preset", "tiny", "--steps", "2048", "--no-progress", "--set", "game.map.bank_size=8"]
+    for name in ("attack", "scout"):
+        assert main(["train", *tiny, "--set", f'sub_reward="{name}"', "--out", str(tmp_path / name)]) == 0
+    lib = tmp_path / "lib.pt"
+    assert main(["library", f"attack={tmp_path / 'attack'}", f"scout={tmp_path / 'scout'}", "--out", str(lib)]) == 0
+    out = tmp_path / "sw"
+    assert main(["sweep", "--method", "hc", "--preset", "tiny", "--steps", "2048", "--set", f'hc.library="{lib}"',
+                 "--set", "game.map.bank_size=8", "--grid", "hc.c_floor=0.05", "--grid", "hc.c_delta=0.0,0.05",
+                 "--window", "8", "--out", str(out)]) == 0
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["hc.c_delta"] for r in rows] == ["0.0", "0.05"]
+    # the setting really reached the controller: a threshold that relaxes faster means more frequent switching
+    rates = []
+    for run in ("c_floor=0.05_c_delta=0.0", "c_floor=0.05_c_delta=0.05"):
+        with open(out / run / "progress.csv", newline="") as f:
+            rates.append(sum(float(r["hc_switch_rate"]) for r in csv.DictReader(f)))
+    assert rates[1] > rates[0]
