@@ -106,6 +106,23 @@ def _pool_digest(pool: MapPool | MapBank) -> str:
     return h.hexdigest()
 
 
+def check_state_header(state: Any, kind: str, fmt: str, version: int, keys: tuple[str, ...], num_envs: int,
+                       team: int) -> None:
+    """Raise ``ValueError`` naming the first problem unless ``state`` is a complete ``get_state()`` dict of a
+    ``kind`` env (format ``fmt``, ``version``, ``keys``) for ``num_envs`` games controlling ``team``."""
+    if not isinstance(state, dict) or state.get("format") != fmt:
+        raise ValueError(f"not a {kind} state (expected the dict returned by get_state())")
+    if state.get("version") != version:
+        raise ValueError(f"state version {state.get('version')!r} is not supported; expected {version}")
+    missing = [k for k in keys if k not in state]
+    if missing:
+        raise ValueError(f"incomplete env state: no {', '.join(missing)}")
+    if state["num_envs"] != num_envs:
+        raise ValueError(f"num_envs mismatch: the state has {state['num_envs']} games, the env {num_envs}")
+    if state["team"] != team:
+        raise ValueError(f"team mismatch: the state controls team {state['team']!r}, the env {TEAMS[team]}")
+
+
 def _dict_diff(saved: Any, mine: Any, prefix: str = "") -> list[str]:
     """Dotted keys where two nested config dicts differ, as ``key: state has X, env has Y``."""
     if isinstance(saved, dict) and isinstance(mine, dict):
@@ -599,17 +616,8 @@ class CTFVectorEnv:
 
     def _prepare_state(self, state: dict[str, Any]) -> dict[str, Any]:
         """Validate ``state`` and decode what :meth:`_commit_state` needs; changes nothing."""
-        if not isinstance(state, dict) or state.get("format") != _STATE_FORMAT:
-            raise ValueError("not a CTFVectorEnv state (expected the dict returned by get_state())")
-        if state.get("version") != STATE_VERSION:
-            raise ValueError(f"state version {state.get('version')!r} is not supported; expected {STATE_VERSION}")
-        missing = [k for k in _STATE_KEYS if k not in state]
-        if missing:
-            raise ValueError(f"incomplete env state: no {', '.join(missing)}")
-        if state["num_envs"] != self.num_envs:
-            raise ValueError(f"num_envs mismatch: the state has {state['num_envs']} games, the env {self.num_envs}")
-        if state["team"] != self.team:
-            raise ValueError(f"team mismatch: the state controls team {state['team']!r}, the env {TEAMS[self.team]}")
+        check_state_header(state, "CTFVectorEnv", _STATE_FORMAT, STATE_VERSION, _STATE_KEYS, self.num_envs,
+                           self.team)
         diff = _dict_diff(state["base_config"], to_dict(self._base_config))
         if diff:
             more = f" (and {len(diff) - 6} more)" if len(diff) > 6 else ""

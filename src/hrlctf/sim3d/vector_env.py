@@ -27,7 +27,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ..envs.vector import TEAMS, _dict_diff, resolve_config, team_index
+from ..envs.vector import _dict_diff, check_state_header, resolve_config, team_index
 from ..game.config import GameConfig, to_dict
 from ..game.engine import check_actions, min_spawn_cells
 from ..game.maps import MapBank, load_bank
@@ -298,17 +298,8 @@ class Sim3DVectorEnv:
 
     def _check_state(self, state: dict[str, Any]) -> None:
         """Raise ``ValueError`` naming the first mismatch if ``state`` cannot be restored (changes nothing)."""
-        if not isinstance(state, dict) or state.get("format") != STATE_FORMAT_3D:
-            raise ValueError("not a Sim3DVectorEnv state (expected the dict returned by its get_state())")
-        if state.get("version") != _STATE_VERSION:
-            raise ValueError(f"state version {state.get('version')!r} is not supported; expected {_STATE_VERSION}")
-        missing = [k for k in _STATE_KEYS if k not in state]
-        if missing:
-            raise ValueError(f"incomplete env state: no {', '.join(missing)}")
-        if state["num_envs"] != self.num_envs:
-            raise ValueError(f"num_envs mismatch: the state has {state['num_envs']} games, the env {self.num_envs}")
-        if state["team"] != self.team:
-            raise ValueError(f"team mismatch: the state controls team {state['team']!r}, the env {TEAMS[self.team]}")
+        check_state_header(state, "Sim3DVectorEnv", STATE_FORMAT_3D, _STATE_VERSION, _STATE_KEYS, self.num_envs,
+                           self.team)
         for key, mine in (("config", to_dict(self.config)), ("sim", to_dict(self.sim))):
             diff = _dict_diff(state[key], mine)
             if diff:
