@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -170,3 +171,20 @@ def test_tensorboard_logs_are_written(tmp_path):
     cfg = replace(tiny(num_envs=2, rollout_steps=8, minibatch=16), total_steps=32, tensorboard=True)
     Trainer(cfg, tmp_path / "run").train(progress=False)
     assert list((tmp_path / "run" / "tb").glob("events.out.tfevents.*"))
+
+
+def test_weighted_and_aliased_opponents_get_filled_win_columns(tmp_path):
+    # case, weight and alias, as make_opponent takes them
+    cfg = replace(tiny(num_envs=8, rollout_steps=32), opponents=("Random:3", "defense"))
+    tr = Trainer(cfg, tmp_path / "w")
+    rows = tr.train(progress=False, max_iterations=3)
+    assert "win_random" in tr.fields and "win_defend" in tr.fields
+    assert not any(f.startswith("win_random:") or f == "win_defense" for f in tr.fields)
+    filled = [r for r in rows if not math.isnan(r["win_random"])]
+    assert filled and all(0.0 <= r["win_random"] <= 1.0 for r in filled)
+
+
+def test_bad_opponent_entries_are_refused():
+    for bad in ("nobody", "random:x"):
+        with pytest.raises(ConfigError, match="opponents contains"):
+            replace(tiny(), opponents=(bad,))

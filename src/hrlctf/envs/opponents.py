@@ -39,6 +39,7 @@ from ..game.rng import OPPONENT_STREAM, randint, seed_states, uniform
 from ..game.state import GameState, UnitLayout
 
 __all__ = [
+    "opponent_name",
     "Opponent",
     "RandomOpponent",
     "StayOpponent",
@@ -1915,6 +1916,12 @@ OPPONENTS: dict[str, type[Opponent]] = {
 }
 
 _ALIASES = {"defense": "defend", "a*": "astar"}
+
+
+def opponent_name(spec: str) -> str:
+    """The canonical name of one opponent entry (``"Random:2"`` -> ``"random"``, ``"defense"`` -> ``"defend"``),
+    as a sampled pool reports it (``info["final_opponent"]``)."""
+    return _parse_token(spec)[0]
 
 
 def _parse_token(token: str) -> tuple[str, float | None]:

@@ -153,11 +153,14 @@ class TrainConfig:
                self.checkpoint_every)
         if not self.opponents:
             raise ConfigError("opponents = [] is not allowed; expected at least one opponent name")
-        from ..envs.opponents import OPPONENTS
+        from ..envs.opponents import OPPONENTS, opponent_name
 
         for name in self.opponents:
-            if name.split(":")[0] not in OPPONENTS and name != "defense":
-                raise ConfigError(f"opponents contains {name!r}; allowed: {', '.join(OPPONENTS)}")
+            try:
+                opponent_name(name)
+            except ValueError:
+                raise ConfigError(f"opponents contains {name!r}; allowed: {', '.join(OPPONENTS)}, each optionally "
+                                  "with a sampling weight (e.g. 'random:2')") from None
         obs = self.game.obs
         if obs.mode == "team" and not obs.self_channel:
             raise ConfigError(

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from .. import __version__
+from ..envs.opponents import opponent_name
 from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors, team_index
 from ..envs.wrappers import FrameStack
 from ..game.config import ConfigError, dump_toml, to_dict
@@ -172,7 +173,7 @@ class Trainer:
             self.buf_sub_boot = torch.zeros((t, b))
         self._ep_return = np.zeros(p.num_envs)
         #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
-        self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(cfg.opponents))
+        self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(opponent_name(o) for o in cfg.opponents))
         if self.self_play is not None:
             self.opponent_names += (SELF_NAME,)
         self.fields: tuple[str, ...] = CSV_FIELDS + tuple(f"win_{o}" for o in self.opponent_names)
