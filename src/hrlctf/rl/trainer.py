@@ -18,6 +18,7 @@ import json
 import math
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -378,38 +379,25 @@ class Trainer:
         b_act, b_logp = self.buf_act.reshape(-1), self.buf_logp.reshape(-1)
         b_adv, b_ret, b_val = adv.reshape(-1), ret.reshape(-1), self.buf_val.reshape(-1)
         valid = torch.nonzero((self.buf_mask & self.buf_start).reshape(-1)).squeeze(1).numpy()
-        if self.cfg.ppo.lr_schedule == "linear":
-            frac = 1.0 - self.global_step / self.cfg.total_steps
-            for g in self.opt.param_groups:
-                g["lr"] = p.lr * max(frac, 0.0)
-        stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
+        self._schedule_lr(self.opt, p.lr)
         t0 = time.perf_counter()
-        stop = False
-        for _ in range(p.epochs):
-            order = self.np_rng.permutation(valid)
-            for start in range(0, len(order), p.minibatch):
-                mb = torch.from_numpy(order[start:start + p.minibatch])
-                with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-                    logits, value = self.forward(b_obs[mb].to(self.device, non_blocking=True))
-                logits, value = logits.float(), value.float()
-                logp_all = torch.log_softmax(logits, dim=-1)
-                act = b_act[mb].to(self.device)
-                new_logp = logp_all.gather(1, act[:, None]).squeeze(1)
-                entropy = -(logp_all.exp() * logp_all).sum(-1)
-                loss = ppo_loss(new_logp, b_logp[mb].to(self.device), b_adv[mb].to(self.device), value,
-                                b_ret[mb].to(self.device), entropy, p.clip, p.vf_coef, p.ent_coef,
-                                normalize_advantages=p.normalize_advantages)
-                self.opt.zero_grad(set_to_none=True)
-                loss.total.backward()
-                torch.nn.utils.clip_grad_norm_(self.net.parameters(), p.max_grad_norm)
-                self.opt.step()
-                for k in stats:
-                    stats[k].append(getattr(loss, k))
-                if p.target_kl and loss.approx_kl > p.target_kl:
-                    stop = True
-                    break
-            if stop:
-                break
+
+        def loss_of(mb: torch.Tensor) -> Any:
+            with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
+                logits, value = self.forward(b_obs[mb].to(self.device, non_blocking=True))
+            logits, value = logits.float(), value.float()
+            logp_all = torch.log_softmax(logits, dim=-1)
+            act = b_act[mb].to(self.device)
+            new_logp = logp_all.gather(1, act[:, None]).squeeze(1)
+            entropy = -(logp_all.exp() * logp_all).sum(-1)
+            return ppo_loss(new_logp, b_logp[mb].to(self.device), b_adv[mb].to(self.device), value,
+                            b_ret[mb].to(self.device), entropy, p.clip, p.vf_coef, p.ent_coef,
+                            normalize_advantages=p.normalize_advantages)
+
+        def clip() -> None:
+            torch.nn.utils.clip_grad_norm_(self.net.parameters(), p.max_grad_norm)
+
+        stats = self._ppo_epochs(valid, loss_of, self.opt, clip)
         m = (self.buf_mask & self.buf_start).reshape(-1)
         out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
         out["explained_variance"] = explained_variance(b_val[m], b_ret[m]) if m.any() else float("nan")
@@ -418,6 +406,33 @@ class Trainer:
             out.update(self._update_subpolicies(obs_last))
         out["time_update_s"] = time.perf_counter() - t0
         return out
+
+    def _schedule_lr(self, opt: torch.optim.Optimizer, base_lr: float) -> None:
+        """The linear schedule (``ppo.lr_schedule``): ``base_lr`` times the share of the budget left."""
+        if self.cfg.ppo.lr_schedule == "linear":
+            frac = 1.0 - self.global_step / self.cfg.total_steps
+            for g in opt.param_groups:
+                g["lr"] = base_lr * max(frac, 0.0)
+
+    def _ppo_epochs(self, valid: np.ndarray, loss_of: Callable[[torch.Tensor], Any], opt: torch.optim.Optimizer,
+                    clip: Callable[[], None]) -> dict[str, list[float]]:
+        """``ppo.epochs`` passes over the sample indices ``valid`` in shuffled minibatches: ``loss_of(mb)``,
+        backward, ``clip()``, an optimiser step; stops early past ``ppo.target_kl``. Returns the loss statistics."""
+        p = self.cfg.ppo
+        stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
+        for _ in range(p.epochs):
+            order = self.np_rng.permutation(valid)
+            for start in range(0, len(order), p.minibatch):
+                loss = loss_of(torch.from_numpy(order[start:start + p.minibatch]))
+                opt.zero_grad(set_to_none=True)
+                loss.total.backward()
+                clip()
+                opt.step()
+                for k in stats:
+                    stats[k].append(getattr(loss, k))
+                if p.target_kl and loss.approx_kl > p.target_kl:
+                    return stats
+        return stats
 
     def _update_subpolicies(self, obs_last: torch.Tensor) -> dict[str, float]:
         """PPO on the per-step stream of the sub-policies (``hc.finetune``); returns the ``FT_FIELDS`` stats.
@@ -445,45 +460,32 @@ class Trainer:
         b_adv, b_ret = adv.reshape(-1), ret.reshape(-1)
         m = self.buf_mask.reshape(-1)
         valid = torch.nonzero(m).squeeze(1).numpy()
-        if p.lr_schedule == "linear":
-            frac = 1.0 - self.global_step / self.cfg.total_steps
-            for g in self.sub_opt.param_groups:
-                g["lr"] = self.sub_lr * max(frac, 0.0)
-        stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
-        stop = False
-        for _ in range(p.epochs):
-            order = self.np_rng.permutation(valid)
-            for start in range(0, len(order), p.minibatch):
-                mb = torch.from_numpy(order[start:start + p.minibatch])
-                opts = b_opt[mb]
-                rows, new_logp, new_val, entropy = [], [], [], []
-                for k, net in enumerate(lib.nets):  # group the minibatch by the sub-policy that acted
-                    sel = mb[opts == k]
-                    if sel.numel() == 0:
-                        continue
-                    logits, value = net(b_obs[sel].to(self.device, non_blocking=True))
-                    logp_all = torch.log_softmax(logits.float(), dim=-1)
-                    new_logp.append(logp_all.gather(1, b_act[sel].to(self.device)[:, None]).squeeze(1))
-                    new_val.append(value.float())
-                    entropy.append(-(logp_all.exp() * logp_all).sum(-1))
-                    rows.append(sel)
-                idx = torch.cat(rows)
-                loss = ppo_loss(torch.cat(new_logp), b_logp[idx].to(self.device), b_adv[idx].to(self.device),
-                                torch.cat(new_val), b_ret[idx].to(self.device), torch.cat(entropy), p.clip,
-                                p.vf_coef, p.ent_coef, normalize_advantages=p.normalize_advantages)
-                self.sub_opt.zero_grad(set_to_none=True)
-                loss.total.backward()
-                for net in lib.nets:
-                    if any(q.grad is not None for q in net.parameters()):
-                        torch.nn.utils.clip_grad_norm_(net.parameters(), p.max_grad_norm)
-                self.sub_opt.step()
-                for k in stats:
-                    stats[k].append(getattr(loss, k))
-                if p.target_kl and loss.approx_kl > p.target_kl:
-                    stop = True
-                    break
-            if stop:
-                break
+        self._schedule_lr(self.sub_opt, self.sub_lr)
+
+        def loss_of(mb: torch.Tensor) -> Any:
+            opts = b_opt[mb]
+            rows, new_logp, new_val, entropy = [], [], [], []
+            for k, net in enumerate(lib.nets):  # group the minibatch by the sub-policy that acted
+                sel = mb[opts == k]
+                if sel.numel() == 0:
+                    continue
+                logits, value = net(b_obs[sel].to(self.device, non_blocking=True))
+                logp_all = torch.log_softmax(logits.float(), dim=-1)
+                new_logp.append(logp_all.gather(1, b_act[sel].to(self.device)[:, None]).squeeze(1))
+                new_val.append(value.float())
+                entropy.append(-(logp_all.exp() * logp_all).sum(-1))
+                rows.append(sel)
+            idx = torch.cat(rows)
+            return ppo_loss(torch.cat(new_logp), b_logp[idx].to(self.device), b_adv[idx].to(self.device),
+                            torch.cat(new_val), b_ret[idx].to(self.device), torch.cat(entropy), p.clip,
+                            p.vf_coef, p.ent_coef, normalize_advantages=p.normalize_advantages)
+
+        def clip() -> None:
+            for net in lib.nets:
+                if any(q.grad is not None for q in net.parameters()):
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), p.max_grad_norm)
+
+        stats = self._ppo_epochs(valid, loss_of, self.sub_opt, clip)
         nan = float("nan")
         names = {"policy": "sub_policy_loss", "value": "sub_value_loss", "entropy": "sub_entropy",
                  "approx_kl": "sub_approx_kl", "clip_fraction": "sub_clip_fraction"}
