@@ -77,8 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--games", type=int, default=500)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "learning"))
     ap.add_argument("--set", action="append", default=[], help="training config overrides")
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all cores)")
     args = ap.parse_args(argv)
-    torch.set_num_threads(os.cpu_count() or 1)
+    torch.set_num_threads(args.threads)
     out = Path(args.out)
     if out.exists():
         shutil.rmtree(out)

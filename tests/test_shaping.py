@@ -56,6 +56,16 @@ def test_defend_potential_follows_the_nearest_living_enemy_and_dead_agents_get_z
     assert potential(st, 0, FlagDistances().fields(st), ShapingConfig(defend=2.0))[0, 0] == 0.0
 
 
+def test_dead_agents_take_their_living_teammates_mean_potential_when_their_stream_goes_on():
+    st = _state([(3, 2), (0, 6), (6, 0)], alive=[True, False, True])
+    phi = potential(st, 0, FlagDistances().fields(st), ShapingConfig(attack=1.0), dead_take_team=True)
+    assert phi[0, 0] == pytest.approx(-8 / 14)
+    assert phi[0, 1] == pytest.approx(phi[0, 0])  # dead: the mean over the living teammate
+    st.alive[0, 0] = False  # nobody alive: 0
+    phi = potential(st, 0, FlagDistances().fields(st), ShapingConfig(attack=1.0), dead_take_team=True)
+    assert (phi == 0.0).all()
+
+
 def test_distance_cache_notices_a_different_map_with_the_same_id():
     fd = FlagDistances()
     st = _state([(3, 2), (0, 6), (6, 0)])

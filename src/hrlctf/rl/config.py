@@ -25,6 +25,13 @@ class PPOConfig:
 
     One update uses ``num_envs × rollout_steps × agents`` samples (parameter sharing: every agent of the
     controlled team is a sample stream), ``epochs`` passes in minibatches of ``minibatch`` samples.
+
+    ``after_death`` says what an agent's return is once it dies: ``"end"`` ends its stream there (a termination,
+    no bootstrap: it sees none of the team's later rewards, the old code's and the thesis's convention);
+    ``"team"`` keeps the stream going on the team's rewards until the game ends, valued by the mean value of
+    its living teammates (its dead steps are not samples). With team rewards, ``"end"`` makes dying worth 0,
+    which is a gain whenever the team is losing (the value is negative), so it teaches suicide against strong
+    opponents; ``"team"`` removes that incentive.
     """
 
     lr: float = 2.5e-4
@@ -41,6 +48,7 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
     target_kl: float = 0.0
+    after_death: Literal["end", "team"] = "end"
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
@@ -56,6 +64,7 @@ class PPOConfig:
         _check(1 <= self.rollout_steps <= 100_000, f"{name}.rollout_steps", "an integer >= 1", self.rollout_steps)
         _check(0.0 < self.max_grad_norm <= 1e6, f"{name}.max_grad_norm", "a number > 0", self.max_grad_norm)
         _check(0.0 <= self.target_kl <= 10.0, f"{name}.target_kl", "a number in [0, 10] (0 = off)", self.target_kl)
+        _check(self.after_death in ("end", "team"), f"{name}.after_death", "'end' or 'team'", self.after_death)
 
 
 @dataclass(frozen=True)

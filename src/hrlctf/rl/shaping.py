@@ -14,8 +14,13 @@ parts, both measured in path lengths (4-neighbour BFS around obstacles) and norm
     length from the team's own flag to the nearest living enemy ground unit (``H + W`` when there is none).
     Keeping enemies away from the own flag, or eliminating them, raises it.
 
-A dead agent's potential is 0 (its stream has terminated), as is every agent's at the end of a game that
-terminated. A game truncated by the step limit is not terminal: its final state's potential is used, so
+A dead agent's potential is 0 when its stream ends at its death (``ppo.after_death = "end"``), as is every
+agent's at the end of a game that terminated. When the stream of a dead agent goes on until the game ends
+(``ppo.after_death = "team"``, where its value is the mean value of its living teammates), its potential is the
+mean potential of its living teammates, so that its shaped return stays consistent with the value it is given;
+the stream still ends with potential 0, so the shaping terms still telescope.
+
+A game truncated by the step limit is not terminal: its final state's potential is used, so
 the truncation bootstrap stays exact. The trainer logs the unshaped environment return, and evaluation
 always plays the unshaped game.
 """
@@ -83,8 +88,12 @@ class FlagDistances:
                          for i in range(state.n_games)])
 
 
-def potential(state: GameState, team: int, fields: np.ndarray, cfg: ShapingConfig) -> np.ndarray:
-    """The potential ``(N, agents)`` float32 of ``team``'s agents (the team's units in layout order)."""
+def potential(state: GameState, team: int, fields: np.ndarray, cfg: ShapingConfig,
+              dead_take_team: bool = False) -> np.ndarray:
+    """The potential ``(N, agents)`` float32 of ``team``'s agents (the team's units in layout order).
+
+    A dead agent's potential is 0, or with ``dead_take_team`` the mean over its game's living teammates (0 where
+    none lives)."""
     lay = state.layout
     agents = lay.team_units(team)
     enemies = lay.team_units(1 - team)
@@ -106,4 +115,9 @@ def potential(state: GameState, team: int, fields: np.ndarray, cfg: ShapingConfi
         else:
             dmin = np.full(n, h + w)
         phi -= np.float32(cfg.defend) * (1.0 - dmin / scale)[:, None].astype(np.float32)
-    return phi * state.alive[:, agents]
+    alive = state.alive[:, agents]
+    if not dead_take_team:
+        return phi * alive
+    n_alive = alive.sum(axis=1, keepdims=True)
+    mean = (phi * alive).sum(axis=1, keepdims=True) / np.maximum(n_alive, 1)
+    return np.where(alive, phi, mean).astype(np.float32)
