@@ -102,6 +102,8 @@ def test_config_errors_name_the_field():
         apply_overrides(train_preset("tiny"), ["opponents=['nosuch']"])
     with pytest.raises(ConfigError, match="per-agent"):
         apply_overrides(train_preset("tiny"), ['game.obs.mode="team"'])
+    with pytest.raises(ConfigError, match="ppo.after_death"):
+        apply_overrides(train_preset("tiny"), ['ppo.after_death="respawn"'])
 
 
 def test_wilson_interval_and_evaluation(tmp_path):
@@ -188,3 +190,69 @@ def test_bad_opponent_entries_are_refused():
     for bad in ("nobody", "random:x"):
         with pytest.raises(ConfigError, match="opponents contains"):
             replace(tiny(), opponents=(bad,))
+
+
+def _fights(after_death: str) -> Trainer:
+    """3 v 3 on a 9x9 map against A*, 12-step games: deaths, captures and truncations in one rollout."""
+    cfg = apply_overrides(tiny(num_envs=16, rollout_steps=24), [
+        "game.map.height=9", "game.map.width=9", "game.blue.n_ground=3", "game.red.n_ground=3",
+        "game.territory_bias=2.0", "game.max_steps=12", 'opponents=["astar"]', f'ppo.after_death="{after_death}"'])
+    return Trainer(cfg, None)
+
+
+def _spy(tr: Trainer) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    seen: list = []
+    step = tr.env.step
+
+    def spy(actions):
+        out = step(actions)  # truncated, env reward (N, agents), died (N, agents), game over
+        seen.append((out[3].copy(), out[1].copy(), out[4]["died"][:, tr.base.agents].copy(), out[2] | out[3]))
+        return out
+
+    tr.env.step = spy
+    return seen
+
+
+def test_after_death_team_values_the_dead_by_their_living_teammates():
+    tr = _fights("team")
+    with torch.no_grad():  # a critic that says 5 everywhere
+        tr.net.critic.weight.zero_()
+        tr.net.critic.bias.fill_(5.0)
+    seen = _spy(tr)
+    tr.collect()
+    t_len, n, a_n = len(seen), tr.cfg.ppo.num_envs, tr.n_agents
+    trunc = np.stack([s[0] for s in seen])
+    env_rew = np.stack([s[1] for s in seen])
+    over = np.stack([s[3] for s in seen])
+    alive = tr.buf_mask.numpy().reshape(t_len, n, a_n)
+    dead_running = ~alive & ~over[:, :, None]
+    assert dead_running.any() and trunc.any(), "the rollout must hold dead agents in running games and truncations"
+    # a death is no longer the end of a stream: every agent of a game ends exactly when its game does
+    done = tr.buf_done.numpy().reshape(t_len, n, a_n).astype(bool)
+    np.testing.assert_array_equal(done, np.repeat(over[:, :, None], a_n, 2))
+    # the dead keep the team's rewards, and a truncation bootstraps every agent, dead or alive, from the living
+    # agents' value (5): a dead agent of a truncated game gets gamma * 5 like its living teammates
+    rew = tr.buf_rew.numpy().reshape(t_len, n, a_n)
+    survivors = np.stack([(alive[t] & ~seen[t][2]).any(1) for t in range(t_len)])
+    expect = env_rew + np.where((trunc & survivors)[:, :, None], tr.cfg.ppo.gamma * 5.0, 0.0)
+    np.testing.assert_allclose(rew, expect, atol=1e-5)
+
+
+def test_after_death_team_gives_the_dead_their_teammates_mean_value_and_end_cuts_the_stream():
+    tr = _fights("team")
+    tr.collect()
+    t_len, n, a_n = tr.cfg.ppo.rollout_steps, tr.cfg.ppo.num_envs, tr.n_agents
+    val = tr.buf_val.numpy().reshape(t_len, n, a_n)
+    alive = tr.buf_mask.numpy().reshape(t_len, n, a_n)
+    some = alive.any(2, keepdims=True) & ~alive
+    mean = (val * alive).sum(2, keepdims=True) / np.maximum(alive.sum(2, keepdims=True), 1)
+    assert some.any()
+    np.testing.assert_allclose(np.broadcast_to(mean, val.shape)[some], val[some], rtol=1e-5)
+    end = _fights("end")
+    seen = _spy(end)
+    end.collect()
+    died = np.stack([s[2] for s in seen])
+    over = np.stack([s[3] for s in seen])
+    done = end.buf_done.numpy().reshape(t_len, n, a_n).astype(bool)
+    np.testing.assert_array_equal(done, died | over[:, :, None])
+    assert (died & ~over[:, :, None]).any()

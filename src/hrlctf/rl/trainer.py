@@ -3,12 +3,19 @@
 Reads top to bottom like CleanRL's ``ppo.py``: build the env stack and the network, then per iteration
 collect ``rollout_steps`` batched steps, compute advantages, update for ``epochs`` passes, log, and
 checkpoint. Every agent of the controlled team is one sample stream with shared parameters
-(decentralised execution from its own view). An agent's stream ends when it dies (a termination: no
-bootstrap) or when its game ends; a game truncated by the step limit bootstraps with the value of the
-final observation. Dead agents' samples are masked out of the loss.
+(decentralised execution from its own view). An agent's stream ends when its game ends; a game truncated by
+the step limit bootstraps with the value of the final observation. When an agent dies, ``ppo.after_death``
+either ends its stream there (``"end"``: a termination, no bootstrap) or lets it go on collecting the team's
+rewards until the game ends (``"team"``), its value on the dead steps being the mean value of its living
+teammates. Dead agents' samples are masked out of the loss.
 
 Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and torch versions),
 ``progress.csv``, ``tb/`` (TensorBoard), ``checkpoint.pt`` (atomic; everything needed to resume exactly).
+
+The rollout buffer stores each observation frame once (:class:`~hrlctf.rl.rollout.FrameRollout`: ``k - 1 + T``
+frames per stream and per step the slots of its ``k`` stacked frames) and rebuilds the stacked observations for
+the PPO minibatches, bit for bit what the policy saw. Rollouts start fresh every iteration (the first step's
+stack comes whole from the current observation), so the buffer is not part of the checkpoint.
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from .config import TrainConfig
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
 from .networks import ActorCritic, build_network
 from .ppo import explained_variance, gae, ppo_loss, segmented_gae
+from .rollout import FrameRollout
 from .selfplay import SELF_NAME, SelfPlay
 from .shaping import FlagDistances, potential
 from .subrewards import SUB_REWARDS, StepInfo, resolve_sub_reward
@@ -58,6 +66,14 @@ CSV_FIELDS = (
     "explained_variance", "lr", "steps_per_s", "agent_samples_per_s", "time_env_s", "time_policy_s",
     "time_update_s",
 )
+
+
+def _team_value(values: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """``values`` (games, agents) with the dead agents' entries (``~alive``) set to the mean over the game's living
+    agents, or to 0 where none lives."""
+    n_alive = alive.sum(axis=1, keepdims=True)
+    mean = np.where(n_alive > 0, (values * alive).sum(axis=1, keepdims=True) / np.maximum(n_alive, 1), 0.0)
+    return np.where(alive, values, mean).astype(values.dtype, copy=False)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -111,6 +127,7 @@ class Trainer:
         p = cfg.ppo
         #: Whether the sub-policies are fine-tuned (``hc.finetune``; implies an HC run).
         self.finetune = cfg.hc.enabled and cfg.hc.finetune
+        self.team_after_death = cfg.ppo.after_death == "team"
         if self.finetune and cfg.self_play.enabled:
             raise ConfigError(f"hc.finetune = true with self_play.weight = {cfg.self_play.weight} is not supported: "
                               "the snapshots would play with the learner's changing sub-policies; set one of them off")
@@ -157,7 +174,8 @@ class Trainer:
         self.global_step = 0
         self.episodes = 0
         t, b = p.rollout_steps, p.num_envs * self.n_agents
-        self.buf_obs = torch.zeros((t, b, *self.obs_shape), dtype=torch.uint8)
+        #: The rollout's observations, each frame stored once (``k - 1 + T`` frames per stream, not ``k * T``).
+        self.buf_obs = FrameRollout(t, b, cfg.frame_stack, self.obs_shape)
         self.buf_act = torch.zeros((t, b), dtype=torch.int64)
         self.buf_logp = torch.zeros((t, b))
         self.buf_val = torch.zeros((t, b))
@@ -245,27 +263,28 @@ class Trainer:
             earned = np.zeros(len(SUB_REWARDS))
         enemies = self.base.enemy_units
         enemy_is_air = self.base.layout.is_air[enemies]
+        reset = None  # the streams whose game the previous step reset (their stack restarts)
         for t in range(p.rollout_steps):
             alive = self.base.state.alive[:, agents].reshape(-1)
             if shaping is not None:
                 phi0 = self._potential(self.base.state, shaping)
             obs_t = torch.from_numpy(self.obs).reshape(n * a_n, *self.obs_shape)
-            self.buf_obs[t].copy_(obs_t)
+            self.buf_obs.store(t, obs_t, reset)
             t0 = time.perf_counter()
             if hier is None:
-                act, logp, val = self._sample(self.buf_obs[t])
+                act, logp, val = self._sample(obs_t)
                 env_act = act
             else:  # the HC picks options where its rule says so; the chosen sub-policies act
-                logits, val = self._policy(self.buf_obs[t])
+                logits, val = self._policy(obs_t)
                 act, logp, start = hier.decide(logits, self.gen)
                 if self.finetune:  # the same draws as act(), plus what the sub-policies' update needs
-                    env_act, sub_logp, sub_val = hier.library.act_with_stats(self.buf_obs[t], act, self.gen)
+                    env_act, sub_logp, sub_val = hier.library.act_with_stats(obs_t, act, self.gen)
                     self.buf_sub_act[t] = env_act
                     self.buf_sub_logp[t] = sub_logp
                     self.buf_sub_val[t] = sub_val
                     sub_boot = np.zeros((n, a_n), np.float32)
                 else:
-                    env_act = hier.library.act(self.buf_obs[t], act, self.gen,
+                    env_act = hier.library.act(obs_t, act, self.gen,
                                                self.cfg.hc.deterministic_subpolicies)
                 self.buf_start[t] = start
                 al = torch.from_numpy(alive)
@@ -273,6 +292,10 @@ class Trainer:
                 switches += int((start & al).sum())
                 alive_steps += int(al.sum())
                 unc.append(float(hier.last_uncertainty[alive].mean()) if alive.any() else float("nan"))
+            if self.team_after_death:
+                val = self._dead_take_team_value(val, alive)
+                if self.finetune:
+                    self.buf_sub_val[t] = self._dead_take_team_value(self.buf_sub_val[t], alive)
             t1 = time.perf_counter()
             self.obs, rew, term, trunc, info = self.env.step(env_act.view(n, a_n).numpy())
             t2 = time.perf_counter()
@@ -289,16 +312,28 @@ class Trainer:
                 w = self.cfg.sub_reward_weight
                 rew = (w * np.asarray(self._sub_reward(step), np.float32) + (1.0 - w) * rew).astype(np.float32)
             idx = info["final_idx"]
+            reset = None
+            if idx.size:  # FrameStack restarts these games' stacks from their new first frame
+                reset = np.zeros((n, a_n), bool)
+                reset[idx] = True
+                reset = reset.reshape(-1)
             trunc_idx = idx[trunc[idx]]
             if trunc_idx.size:  # bootstrap truncated games from the value of their final observation
                 final = torch.from_numpy(info["final_obs"][trunc[idx]]).reshape(-1, *self.obs_shape)
                 _, v_final = self._policy(final)
                 survivors = alive.reshape(n, a_n)[trunc_idx] & ~died[trunc_idx]
-                rew[trunc_idx] += p.gamma * v_final.view(-1, a_n).numpy() * survivors
+                v_fin = v_final.view(-1, a_n).numpy()
+                if self.team_after_death:  # the dead share the team's future: the survivors' mean value
+                    v_fin = _team_value(v_fin, survivors)
+                    survivors = np.ones_like(survivors)
+                rew[trunc_idx] += p.gamma * v_fin * survivors
                 if self.finetune:  # the acting sub-policy's own value of the final observation
                     assert hier is not None
                     v_sub = hier.library.values(final, act.view(n, a_n)[torch.from_numpy(trunc_idx)].reshape(-1))
-                    sub_boot[trunc_idx] = p.gamma * (v_sub - v_final).view(-1, a_n).numpy() * survivors
+                    v_sub = v_sub.view(-1, a_n).numpy()
+                    if self.team_after_death:
+                        v_sub = _team_value(v_sub, survivors)
+                    sub_boot[trunc_idx] = p.gamma * (v_sub - v_fin) * survivors
             if shaping is not None:  # r + gamma * Phi(s') - Phi(s); Phi = 0 at a termination
                 phi1 = self._potential(self.base.state, shaping)
                 if idx.size:
@@ -311,7 +346,8 @@ class Trainer:
             self.buf_logp[t] = logp
             self.buf_val[t] = val
             self.buf_rew[t] = torch.from_numpy(rew.reshape(-1))
-            self.buf_done[t] = torch.from_numpy((done_game[:, None] | died).reshape(-1).astype(np.float32))
+            ends = np.repeat(done_game[:, None], a_n, 1) if self.team_after_death else done_game[:, None] | died
+            self.buf_done[t] = torch.from_numpy(ends.reshape(-1).astype(np.float32))
             self.buf_mask[t] = torch.from_numpy(alive)
             if self.finetune:
                 self.buf_sub_boot[t] = torch.from_numpy(sub_boot.reshape(-1))
@@ -360,8 +396,17 @@ class Trainer:
             out[f"use_{name}"] = float(uses[k] / total) if total else nan
         return out
 
+    def _alive_now(self) -> np.ndarray:
+        return self.base.state.alive[:, self.base.agents].reshape(-1)
+
+    def _dead_take_team_value(self, values: torch.Tensor, alive: np.ndarray) -> torch.Tensor:
+        """``values`` (games x agents, flattened) with each dead agent's entry replaced by the mean value of its
+        game's living agents (``ppo.after_death = "team"``); games with nobody alive keep theirs."""
+        v = values.reshape(-1, self.n_agents).numpy()
+        return torch.from_numpy(_team_value(v, alive.reshape(-1, self.n_agents)).reshape(-1))
+
     def _potential(self, state: Any, shaping: Any) -> np.ndarray:
-        return potential(state, self.base.team, self._flag_dist.fields(state), shaping)
+        return potential(state, self.base.team, self._flag_dist.fields(state), shaping, self.team_after_death)
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
@@ -370,12 +415,13 @@ class Trainer:
         with torch.no_grad():
             obs_last = torch.from_numpy(self.obs).reshape(-1, *self.obs_shape)
             _, last_v = self._policy(obs_last)
+            if self.team_after_death:
+                last_v = self._dead_take_team_value(last_v, self._alive_now())
         if self.hier is None:
             adv, ret = gae(self.buf_rew, self.buf_val, self.buf_done, last_v, p.gamma, p.gae_lambda)
         else:  # one HC sample per decision, rewarded by what its segment gathered
             adv, ret = segmented_gae(self.buf_rew, self.buf_val, self.buf_done, self.buf_start, last_v, p.gamma,
                                      p.gae_lambda)
-        b_obs = self.buf_obs.reshape(-1, *self.obs_shape)
         b_act, b_logp = self.buf_act.reshape(-1), self.buf_logp.reshape(-1)
         b_adv, b_ret, b_val = adv.reshape(-1), ret.reshape(-1), self.buf_val.reshape(-1)
         valid = torch.nonzero((self.buf_mask & self.buf_start).reshape(-1)).squeeze(1).numpy()
@@ -384,7 +430,7 @@ class Trainer:
 
         def loss_of(mb: torch.Tensor) -> Any:
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
-                logits, value = self.forward(b_obs[mb].to(self.device, non_blocking=True))
+                logits, value = self.forward(self.buf_obs.gather(mb).to(self.device, non_blocking=True))
             logits, value = logits.float(), value.float()
             logp_all = torch.log_softmax(logits, dim=-1)
             act = b_act[mb].to(self.device)
@@ -452,9 +498,10 @@ class Trainer:
         p = self.cfg.ppo
         lib = self.hier.library
         last_v = lib.values(obs_last, self.hier.options)
+        if self.team_after_death:
+            last_v = self._dead_take_team_value(last_v, self._alive_now())
         adv, ret = gae(self.buf_rew + self.buf_sub_boot, self.buf_sub_val, self.buf_done, last_v, p.gamma,
                        p.gae_lambda)
-        b_obs = self.buf_obs.reshape(-1, *self.obs_shape)
         b_opt, b_act = self.buf_act.reshape(-1), self.buf_sub_act.reshape(-1)
         b_logp, b_val = self.buf_sub_logp.reshape(-1), self.buf_sub_val.reshape(-1)
         b_adv, b_ret = adv.reshape(-1), ret.reshape(-1)
@@ -469,7 +516,7 @@ class Trainer:
                 sel = mb[opts == k]
                 if sel.numel() == 0:
                     continue
-                logits, value = net(b_obs[sel].to(self.device, non_blocking=True))
+                logits, value = net(self.buf_obs.gather(sel).to(self.device, non_blocking=True))
                 logp_all = torch.log_softmax(logits.float(), dim=-1)
                 new_logp.append(logp_all.gather(1, b_act[sel].to(self.device)[:, None]).squeeze(1))
                 new_val.append(value.float())

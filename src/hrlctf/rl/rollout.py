@@ -1,0 +1,73 @@
+"""The rollout's observations with every frame stored once.
+
+:class:`~hrlctf.envs.wrappers.FrameStack` hands the policy ``k`` frames per agent stream, stacked on the channel
+axis; keeping that stacked observation for every rollout step would hold each frame ``k`` times.
+:class:`FrameRollout` keeps each stream's frames once, ``k - 1 + T`` of them for a rollout of ``T`` steps (the
+``k - 1`` older frames of the first step's stack, then one new frame a step), and per step and stream the ``k``
+frame slots its stack is made of, so it gives back exactly the stacked observations the policy saw.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["FrameRollout"]
+
+
+class FrameRollout:
+    """Frame-stacked observations ``(B, k*C, H, W)`` uint8 of ``steps`` rollout steps of ``streams`` sample streams,
+    each frame ``(C, H, W)`` stored once.
+
+    :attr:`frames` ``(k - 1 + steps, B, C, H, W)`` holds the frames by slot; :attr:`slots` ``(steps, B, k)`` the
+    slots of the ``k`` frames (oldest first) of stream ``b``'s stack at step ``t``. Fill it in step order with
+    :meth:`store`: at ``t = 0`` the first ``k`` slots take the ``k`` channel blocks of the stacked observation (so a
+    rollout continues the stacks of the one before it); at each later step only the newest block (the last ``C``
+    channels) is stored and the stack slides on by one slot, except in the streams whose game was reset by the
+    previous step, whose stack is that new first frame ``k`` times (as ``FrameStack`` restarts it). With ``k = 1``
+    this is one slot per step. Read back with :meth:`step_obs` (one step) or :meth:`gather` (any flat sample
+    indices ``t * B + b``, e.g. a minibatch).
+    """
+
+    def __init__(self, steps: int, streams: int, k: int, obs_shape: tuple[int, int, int]) -> None:
+        kc, h, w = (int(x) for x in obs_shape)
+        if k < 1 or kc % k:
+            raise ValueError(f"observations of {kc} channels do not stack k = {k} frames")
+        self.steps, self.streams, self.k = int(steps), int(streams), int(k)
+        self.channels = kc // k
+        self.obs_shape = (kc, h, w)
+        self.frames = torch.zeros((self.k - 1 + self.steps, self.streams, self.channels, h, w), dtype=torch.uint8)
+        self.slots = torch.zeros((self.steps, self.streams, self.k), dtype=torch.int64)
+        self._streams = torch.arange(self.streams)
+
+    def store(self, t: int, obs: torch.Tensor, reset: np.ndarray | torch.Tensor | None = None) -> None:
+        """Record step ``t``'s stacked observations ``obs`` ``(B, k*C, H, W)``. ``reset`` (``t > 0``): a bool mask
+        ``(B,)`` of the streams whose game ended in step ``t - 1`` (``obs`` is their new episode's first frame,
+        repeated); ignored at ``t = 0``, where the whole stack is stored."""
+        k, c = self.k, self.channels
+        if t == 0:
+            self.frames[:k].copy_(obs.reshape(self.streams, k, c, *self.obs_shape[1:]).transpose(0, 1))
+            self.slots[0] = torch.arange(k)
+            return
+        new = k - 1 + t
+        self.frames[new].copy_(obs[:, (k - 1) * c:])
+        self.slots[t, :, :-1] = self.slots[t - 1, :, 1:]
+        self.slots[t, :, -1] = new
+        if reset is not None:
+            self.slots[t, torch.as_tensor(reset, dtype=torch.bool)] = new
+
+    def step_obs(self, t: int) -> torch.Tensor:
+        """The stacked observations ``(B, k*C, H, W)`` of step ``t`` (a copy)."""
+        return self.frames[self.slots[t], self._streams[:, None]].reshape(self.streams, *self.obs_shape)
+
+    def gather(self, idx: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """The stacked observations ``(M, k*C, H, W)`` of the flat sample indices ``idx`` ``(M,)`` (``t * B + b``,
+        the order of a ``(steps, B)`` buffer flattened); a copy."""
+        idx = torch.as_tensor(idx, dtype=torch.int64)
+        t, b = idx // self.streams, idx % self.streams
+        return self.frames[self.slots[t, b], b[:, None]].reshape(idx.shape[0], *self.obs_shape)
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held: the frames plus the slot indices."""
+        return self.frames.nelement() * self.frames.element_size() + self.slots.nelement() * self.slots.element_size()
