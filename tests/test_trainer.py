@@ -104,6 +104,8 @@ def test_config_errors_name_the_field():
         apply_overrides(train_preset("tiny"), ['game.obs.mode="team"'])
     with pytest.raises(ConfigError, match="ppo.after_death"):
         apply_overrides(train_preset("tiny"), ['ppo.after_death="respawn"'])
+    with pytest.raises(ConfigError, match="shaping.dead"):
+        apply_overrides(train_preset("tiny"), ['shaping.dead="ghost"'])
 
 
 def test_wilson_interval_and_evaluation(tmp_path):
@@ -256,3 +258,14 @@ def test_after_death_team_gives_the_dead_their_teammates_mean_value_and_end_cuts
     done = end.buf_done.numpy().reshape(t_len, n, a_n).astype(bool)
     np.testing.assert_array_equal(done, died | over[:, :, None])
     assert (died & ~over[:, :, None]).any()
+
+
+@pytest.mark.parametrize("dead", ["auto", "zero", "team"])
+def test_dead_agents_potential_follows_shaping_dead(dead):
+    tr = _fights("team")
+    shaping = replace(tr.cfg.shaping, attack=1.0, dead=dead)
+    st = tr.base.state.copy()
+    st.alive[0, tr.base.agents[0]] = False  # agent 0 of game 0 is dead, its teammates alive
+    phi = tr._potential(st, shaping)
+    want = phi[0, 1:].mean() if dead in ("auto", "team") else 0.0
+    assert phi[0, 0] == pytest.approx(want) and phi[0, 1] < 0.0

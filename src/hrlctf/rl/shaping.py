@@ -28,6 +28,7 @@ always plays the unshaped game.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -40,10 +41,17 @@ __all__ = ["ShapingConfig", "FlagDistances", "potential"]
 
 @dataclass(frozen=True)
 class ShapingConfig:
-    """Weights of the two potential terms (module docstring); both 0 (the default) turns shaping off."""
+    """Weights of the two potential terms (module docstring); both 0 (the default) turns shaping off.
+
+    ``dead`` is a dead agent's potential: ``"auto"`` is 0 when its stream ends at its death and its living
+    teammates' mean when it goes on (``ppo.after_death``); ``"zero"`` and ``"team"`` force one of them (both keep
+    the shaping terms telescoping, since every stream ends with potential 0; they differ in what a death earns at
+    once: ``"zero"`` pays the dying agent ``-Phi``, a bonus for dying far from the enemy flag under ``attack``).
+    """
 
     attack: float = 0.0
     defend: float = 0.0
+    dead: Literal["auto", "zero", "team"] = "auto"
 
     def validate(self, name: str) -> None:
         """Raise :class:`~hrlctf.game.config.ConfigError` naming ``name.<field>`` for a bad weight."""
@@ -51,6 +59,7 @@ class ShapingConfig:
             v = getattr(self, f)
             _check(isinstance(v, int | float) and not isinstance(v, bool) and 0.0 <= v <= 100.0,
                    f"{name}.{f}", "a number in [0, 100] (0 = off)", v)
+        _check(self.dead in ("auto", "zero", "team"), f"{name}.dead", "'auto', 'zero' or 'team'", self.dead)
 
     @property
     def enabled(self) -> bool:

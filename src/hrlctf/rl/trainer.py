@@ -406,7 +406,8 @@ class Trainer:
         return torch.from_numpy(_team_value(v, alive.reshape(-1, self.n_agents)).reshape(-1))
 
     def _potential(self, state: Any, shaping: Any) -> np.ndarray:
-        return potential(state, self.base.team, self._flag_dist.fields(state), shaping, self.team_after_death)
+        team_dead = shaping.dead == "team" or (shaping.dead == "auto" and self.team_after_death)
+        return potential(state, self.base.team, self._flag_dist.fields(state), shaping, team_dead)
 
     # ------------------------------------------------------------------ learning
     def update(self) -> dict[str, float]:
