@@ -7,7 +7,7 @@ The bar (issue "Learning"): win rate >= 0.9 against each, lower bound >= 0.85.
 Writes into ``--out`` (default ``benchmarks/results/learning``): the run folder (config, progress.csv,
 checkpoint), ``curve.png`` (rollout win rate against game steps), ``eval.md`` / ``eval.json`` and
 ``<out>.json`` beside it (default ``benchmarks/results/learning.json``) with the figures.
-Run: ``python benchmarks/learning.py [--minutes M] [--set key=value ...]``.
+Run: ``python benchmarks/learning.py [--minutes M] [--preset thesis-tuned] [--threads T] [--set key=value ...]``.
 """
 
 from __future__ import annotations
@@ -76,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=float, default=1e9, help="game-step budget (whichever ends first)")
     ap.add_argument("--games", type=int, default=500)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "learning"))
+    ap.add_argument("--preset", default="thesis", help="training preset (thesis, thesis-tuned, ...)")
     ap.add_argument("--set", action="append", default=[], help="training config overrides")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all cores)")
     args = ap.parse_args(argv)
@@ -85,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(out)
     # a time budget has no known length, so the learning rate stays constant unless overridden
     base = [f"opponents={OPPONENTS!r}".replace("'", '"'), 'ppo.lr_schedule="constant"']
-    cfg = apply_overrides(train_preset("thesis"), [*base, *args.set])
+    cfg = apply_overrides(train_preset(args.preset), [*base, *args.set])
     cfg = replace(cfg, total_steps=int(args.steps))
     tr = Trainer(cfg, out / "run")
     t0 = time.time()
@@ -106,7 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"trained {tr.global_step:,} game steps in {train_s / 60:.1f} min; bar {'met' if met else 'NOT met'}")
     report = {
         "benchmark": "learning", "game_steps": tr.global_step, "iterations": tr.iteration,
-        "train_minutes": train_s / 60, "net": cfg.net.preset, "overrides": args.set, "opponents": OPPONENTS,
+        "train_minutes": train_s / 60, "net": cfg.net.preset, "preset": args.preset, "overrides": args.set,
+        "opponents": OPPONENTS, "threads": args.threads,
         "eval": rows,
         "bar_met": met, "machine": machine_info(torch=torch.__version__),
     }

@@ -269,3 +269,17 @@ def test_dead_agents_potential_follows_shaping_dead(dead):
     phi = tr._potential(st, shaping)
     want = phi[0, 1:].mean() if dead in ("auto", "team") else 0.0
     assert phi[0, 0] == pytest.approx(want) and phi[0, 1] < 0.0
+
+
+def test_every_training_preset_builds_and_round_trips_through_toml(tmp_path):
+    from hrlctf.game.config import dump_toml, load_toml
+    from hrlctf.rl.config import TRAIN_PRESETS, TrainConfig
+
+    for name in TRAIN_PRESETS:
+        cfg = train_preset(name)
+        path = tmp_path / f"{name}.toml"
+        path.write_text(dump_toml(cfg))
+        assert load_toml(path, base=TrainConfig()) == cfg, name
+    tuned = train_preset("thesis-tuned")
+    assert tuned.ppo.after_death == "team" and tuned.game.rewards.death == -0.25
+    assert tuned.game.map == train_preset("thesis").game.map  # the thesis game, only the training reward differs

@@ -206,6 +206,18 @@ def _tiny() -> TrainConfig:
 #: lambda 0.98): a larger step, more epochs, shorter credit assignment, a lighter value loss.
 FAST_PPO = PPOConfig(lr=1e-3, epochs=4, gae_lambda=0.9, vf_coef=0.25, lr_schedule="constant")
 
+def _thesis_tuned() -> TrainConfig:
+    """The thesis game and compact network with the flat-PPO settings that learned best on the CPU (see
+    docs/performance.md): dead agents keep the team's rewards (``after_death = "team"``), a death costs the team
+    0.25 in training (the thesis reward does not punish being eliminated, which the win rate counts as a loss),
+    attack shaping 1 with a dead agent's potential 0, and larger, shorter-horizon updates."""
+    base = TrainConfig()
+    g = base.game
+    game = g.replace(rewards=replace(g.rewards, death=-0.25))
+    ppo = PPOConfig(lr=5e-4, lr_schedule="constant", epochs=4, gae_lambda=0.9, vf_coef=0.25, after_death="team")
+    return replace(base, game=game, ppo=ppo, shaping=ShapingConfig(attack=1.0, dead="zero"))
+
+
 #: Table 4.1's partial games: (blue ground units, red ground units, red policies, sub-reward).
 SUB_POLICY_GAMES = {
     "attack": (2, 4, ("patrol",), "attack"),
@@ -226,6 +238,7 @@ def _sub_policy(name: str) -> TrainConfig:
 TRAIN_PRESETS = {
     "thesis": _thesis,
     "thesis-net": _thesis_net,
+    "thesis-tuned": _thesis_tuned,
     "tiny": _tiny,
     "sub-attack": lambda: _sub_policy("attack"),
     "sub-scout": lambda: _sub_policy("scout"),
@@ -235,8 +248,9 @@ TRAIN_PRESETS = {
 
 def train_preset(name: str) -> TrainConfig:
     """The named training preset: ``thesis`` (thesis game, compact network), ``thesis-net`` (thesis game
-    and network), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and ``sub-attack``,
-    ``sub-scout``, ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy library)."""
+    and network), ``thesis-tuned`` (thesis game, compact network, the best flat-PPO settings measured on the
+    CPU), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and ``sub-attack``, ``sub-scout``,
+    ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy library)."""
     if name not in TRAIN_PRESETS:
         raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(TRAIN_PRESETS)}")
     return TRAIN_PRESETS[name]()
