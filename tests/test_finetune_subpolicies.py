@@ -6,6 +6,7 @@ import csv
 import json
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
@@ -175,3 +176,18 @@ def test_tiny_reproduction_with_the_finetuned_method(tmp_path):
         head, line = f.read().splitlines()
     assert "confidence-ft_delta" in head.split(",") and len(head.split(",")) == len(line.split(","))
     assert (out / "report" / "fig4_5_delta_heatmaps.png").exists()
+
+
+def test_finetune_with_after_death_team_values_the_dead_by_their_teammates(library, tmp_path):
+    cfg = apply_overrides(_tiny(hc=HCConfig(library=str(library), finetune=True)), [
+        "game.blue.n_ground=2", "game.red.n_ground=2", "game.territory_bias=2.0", 'opponents=["astar"]',
+        'ppo.after_death="team"'])
+    tr = Trainer(cfg, None)
+    rows = tr.train(progress=False, max_iterations=2)
+    assert all(r["sub_value_loss"] == r["sub_value_loss"] for r in rows)
+    alive = tr.buf_mask.numpy().reshape(cfg.ppo.rollout_steps, cfg.ppo.num_envs, 2)
+    sub_val = tr.buf_sub_val.numpy().reshape(alive.shape)
+    one_dead = alive.sum(2) == 1
+    assert one_dead.any(), "the rollout must hold a game with one of the two blue units dead"
+    living = np.where(alive, sub_val, 0.0).sum(2)
+    np.testing.assert_allclose(sub_val[one_dead], np.repeat(living[one_dead][:, None], 2, 1), rtol=1e-5)
