@@ -36,7 +36,7 @@ from ..game.config import _check
 from ..game.paths import bfs_distances
 from ..game.state import GameState
 
-__all__ = ["ShapingConfig", "FlagDistances", "potential"]
+__all__ = ["ShapingConfig", "FlagDistances", "potential", "dead_take_team_mean"]
 
 
 @dataclass(frozen=True)
@@ -125,8 +125,12 @@ def potential(state: GameState, team: int, fields: np.ndarray, cfg: ShapingConfi
             dmin = np.full(n, h + w)
         phi -= np.float32(cfg.defend) * (1.0 - dmin / scale)[:, None].astype(np.float32)
     alive = state.alive[:, agents]
-    if not dead_take_team:
-        return phi * alive
+    return dead_take_team_mean(phi, alive) if dead_take_team else phi * alive
+
+
+def dead_take_team_mean(values: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """``values`` (games, agents) with the dead agents' entries (``~alive``) set to the mean over the game's living
+    agents, or to 0 where none lives (``ppo.after_death = "team"``: values and potentials of the dead)."""
     n_alive = alive.sum(axis=1, keepdims=True)
-    mean = (phi * alive).sum(axis=1, keepdims=True) / np.maximum(n_alive, 1)
-    return np.where(alive, phi, mean).astype(np.float32)
+    mean = (values * alive).sum(axis=1, keepdims=True) / np.maximum(n_alive, 1)
+    return np.where(alive, values, mean).astype(values.dtype, copy=False)

@@ -44,7 +44,7 @@ from .networks import ActorCritic, build_network
 from .ppo import explained_variance, gae, ppo_loss, segmented_gae
 from .rollout import FrameRollout
 from .selfplay import SELF_NAME, SelfPlay
-from .shaping import FlagDistances, potential
+from .shaping import FlagDistances, dead_take_team_mean, potential
 from .subrewards import SUB_REWARDS, StepInfo, resolve_sub_reward
 
 __all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS", "FT_FIELDS", "EST_FIELDS"]
@@ -66,14 +66,6 @@ CSV_FIELDS = (
     "explained_variance", "lr", "steps_per_s", "agent_samples_per_s", "time_env_s", "time_policy_s",
     "time_update_s",
 )
-
-
-def _team_value(values: np.ndarray, alive: np.ndarray) -> np.ndarray:
-    """``values`` (games, agents) with the dead agents' entries (``~alive``) set to the mean over the game's living
-    agents, or to 0 where none lives."""
-    n_alive = alive.sum(axis=1, keepdims=True)
-    mean = np.where(n_alive > 0, (values * alive).sum(axis=1, keepdims=True) / np.maximum(n_alive, 1), 0.0)
-    return np.where(alive, values, mean).astype(values.dtype, copy=False)
 
 
 def resolve_device(name: str) -> torch.device:
@@ -324,7 +316,7 @@ class Trainer:
                 survivors = alive.reshape(n, a_n)[trunc_idx] & ~died[trunc_idx]
                 v_fin = v_final.view(-1, a_n).numpy()
                 if self.team_after_death:  # the dead share the team's future: the survivors' mean value
-                    v_fin = _team_value(v_fin, survivors)
+                    v_fin = dead_take_team_mean(v_fin, survivors)
                     survivors = np.ones_like(survivors)
                 rew[trunc_idx] += p.gamma * v_fin * survivors
                 if self.finetune:  # the acting sub-policy's own value of the final observation
@@ -332,7 +324,7 @@ class Trainer:
                     v_sub = hier.library.values(final, act.view(n, a_n)[torch.from_numpy(trunc_idx)].reshape(-1))
                     v_sub = v_sub.view(-1, a_n).numpy()
                     if self.team_after_death:
-                        v_sub = _team_value(v_sub, survivors)
+                        v_sub = dead_take_team_mean(v_sub, survivors)
                     sub_boot[trunc_idx] = p.gamma * (v_sub - v_fin) * survivors
             if shaping is not None:  # r + gamma * Phi(s') - Phi(s); Phi = 0 at a termination
                 phi1 = self._potential(self.base.state, shaping)
@@ -403,7 +395,7 @@ class Trainer:
         """``values`` (games x agents, flattened) with each dead agent's entry replaced by the mean value of its
         game's living agents (``ppo.after_death = "team"``); games with nobody alive keep theirs."""
         v = values.reshape(-1, self.n_agents).numpy()
-        return torch.from_numpy(_team_value(v, alive.reshape(-1, self.n_agents)).reshape(-1))
+        return torch.from_numpy(dead_take_team_mean(v, alive.reshape(-1, self.n_agents)).reshape(-1))
 
     def _potential(self, state: Any, shaping: Any) -> np.ndarray:
         team_dead = shaping.dead == "team" or (shaping.dead == "auto" and self.team_after_death)
