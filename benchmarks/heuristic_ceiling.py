@@ -7,7 +7,8 @@ rates with Wilson 95 % intervals:
 ``astar``, ``roomba``, ``defend``
     the library's heuristics (:mod:`hrlctf.envs.opponents`) playing blue;
 ``defend-then-astar:W``
-    every unit plays ``defend`` (guard the flag, chase intruders) while an enemy ground unit is in blue's
+    the library's ``defend-astar`` (:class:`hrlctf.envs.opponents.DefendThenAttackOpponent`) holding for ``W``
+    steps: every unit plays ``defend`` (guard the flag, chase intruders) while an enemy ground unit is in blue's
     territory or for the first ``W`` steps, and ``astar`` (shortest path to the enemy flag) otherwise;
 ``defend-then-raid:W``
     the same, but the raiders take the shortest path that keeps out of the cells within 2 (Chebyshev) of an
@@ -29,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from _common import machine_info, write_report
-from hrlctf.envs.opponents import make_opponent
+from hrlctf.envs.opponents import DefendThenAttackOpponent, make_opponent
 from hrlctf.game.config import GameConfig, preset
 from hrlctf.game.paths import bfs_distances
 from hrlctf.game.state import GameState
@@ -40,36 +41,19 @@ OPPONENTS = ["random", "patrol", "astar"]
 MOVES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]])
 
 
-class DefendThenAttack:
-    """Blue plays ``defend`` while an enemy ground unit is in blue's territory or ``t < wait``, else attacks."""
+class DefendThenRaid(DefendThenAttackOpponent):
+    """The library's ``defend-astar`` (defend first and while intruded), raiding around enemy defenders instead
+    of taking A*'s shortest path."""
 
-    def __init__(self, cfg: GameConfig, team: int, wait: int, raid: bool, margin: int = 2) -> None:
-        self.defend = make_opponent("defend", cfg, team)
-        self.astar = make_opponent("astar", cfg, team)
-        self.team, self.wait, self.raid, self.margin = team, wait, raid, margin
+    def __init__(self, cfg: GameConfig, team: int, hold_steps: int, margin: int = 2) -> None:
+        super().__init__(cfg, team)
+        self.hold_steps, self.margin = hold_steps, margin
 
-    def seed(self, seeds: np.ndarray) -> None:
-        """Seed both heuristics' streams."""
-        self.defend.seed(seeds)
-        self.astar.seed(seeds + 7)
-
-    def reset(self, state: GameState, mask: np.ndarray | None = None) -> None:
-        """Start new episodes for the games in ``mask``."""
-        self.defend.reset(state, mask)
-        self.astar.reset(state, mask)
-
-    def act(self, state: GameState) -> np.ndarray:
-        """Actions ``(N, units)`` of the team's units."""
-        guard = self.defend.act(state)
-        lay = state.layout
-        enemies = lay.team_units(1 - self.team)
-        enemies = enemies[~lay.is_air[enemies]]
-        pos = state.pos[:, enemies].astype(np.intp)
-        games = np.arange(state.n_games)[:, None]
-        inside = (state.territory[games, pos[..., 0], pos[..., 1]] == self.team) & state.alive[:, enemies]
-        hold = inside.any(axis=1) | (state.t < self.wait)
-        attack = self._raid(state, hold) if self.raid else self.astar.act(state)
-        return np.where(hold[:, None], guard, attack)
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        hold = self.holding(state)
+        self.defend._act(state, active & hold, out)
+        raid = self._raid(state, hold)
+        out[active & ~hold] = raid[active & ~hold]
 
     def _raid(self, state: GameState, hold: np.ndarray) -> np.ndarray:
         lay = state.layout
@@ -104,12 +88,17 @@ class DefendThenAttack:
         return out
 
 
+def _holding_for(player: DefendThenAttackOpponent, steps: int) -> DefendThenAttackOpponent:
+    player.hold_steps = steps
+    return player
+
+
 def strategies() -> dict[str, Any]:
     """Name -> ``make_player(cfg, team)`` of every strategy measured."""
     out: dict[str, Any] = {n: (lambda c, t, n=n: make_opponent(n, c, t)) for n in ("astar", "roomba", "defend")}
     for wait in (10, 20, 30):
-        out[f"defend-then-astar:{wait}"] = lambda c, t, w=wait: DefendThenAttack(c, t, w, raid=False)
-    out["defend-then-raid:20"] = lambda c, t: DefendThenAttack(c, t, 20, raid=True)
+        out[f"defend-then-astar:{wait}"] = lambda c, t, w=wait: _holding_for(DefendThenAttackOpponent(c, t), w)
+    out["defend-then-raid:20"] = lambda c, t: DefendThenRaid(c, t, 20)
     return out
 
 

@@ -19,7 +19,8 @@ compares the game's map with the one it saw and, when it changed, recomputes the
 (obstacle-only) BFS distance fields from both flags (``(N, 2, H, W)`` int32) and its own per-map
 data. A map edited in place in the middle of an episode is not noticed: call ``reset`` for it.
 
-Opponents (:data:`OPPONENTS`): ``random``, ``stay``, ``patrol``, ``astar``, ``defend``, ``roomba``;
+Opponents (:data:`OPPONENTS`): ``random``, ``stay``, ``patrol``, ``astar``, ``defend``, ``roomba``,
+``defend-astar`` (defend first and while intruded, then A*);
 a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
 """
 
@@ -47,6 +48,7 @@ __all__ = [
     "AStarOpponent",
     "DefendOpponent",
     "RoombaOpponent",
+    "DefendThenAttackOpponent",
     "SamplerOpponent",
     "OPPONENTS",
     "make_opponent",
@@ -1798,6 +1800,80 @@ class RoombaOpponent(_MapOpponent):
         _roomba_serial(active, *self._common(state), self._free, self._dist, self._queue, self._heading, self.rng, out)
 
 
+class DefendThenAttackOpponent(Opponent):
+    """Holds, then attacks: ``defend`` while an enemy ground unit stands in the own territory or for the first
+    :attr:`hold_steps` steps of an episode, ``astar`` otherwise (every unit switches together, per game).
+
+    The strongest all-round scripted team measured on the thesis game (``benchmarks/heuristic_ceiling.py``:
+    about 0.82 / 0.81 / 0.84 against random / patrol / A*): A* rushes the flag within 20 steps, so a team that
+    attacks at once loses to it, while one that only defends never wins. Reads enemy positions only where the
+    team sees them (``cfg.obs.full`` False), like its members. The members draw from their own streams
+    (``OPPONENT_STREAM + 11`` and ``+ 12``).
+    """
+
+    name = "defend-astar"
+    #: steps at the start of an episode during which the team defends whatever it sees
+    hold_steps: int = 20
+
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None) -> None:
+        super().__init__(cfg, team, parallel)
+        self.defend = DefendOpponent(cfg, team, parallel=parallel)
+        self.astar = AStarOpponent(cfg, team, parallel=parallel)
+        self.defend._stream = OPPONENT_STREAM + 11
+        self.astar._stream = OPPONENT_STREAM + 12
+
+    def seed(self, seeds: np.ndarray) -> None:
+        """Seed both members' streams from the per-game ``seeds``."""
+        super().seed(seeds)
+        self.defend.seed(seeds)
+        self.astar.seed(seeds)
+
+    def get_state(self) -> dict[str, Any]:
+        """Its own state and both members' states."""
+        out = super().get_state()
+        out["members"] = [self.defend.get_state(), self.astar.get_state()]
+        return out
+
+    def _check_state(self, state: Any, where: str = "opponent") -> None:
+        super()._check_state(state, where)
+        members = state.get("members")
+        if not isinstance(members, list) or len(members) != 2:
+            raise ValueError(f"{where} mismatch: the state holds no member states for {self.name}")
+        self.defend._check_state(members[0], f"{where} member defend")
+        self.astar._check_state(members[1], f"{where} member astar")
+
+    def _apply_state(self, state: dict[str, Any]) -> None:
+        super()._apply_state(state)
+        self.defend._apply_state(state["members"][0])
+        self.astar._apply_state(state["members"][1])
+
+    def _prepare(self, state: GameState, force: np.ndarray | None) -> None:
+        super()._prepare(state, force)
+        self.defend._prepare(state, force)
+        self.astar._prepare(state, force)
+
+    def holding(self, state: GameState) -> np.ndarray:
+        """(N,) whether each game's team defends this step: in its first :attr:`hold_steps` steps, or while a
+        living enemy ground unit it sees stands in its territory."""
+        lay = state.layout
+        enemies = lay.team_units(1 - self.team)
+        enemies = enemies[~lay.is_air[enemies]]
+        hold = np.asarray(state.t) < self.hold_steps
+        if enemies.size:
+            pos = state.pos[:, enemies].astype(np.intp)
+            games = np.arange(state.n_games)[:, None]
+            inside = (state.territory[games, pos[..., 0], pos[..., 1]] == self.team) & state.alive[:, enemies]
+            if not self.full:  # only the intruders the team sees
+                inside &= self.defend._visibility(state)[games, pos[..., 0], pos[..., 1]] > 0
+            hold = hold | inside.any(axis=1)
+        return hold
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        hold = self.holding(state)
+        self.defend._act(state, active & hold, out)
+        self.astar._act(state, active & ~hold, out)
+
+
 class SamplerOpponent(Opponent):
     """Plays one member opponent per game per episode, drawn from the game's own stream.
 
@@ -1913,6 +1989,7 @@ OPPONENTS: dict[str, type[Opponent]] = {
     "astar": AStarOpponent,
     "defend": DefendOpponent,
     "roomba": RoombaOpponent,
+    "defend-astar": DefendThenAttackOpponent,
 }
 
 _ALIASES = {"defense": "defend", "a*": "astar"}

@@ -15,6 +15,7 @@ from ..game.config import preset as game_preset
 from .networks import NetConfig
 from .shaping import ShapingConfig
 from .switching import HCConfig
+from .teacher import TeacherConfig
 
 __all__ = ["PPOConfig", "SelfPlayConfig", "TrainConfig", "TRAIN_PRESETS", "train_preset"]
 
@@ -116,7 +117,8 @@ class TrainConfig:
     (:mod:`hrlctf.rl.subrewards`; ``""`` = the env reward alone). ``shaping`` adds potential-based reward
     shaping (:mod:`hrlctf.rl.shaping`; off by default).
     ``opponents`` are sampled uniformly per game per episode; ``self_play`` mixes in frozen snapshots of the
-    learner's own network (:class:`SelfPlayConfig`; off by default). ``device``: ``auto`` picks CUDA when
+    learner's own network (:class:`SelfPlayConfig`; off by default). ``teacher`` kickstarts flat PPO from a
+    scripted teacher (:class:`~hrlctf.rl.teacher.TeacherConfig`; off by default). ``device``: ``auto`` picks CUDA when
     present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast (``auto``: bf16 on
     CUDA and on CPUs with AMX/AVX-512-BF16, else fp32).
     """
@@ -127,6 +129,7 @@ class TrainConfig:
     shaping: ShapingConfig = field(default_factory=ShapingConfig)
     hc: HCConfig = field(default_factory=HCConfig)
     self_play: SelfPlayConfig = field(default_factory=SelfPlayConfig)
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
     sub_reward: str = ""
     sub_reward_weight: float = 0.8
     team: Literal["blue", "red"] = "blue"
@@ -150,6 +153,11 @@ class TrainConfig:
         self.shaping.validate("shaping")
         self.hc.validate()
         self.self_play.validate("self_play")
+        self.teacher.validate("teacher")
+        if self.teacher.enabled and self.hc.enabled:
+            raise ConfigError(f"teacher.policy = {self.teacher.policy!r} with hc.library set is not supported: a "
+                              "heuristic teacher advises primitive actions, an HC chooses options; set teacher.policy "
+                              "= '' or train flat PPO")
         _check(isinstance(self.sub_reward_weight, int | float) and 0.0 <= self.sub_reward_weight <= 1.0,
                "sub_reward_weight", "a number in [0, 1]", self.sub_reward_weight)
         from .subrewards import resolve_sub_reward

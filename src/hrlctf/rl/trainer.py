@@ -46,6 +46,7 @@ from .rollout import FrameRollout
 from .selfplay import SELF_NAME, SelfPlay
 from .shaping import FlagDistances, dead_take_team_mean, potential
 from .subrewards import SUB_REWARDS, StepInfo, resolve_sub_reward
+from .teacher import TEACHER_FIELDS, Teacher
 
 __all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS", "FT_FIELDS", "EST_FIELDS"]
 
@@ -182,6 +183,11 @@ class Trainer:
             # at a truncation: gamma * (sub-policy value - HC value) of the final observation, so the sub-policies'
             # returns bootstrap from their own critic where the HC's bootstrap from the HC's (added to buf_rew)
             self.buf_sub_boot = torch.zeros((t, b))
+        #: The scripted teacher of a kickstarted run (``cfg.teacher``), else None; its advice per step.
+        self.teacher: Teacher | None = None
+        if cfg.teacher.enabled:
+            self.teacher = Teacher(cfg.teacher, cfg.game, base.team, p.num_envs, cfg.seed)
+            self.buf_teacher = torch.zeros((t, b), dtype=torch.int64)
         self._ep_return = np.zeros(p.num_envs)
         #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
         self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(opponent_name(o) for o in cfg.opponents))
@@ -194,6 +200,8 @@ class Trainer:
                 self.fields += FT_FIELDS
         else:
             self.fields += EST_FIELDS
+        if self.teacher is not None:
+            self.fields += TEACHER_FIELDS
         self._writer = None
         self._flag_dist = FlagDistances()
         self._sub_reward = resolve_sub_reward(cfg.sub_reward)
@@ -288,6 +296,8 @@ class Trainer:
                 val = self._dead_take_team_value(val, alive)
                 if self.finetune:
                     self.buf_sub_val[t] = self._dead_take_team_value(self.buf_sub_val[t], alive)
+            if self.teacher is not None:  # its advice in the state the policy acts in
+                self.buf_teacher[t] = torch.from_numpy(self.teacher.actions(self.base.state).reshape(-1))
             t1 = time.perf_counter()
             self.obs, rew, term, trunc, info = self.env.step(env_act.view(n, a_n).numpy())
             t2 = time.perf_counter()
@@ -420,6 +430,8 @@ class Trainer:
         valid = torch.nonzero((self.buf_mask & self.buf_start).reshape(-1)).squeeze(1).numpy()
         self._schedule_lr(self.opt, p.lr)
         t0 = time.perf_counter()
+        teacher_coef = self.cfg.teacher.coef_at(self.global_step)
+        t_stats: dict[str, list[float]] = {"teacher_ce": [], "teacher_agreement": []}
 
         def loss_of(mb: torch.Tensor) -> Any:
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
@@ -429,9 +441,17 @@ class Trainer:
             act = b_act[mb].to(self.device)
             new_logp = logp_all.gather(1, act[:, None]).squeeze(1)
             entropy = -(logp_all.exp() * logp_all).sum(-1)
-            return ppo_loss(new_logp, b_logp[mb].to(self.device), b_adv[mb].to(self.device), value,
+            loss = ppo_loss(new_logp, b_logp[mb].to(self.device), b_adv[mb].to(self.device), value,
                             b_ret[mb].to(self.device), entropy, p.clip, p.vf_coef, p.ent_coef,
                             normalize_advantages=p.normalize_advantages)
+            if self.teacher is not None:  # kickstarting: cross-entropy from the teacher's actions
+                advice = self.buf_teacher.reshape(-1)[mb].to(self.device)
+                ce = -logp_all.gather(1, advice[:, None]).mean()
+                if teacher_coef > 0.0:
+                    loss.total = loss.total + teacher_coef * ce
+                t_stats["teacher_ce"].append(ce.item())
+                t_stats["teacher_agreement"].append((logits.argmax(-1) == advice).float().mean().item())
+            return loss
 
         def clip() -> None:
             torch.nn.utils.clip_grad_norm_(self.net.parameters(), p.max_grad_norm)
@@ -441,6 +461,9 @@ class Trainer:
         out = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
         out["explained_variance"] = explained_variance(b_val[m], b_ret[m]) if m.any() else float("nan")
         out["lr"] = self.opt.param_groups[0]["lr"]
+        if self.teacher is not None:
+            out["teacher_coef"] = teacher_coef
+            out.update({k: float(np.mean(v)) if v else float("nan") for k, v in t_stats.items()})
         if self.finetune:  # after the HC's own update: the sub-policies' PPO update on every step they acted
             out.update(self._update_subpolicies(obs_last))
         out["time_update_s"] = time.perf_counter() - t0
@@ -633,6 +656,7 @@ class Trainer:
             **({"hc": self.hier.get_state(), "library": self.hier.library.state_dict()} if self.hier else {}),
             **({"sub_optimizer": self.sub_opt.state_dict()} if self.sub_opt is not None else {}),
             **({"self_play": self.self_play.state_dict()} if self.self_play is not None else {}),
+            **({"teacher": state_to_tensors(self.teacher.get_state())} if self.teacher is not None else {}),
         }
 
     def save(self, path: str | Path | None = None) -> Path:
@@ -664,6 +688,15 @@ class Trainer:
                 raise CheckpointError("the checkpoint holds no self-play snapshots but this config plays against them")
             self.self_play.load_state_dict(ck["self_play"])
         self.env.set_state(state_from_tensors(ck["env"]))
+        if self.teacher is not None:
+            if "teacher" not in ck:
+                raise CheckpointError(f"the checkpoint holds no teacher state but this config is kickstarted by "
+                                      f"teacher.policy = {self.cfg.teacher.policy!r}")
+            try:
+                self.teacher.set_state(state_from_tensors(ck["teacher"]))
+            except ValueError as e:
+                raise CheckpointError(f"the checkpoint's teacher does not fit teacher.policy = "
+                                      f"{self.cfg.teacher.policy!r}: {e}") from None
         self.obs = ck["obs"].numpy().copy()
         self._ep_return = ck["ep_return"].numpy().copy()
         if self.hier is not None:

@@ -1,0 +1,108 @@
+"""Kickstarting: PPO with a distillation loss towards a scripted teacher (Schmitt et al. 2018, "Kickstarting
+Deep Reinforcement Learning").
+
+A teacher is one of the heuristic players of :mod:`hrlctf.envs.opponents` playing the *learner's* team. At every
+rollout step it says what it would do in the state the learner's policy is in (on the learner's own states, as
+in DAgger, not on the teacher's), and the PPO loss gains the term
+
+    coef(step) * mean over the living agents' samples of -log pi(a_teacher | s)
+
+the cross-entropy from the teacher's (one-hot) action distribution to the policy's. ``coef`` decays linearly to 0
+over ``decay_steps`` game steps (``0``: it stays constant), so the policy starts from the teacher's play and PPO's
+own objective takes over: the policy is free to become better than its teacher. The teacher never acts in the
+game; only its advice is recorded.
+
+Configuration: :class:`TeacherConfig` (``TrainConfig.teacher``); off by default. Only flat PPO runs take a
+teacher: an HC's outputs are options, which a heuristic does not choose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..envs.opponents import OPPONENTS, make_opponent, opponent_name
+from ..game.config import ConfigError, GameConfig, _check
+from ..game.observe import to_canonical_actions
+from ..game.state import GameState
+
+__all__ = ["TeacherConfig", "Teacher", "TEACHER_FIELDS"]
+
+#: Extra log columns of a kickstarted run: the distillation weight of the iteration, the cross-entropy from the
+#: teacher's actions to the policy, and how often the policy's most likely action is the teacher's.
+TEACHER_FIELDS = ("teacher_coef", "teacher_ce", "teacher_agreement")
+
+
+@dataclass(frozen=True)
+class TeacherConfig:
+    """A scripted teacher for kickstarting (module docstring).
+
+    ``policy``: a heuristic of :data:`hrlctf.envs.opponents.OPPONENTS` (``""``: no teacher, the default);
+    ``coef``: the distillation loss's weight at the start; ``decay_steps``: game steps over which that weight
+    falls linearly to 0 (``0``: it stays at ``coef``).
+    """
+
+    policy: str = ""
+    coef: float = 1.0
+    decay_steps: int = 0
+
+    @property
+    def enabled(self) -> bool:
+        """Whether a teacher is set."""
+        return bool(self.policy)
+
+    def validate(self, name: str) -> None:
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first bad field."""
+        if self.policy:
+            try:
+                canon = opponent_name(self.policy)
+            except ValueError:
+                canon = None
+            if canon is None or ":" in self.policy or "," in self.policy:
+                raise ConfigError(f"{name}.policy = {self.policy!r} is not allowed; expected '' (off) or one of "
+                                  f"{', '.join(OPPONENTS)}")
+        _check(isinstance(self.coef, int | float) and not isinstance(self.coef, bool) and 0.0 <= self.coef <= 100.0,
+               f"{name}.coef", "a number in [0, 100]", self.coef)
+        _check(isinstance(self.decay_steps, int) and not isinstance(self.decay_steps, bool)
+               and 0 <= self.decay_steps <= 10**13, f"{name}.decay_steps",
+               "an integer >= 0 (game steps; 0 = no decay)", self.decay_steps)
+
+    def coef_at(self, global_step: int) -> float:
+        """The distillation weight after ``global_step`` game steps (0 when no teacher is set)."""
+        if not self.enabled:
+            return 0.0
+        if self.decay_steps == 0:
+            return float(self.coef)
+        return float(self.coef) * max(0.0, 1.0 - global_step / self.decay_steps)
+
+
+class Teacher:
+    """The teacher's advice for the learner's team over a batch of games.
+
+    ``actions(state)`` gives ``(N, team units)`` int64 actions in the team's canonical frame (the frame the
+    learner acts in). The heuristic keeps per-game memory and random streams (seeded from ``seed``), saved by
+    :meth:`get_state` and restored by :meth:`set_state`, so a resumed run gets the same advice.
+    """
+
+    def __init__(self, cfg: TeacherConfig, game: GameConfig, team: int, n_games: int, seed: int) -> None:
+        if not cfg.enabled:
+            raise ValueError("Teacher needs teacher.policy set")
+        self.cfg = cfg
+        self.team = int(team)
+        self.player = make_opponent(cfg.policy, game, self.team)
+        self.player.seed(np.arange(n_games, dtype=np.int64) + (int(seed) + 1) * 1_000_003)
+
+    def actions(self, state: GameState) -> np.ndarray:
+        """What the teacher would do in each game now: ``(N, team units)`` canonical-frame int64 actions."""
+        world = self.player.act(state)
+        return to_canonical_actions(world, self.team).astype(np.int64)
+
+    def get_state(self) -> dict[str, Any]:
+        """The heuristic's state (copies of its arrays)."""
+        return self.player.get_state()
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`get_state` output; ``ValueError`` if it comes from another heuristic."""
+        self.player.set_state(state)
