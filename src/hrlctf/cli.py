@@ -522,8 +522,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Train PPO for the blue team against heuristic opponents; writes a run folder.",
         epilog="example: hrlctf train --preset thesis --steps 5e6 --out runs/ppo-1",
     )
-    p.add_argument("--preset", default=None, help="training preset: thesis (default), thesis-net, thesis-tuned, tiny, "
-                                                  "sub-attack, sub-scout, sub-defend (Table 4.1's sub-policies)")
+    p.add_argument("--preset", default=None, help="training preset: thesis (default), thesis-net, thesis-tuned, "
+                                                  "thesis-kickstart, tiny, sub-attack, sub-scout, sub-defend "
+                                                  "(Table 4.1's sub-policies)")
     p.add_argument("--config", default=None, help="a training config TOML file (may start with preset = ...)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. ppo.lr=1e-4 or game.max_steps=100 (repeatable)")

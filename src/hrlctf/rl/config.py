@@ -226,6 +226,14 @@ def _thesis_tuned() -> TrainConfig:
     return replace(base, game=game, ppo=ppo, shaping=ShapingConfig(attack=1.0, dead="zero"))
 
 
+def _thesis_kickstart() -> TrainConfig:
+    """``thesis-tuned`` kickstarted (:mod:`hrlctf.rl.teacher`) by the ``defend-astar`` heuristic: the
+    distillation weight starts at 3 and falls linearly over 3M game steps (so it is still about 1.4 after an
+    hour on 2 CPU cores), the best flat-PPO result measured on the CPU (docs/performance.md)."""
+    base = _thesis_tuned()
+    return replace(base, teacher=TeacherConfig(policy="defend-astar", coef=3.0, decay_steps=3_000_000))
+
+
 #: Table 4.1's partial games: (blue ground units, red ground units, red policies, sub-reward).
 SUB_POLICY_GAMES = {
     "attack": (2, 4, ("patrol",), "attack"),
@@ -247,6 +255,7 @@ TRAIN_PRESETS = {
     "thesis": _thesis,
     "thesis-net": _thesis_net,
     "thesis-tuned": _thesis_tuned,
+    "thesis-kickstart": _thesis_kickstart,
     "tiny": _tiny,
     "sub-attack": lambda: _sub_policy("attack"),
     "sub-scout": lambda: _sub_policy("scout"),
@@ -257,7 +266,8 @@ TRAIN_PRESETS = {
 def train_preset(name: str) -> TrainConfig:
     """The named training preset: ``thesis`` (thesis game, compact network), ``thesis-net`` (thesis game
     and network), ``thesis-tuned`` (thesis game, compact network, the best flat-PPO settings measured on the
-    CPU), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and ``sub-attack``, ``sub-scout``,
+    CPU), ``thesis-kickstart`` (``thesis-tuned`` with a decaying distillation loss towards the ``defend-astar``
+    heuristic), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and ``sub-attack``, ``sub-scout``,
     ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy library)."""
     if name not in TRAIN_PRESETS:
         raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(TRAIN_PRESETS)}")
