@@ -387,6 +387,37 @@ def test_defend_holds_against_astar():
     assert wins > 2 * losses, (wins, losses)
 
 
+
+def test_defend_astar_holds_then_attacks_and_beats_each_pool_opponent():
+    """It stays home for its first 20 steps and while an intruder is inside, attacks otherwise, and (the point of
+    it) wins clearly against each of random, patrol and A*, where A* loses to A* and defend never wins."""
+    eng = engine("thesis")
+    for team in (0, 1):
+        me = make_opponent("defend-astar", eng.cfg, team)
+        units = eng.new_state(1, seeds=0).layout.team_units(team)
+        entered = []
+
+        def check(s: GameState, team=team, units=units, me=me, entered=entered) -> None:
+            ii, kk = np.nonzero(s.alive[:, units])
+            terr = s.territory[ii, s.pos[ii, units[kk], 0], s.pos[ii, units[kk], 1]]
+            outside = np.zeros(s.n_games, bool)
+            outside[ii[terr != team]] = True
+            # t counts the steps played; during steps 1..20 (and while holding) the team stays home
+            assert not (outside & (s.t <= me.hold_steps) & ~s.done).any(), "it left home while holding"
+            entered.append(outside.any())
+
+        opp = [make_opponent("stay", eng.cfg, 0), make_opponent("stay", eng.cfg, 1)]
+        opp[team] = me
+        play(eng, opp[0], opp[1], 16, seed=60 + team, steps=60, check=check)
+        assert any(entered), "it never attacked"
+    n = 96
+    for enemy in ("random", "patrol", "astar"):
+        s = play(eng, make_opponent("defend-astar", eng.cfg, 0), make_opponent(enemy, eng.cfg, 1), n, seed=70)
+        wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
+        # measured about 0.77-0.83 over 300 games each; 0.6 is more than 4 standard errors below
+        assert wins >= 0.6 * n and wins > 2 * losses, (enemy, wins, losses)
+
+
 # ----------------------------------------------------------------------------------- territory
 
 
