@@ -7,7 +7,9 @@ checkpoint. Every agent of the controlled team is one sample stream with shared 
 the step limit bootstraps with the value of the final observation. When an agent dies, ``ppo.after_death``
 either ends its stream there (``"end"``: a termination, no bootstrap) or lets it go on collecting the team's
 rewards until the game ends (``"team"``), its value on the dead steps being the mean value of its living
-teammates. Dead agents' samples are masked out of the loss.
+teammates. Dead agents' samples are masked out of the loss. With ``cfg.teacher`` set (kickstarting,
+:mod:`hrlctf.rl.teacher`), a scripted teacher's advice is recorded at every step and the loss gains its
+decaying cross-entropy term.
 
 Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and torch versions),
 ``progress.csv``, ``tb/`` (TensorBoard), ``checkpoint.pt`` (atomic; everything needed to resume exactly).
