@@ -46,8 +46,8 @@ class DefendThenRaid(DefendThenAttackOpponent):
     of taking A*'s shortest path."""
 
     def __init__(self, cfg: GameConfig, team: int, hold_steps: int, margin: int = 2) -> None:
-        super().__init__(cfg, team)
-        self.hold_steps, self.margin = hold_steps, margin
+        super().__init__(cfg, team, hold_steps=hold_steps)
+        self.margin = margin
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         hold = self.holding(state)
@@ -88,16 +88,11 @@ class DefendThenRaid(DefendThenAttackOpponent):
         return out
 
 
-def _holding_for(player: DefendThenAttackOpponent, steps: int) -> DefendThenAttackOpponent:
-    player.hold_steps = steps
-    return player
-
-
 def strategies() -> dict[str, Any]:
     """Name -> ``make_player(cfg, team)`` of every strategy measured."""
     out: dict[str, Any] = {n: (lambda c, t, n=n: make_opponent(n, c, t)) for n in ("astar", "roomba", "defend")}
     for wait in (10, 20, 30):
-        out[f"defend-then-astar:{wait}"] = lambda c, t, w=wait: _holding_for(DefendThenAttackOpponent(c, t), w)
+        out[f"defend-then-astar:{wait}"] = lambda c, t, w=wait: DefendThenAttackOpponent(c, t, hold_steps=w)
     out["defend-then-raid:20"] = lambda c, t: DefendThenRaid(c, t, 20)
     return out
 

@@ -1805,18 +1805,20 @@ class DefendThenAttackOpponent(Opponent):
     :attr:`hold_steps` steps of an episode, ``astar`` otherwise (every unit switches together, per game).
 
     The strongest all-round scripted team measured on the thesis game (``benchmarks/heuristic_ceiling.py``:
-    about 0.82 / 0.81 / 0.84 against random / patrol / A*): A* rushes the flag within 20 steps, so a team that
+    0.77 / 0.83 / 0.83 against random / patrol / A* over 300 games): A* rushes the flag within 20 steps, so a team that
     attacks at once loses to it, while one that only defends never wins. Reads enemy positions only where the
     team sees them (``cfg.obs.full`` False), like its members. The members draw from their own streams
-    (``OPPONENT_STREAM + 11`` and ``+ 12``).
+    (``OPPONENT_STREAM + 11`` and ``+ 12``). ``hold_steps`` (default 20): the steps at the start of an episode
+    during which the team defends whatever it sees.
     """
 
     name = "defend-astar"
-    #: steps at the start of an episode during which the team defends whatever it sees
-    hold_steps: int = 20
 
-    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None) -> None:
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, hold_steps: int = 20) -> None:
         super().__init__(cfg, team, parallel)
+        if not isinstance(hold_steps, int) or isinstance(hold_steps, bool) or hold_steps < 0:
+            raise ValueError(f"hold_steps = {hold_steps!r} is not allowed; expected an integer >= 0")
+        self.hold_steps = hold_steps
         self.defend = DefendOpponent(cfg, team, parallel=parallel)
         self.astar = AStarOpponent(cfg, team, parallel=parallel)
         self.defend._stream = OPPONENT_STREAM + 11

@@ -228,8 +228,8 @@ def _thesis_tuned() -> TrainConfig:
 
 def _thesis_kickstart() -> TrainConfig:
     """``thesis-tuned`` kickstarted (:mod:`hrlctf.rl.teacher`) by the ``defend-astar`` heuristic: the
-    distillation weight starts at 3 and falls linearly over 3M game steps (so it is still about 1.4 after an
-    hour on 2 CPU cores), the best flat-PPO result measured on the CPU (docs/performance.md)."""
+    distillation weight starts at 3 and falls linearly over 3M game steps (so it was still 2 after an hour,
+    about 1M steps, on 2 CPU cores): the best all-round flat-PPO result measured on the CPU (docs/performance.md)."""
     base = _thesis_tuned()
     return replace(base, teacher=TeacherConfig(policy="defend-astar", coef=3.0, decay_steps=3_000_000))
 
