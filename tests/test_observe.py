@@ -18,6 +18,7 @@ from hrlctf.game.observe import (
     TERR,
     VIS,
     Observer,
+    clock_plane,
     team_frames,
     to_world_actions,
 )
@@ -139,3 +140,58 @@ def test_refresh_keeps_fog_memory():
     seen = obs.seen.copy()
     obs.refresh(s)
     assert np.array_equal(obs.seen, seen) and seen.sum() > 0
+
+
+def test_clock_plane_is_a_thermometer_of_the_elapsed_fraction():
+    out = np.full((4, 2, 5, 8), 7, np.uint8)  # (N, agents, H, W), 40 cells
+    clock_plane(np.array([0, 50, 100, 250]), 200, out)
+    assert not out[0].any()
+    assert out[1].sum() == 2 * 10 and out[1, :, 1, :2].all() and not out[1, :, 1, 2:].any()
+    assert out[2].sum() == 2 * 20 and out[2, :, :2].all() and out[2, :, 2, :4].all()
+    assert not out[2, :, 2, 4:].any() and not out[2, :, 3:].any()
+    assert out[3].all(), "past the limit the plane is full, never more"
+    assert set(np.unique(out)) <= {0, 1}
+    with pytest.raises(ValueError, match="max_steps"):
+        clock_plane(np.zeros(1), 0, out[:1])
+
+
+@pytest.mark.parametrize("mode,self_channel", [("team", False), ("team", True), ("agent", False), ("agent", True)])
+def test_clock_channel_is_appended_and_leaves_the_rest(mode, self_channel):
+    cfg = _cfg(obs=ObsConfig(mode=mode, self_channel=self_channel, clock=True))
+    eng = Engine(cfg)
+    s = eng.new_state(6, seeds=3)
+    plain = Observer(s, 1, mode=mode, self_channel=self_channel)
+    timed = Observer.for_game(s, 1, cfg)
+    assert timed.clock_steps == cfg.max_steps == 200
+    assert timed.shape[:-3] == plain.shape[:-3] and timed.shape[-3] == plain.shape[-3] + 1
+    rng = np.random.default_rng(1)
+    for step in range(60):
+        res = eng.step(s, rng.integers(0, 5, (6, s.layout.n_units)))
+        done = res.terminated | res.truncated
+        eng.reset(s, done)
+        want, got = plain.observe(s, done).copy(), timed.observe(s, done)
+        assert np.array_equal(got[..., :-1, :, :], want), f"step {step}: the other channels changed"
+        clock = got[..., -1, :, :].reshape(6, -1, got.shape[-2] * got.shape[-1]).sum(-1)
+        cells = got.shape[-2] * got.shape[-1]
+        expect = np.rint(np.asarray(s.t) * cells / 200).astype(int)
+        if mode == "agent":
+            alive = s.alive[:, s.layout.team_units(1)]
+            assert np.array_equal(clock, np.where(alive, expect[:, None], 0)), "dead agents' crops stay zero"
+        else:
+            assert np.array_equal(clock, np.broadcast_to(expect[:, None], clock.shape))
+    assert (np.asarray(s.t) > 0).any()
+
+
+def test_clock_is_off_by_default_and_in_the_env_spaces():
+    from hrlctf.envs.vector import CTFVectorEnv
+
+    assert ObsConfig().clock is False
+    cfg = _cfg(obs=ObsConfig(mode="agent", clock=True))
+    env = CTFVectorEnv(cfg, num_envs=2, opponent="stay", seed=0)
+    assert env.single_observation_space.shape == (4, N_CHANNELS + 1, 39, 39)
+    obs, _ = env.reset(seed=0)
+    assert env.single_observation_space.contains(obs[0])
+    assert not obs[..., -1, :, :].any(), "t = 0: an empty clock"
+    for _ in range(10):
+        obs, *_ = env.step(np.zeros((2, 4), np.int64))
+    assert np.array_equal(obs[:, :, -1].reshape(2, 4, -1).sum(-1), np.full((2, 4), round(10 * 39 * 39 / 200)))

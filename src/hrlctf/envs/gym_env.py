@@ -185,15 +185,7 @@ class CTFEnv(gym.Env):
         self.n_agents = int(self.agent_units.size)
         self._agent_lo = int(layout.team_slice(self.team).start)
         self._enemy_lo = int(layout.team_slice(1 - self.team).start)
-        self.observer = Observer(
-            self._state,
-            self.team,
-            full=cfg.obs.full,
-            mode=cfg.obs.mode,
-            fog_memory=cfg.obs.fog_memory,
-            self_channel=cfg.obs.self_channel,
-            parallel=False,
-        )
+        self.observer = Observer.for_game(self._state, self.team, cfg)
         self.opponent: Opponent = make_opponent(opponent, cfg, 1 - self.team, parallel=False)
         # Within an episode Opponent.act() is _prepare() (a no-op between resets, which call
         # opponent.reset) + a fresh zero array + _act(): call the _act hook on our own buffer
@@ -209,7 +201,7 @@ class CTFEnv(gym.Env):
         self._acts = np.zeros((1, u), np.int8)
         self.result = StepResult.empty(1, u)
         self._no_rebuild = np.zeros(1, np.bool_)
-        self._fast_obs = cfg.obs.full and cfg.obs.mode == "team" and not cfg.obs.self_channel
+        self._fast_obs = cfg.obs.full and cfg.obs.mode == "team" and not cfg.obs.self_channel and not cfg.obs.clock
         self._obs_view = self.observer.out[0]
         self._step_args = self._bind_step_args()
         self._use_kernel = True  # False: go through Engine.step / Observer.observe (reference path)

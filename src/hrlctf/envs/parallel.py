@@ -104,15 +104,7 @@ class CTFParallelEnv(ParallelEnv):
         self._slot = [k - start[self._team_of[k]] for k in range(layout.n_units)]  # index within its team
         self_channel = True if cfg.obs.mode == "team" else cfg.obs.self_channel
         self.observers = [
-            Observer(
-                self.game,
-                t,
-                full=cfg.obs.full,
-                mode=cfg.obs.mode,
-                fog_memory=cfg.obs.fog_memory,
-                self_channel=self_channel,
-                parallel=False,
-            )
+            Observer.for_game(self.game, t, cfg, self_channel=self_channel)
             for t in (0, 1)
         ]
         self.observation_spaces = {

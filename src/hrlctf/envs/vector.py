@@ -280,10 +280,7 @@ class CTFVectorEnv:
         self.agents = self.layout.team_units(self.team)
         self.n_agents = int(self.agents.size)
         self.enemy_units = self.layout.team_units(1 - self.team)
-        self.observer = Observer(
-            self.state, self.team, full=cfg.obs.full, mode=cfg.obs.mode, fog_memory=cfg.obs.fog_memory,
-            self_channel=cfg.obs.self_channel, parallel=self._use_parallel(),
-        )
+        self.observer = Observer.for_game(self.state, self.team, cfg, parallel=self._use_parallel())
         spec = self._opponent_spec
         self.opponent = spec if isinstance(spec, Opponent) else make_opponent(spec, cfg, 1 - self.team)
         self.single_observation_space = gym.spaces.Box(0, 1, self.observer.shape, np.uint8)
@@ -664,8 +661,7 @@ class CTFVectorEnv:
         # the arrays must fit the (possibly rebuilt) batch
         if rebuild:
             target = new_state(engine_cfg, self.num_envs)
-            o = cfg.obs
-            target_obs = Observer(target, self.team, o.full, o.mode, o.fog_memory, o.self_channel)
+            target_obs = Observer.for_game(target, self.team, cfg)
         else:
             target, target_obs = self.state, self.observer
         game = state["game"]

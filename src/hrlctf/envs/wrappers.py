@@ -303,8 +303,9 @@ class SensorNoise(VectorWrapper):
             raise ValueError(f"radius = {radius!r} is not allowed; expected an integer >= 0")
         self.p_miss, self.p_misplace, self.radius = float(p_miss), float(p_misplace), radius
         shape = tuple(env.single_observation_space.shape)
-        if shape[-3] not in (N_CHANNELS, N_CHANNELS + 1):
-            raise ValueError(f"SensorNoise needs single frames of {N_CHANNELS} (+1 self) channels, got {shape[-3]}: "
+        if shape[-3] not in (N_CHANNELS, N_CHANNELS + 1, N_CHANNELS + 2):
+            raise ValueError(f"SensorNoise needs single frames of {N_CHANNELS} (+1 self, +1 clock) channels, got "
+                             f"{shape[-3]}: "
                              "wrap the env with SensorNoise before FrameStack")
         self._rng = seed_states(np.arange(env.num_envs, dtype=np.int64) + int(seed), 0x0B5E)
         self._channels = np.array([EN_G, EN_A], np.int64)

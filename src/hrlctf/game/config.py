@@ -170,13 +170,16 @@ class ObsConfig:
     (obstacles, territory, flags) of cells once seen. ``mode="team"`` gives one C x H x W frame per
     team; ``mode="agent"`` an egocentric C x (2H-1) x (2W-1) crop per agent (off-map = obstacle).
     ``self_channel`` adds a channel marking the observing agent (team mode then gives one frame
-    per agent).
+    per agent). ``clock`` adds a last channel showing the elapsed fraction of the episode (``t /
+    max_steps`` as a thermometer code, :func:`hrlctf.game.observe.clock_plane`), which makes a policy
+    time-aware; off by default, so the shipped policies' observations are unchanged.
     """
 
     full: bool = True
     fog_memory: bool = False
     mode: Literal["team", "agent"] = "team"
     self_channel: bool = False
+    clock: bool = False
 
     def validate(self, name: str) -> None:
         """Nothing beyond the field types (checked on loading) to validate."""

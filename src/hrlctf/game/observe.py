@@ -4,7 +4,8 @@ A team frame is ``C x H x W`` uint8 in the team's *canonical orientation*: red's
 180 degrees so that every team sees its own territory on the left, and a policy trained as blue can
 play red (actions are rotated back by :func:`to_world_actions`). Channels (:data:`CHANNELS`):
 obstacle, own territory, own ground units, own UAVs, enemy ground units, enemy UAVs, own flag,
-enemy flag, visible; an optional ``self`` channel marks the observing agent.
+enemy flag, visible; an optional ``self`` channel marks the observing agent, and an optional ``clock``
+channel (always last) shows the episode's elapsed fraction ``t / max_steps`` (:func:`clock_plane`).
 
 All functions take plain arrays (or a :class:`GameState`) and write into caller-given buffers, so
 a state built from outside (e.g. robots localised onto the grid) can be observed too.
@@ -25,6 +26,7 @@ __all__ = [
     "update_unit_channels",
     "agent_crops",
     "self_frames",
+    "clock_plane",
     "to_world_actions",
     "to_canonical_actions",
     "canonical_pos",
@@ -303,19 +305,46 @@ def self_frames(frames: np.ndarray, state: GameState, team: int, out: np.ndarray
     return out
 
 
+def clock_plane(t: np.ndarray, max_steps: int, out: np.ndarray) -> np.ndarray:
+    """Write the clock channel of games at steps ``t`` (N,) into ``out`` (N, ..., H, W) (any axes between the
+    batch axis and the plane, e.g. agents): the first ``round(t / max_steps * H * W)`` cells of the plane in
+    row-major order are 1, the rest 0 -- a thermometer code of the elapsed fraction of the episode, in {0, 1}
+    like every other channel, that a convolutional encoder reads at a resolution of one cell
+    (``max_steps / (H * W)`` steps).
+
+    It makes the policy time-aware (Pardo et al. 2018, "Time limits in reinforcement learning"): with a step
+    limit the return depends on the remaining time, which no frame shows otherwise.
+    """
+    if max_steps < 1:
+        raise ValueError(f"max_steps = {max_steps!r} is not allowed; expected an integer >= 1")
+    n = out.shape[0]
+    h, w = out.shape[-2:]
+    cells = h * w
+    filled = np.rint(np.clip(np.asarray(t, np.float64), 0, max_steps) * (cells / max_steps)).astype(np.int64)
+    plane = np.arange(cells)[None, :] < filled.reshape(n, 1)
+    out[:] = plane.reshape(n, *([1] * (out.ndim - 3)), h, w)
+    return out
+
+
 class Observer:
     """Builds one team's observations for a batch, keeping buffers and using the incremental fast
     path under full observability.
 
     ``mode="team"`` returns (N, C, H, W) (or (N, A, C+1, H, W) with ``self_channel``);
-    ``mode="agent"`` returns (N, A, C(+1), 2H-1, 2W-1). Returned arrays are the observer's own
-    buffers, overwritten by the next call: copy them to keep them.
+    ``mode="agent"`` returns (N, A, C(+1), 2H-1, 2W-1). ``clock_steps`` > 0 appends the clock channel
+    (:func:`clock_plane` of ``state.t`` over ``clock_steps``, the game's step limit; zeros in a dead agent's
+    crop). Returned arrays are the observer's own buffers, overwritten by the next call: copy them to keep them.
+    Build one from a game's configuration with :meth:`for_game`.
     """
 
     def __init__(self, state: GameState, team: int, full: bool = True, mode: str = "team",
-                 fog_memory: bool = False, self_channel: bool = False, parallel: bool = False):
+                 fog_memory: bool = False, self_channel: bool = False, parallel: bool = False,
+                 clock_steps: int = 0):
         if mode not in ("team", "agent"):
             raise ValueError(f"obs.mode = {mode!r} is not allowed; expected 'team' or 'agent'")
+        if isinstance(clock_steps, bool) or not isinstance(clock_steps, int | np.integer) or clock_steps < 0:
+            raise ValueError(f"clock_steps = {clock_steps!r} is not allowed; expected an integer >= 0")
+        self.clock_steps = int(clock_steps)
         self.team = team
         self.full = full
         self.mode = mode
@@ -330,12 +359,26 @@ class Observer:
         self.prev_pos = np.zeros_like(state.pos)
         self.prev_alive = np.zeros_like(state.alive)
         c = N_CHANNELS + (1 if self_channel else 0)
+        clock = 1 if self.clock_steps else 0
         if mode == "agent":
-            self.out = np.zeros((n, self.n_agents, c, 2 * h - 1, 2 * w - 1), np.uint8)
+            self.out = np.zeros((n, self.n_agents, c + clock, 2 * h - 1, 2 * w - 1), np.uint8)
+            self._crops = self.out[:, :, :c]
         elif self_channel:
-            self.out = np.zeros((n, self.n_agents, c, h, w), np.uint8)
+            self.out = np.zeros((n, self.n_agents, c + clock, h, w), np.uint8)
+            self._crops = self.out[:, :, :c]
         else:
-            self.out = self.frames
+            self.out = self.frames if not clock else np.zeros((n, c + clock, h, w), np.uint8)
+
+    @classmethod
+    def for_game(cls, state: GameState, team: int, cfg, parallel: bool = False, **overrides) -> Observer:
+        """The observer that ``cfg`` (a :class:`~hrlctf.game.config.GameConfig`) prescribes for ``team``:
+        ``cfg.obs``'s fields, and the clock channel over ``cfg.max_steps`` when ``cfg.obs.clock``.
+        ``overrides`` replace single arguments (e.g. ``self_channel=True``)."""
+        o = cfg.obs
+        args = {"full": o.full, "mode": o.mode, "fog_memory": o.fog_memory, "self_channel": o.self_channel,
+                "parallel": parallel, "clock_steps": cfg.max_steps if o.clock else 0}
+        args.update(overrides)
+        return cls(state, team, **args)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -365,7 +408,18 @@ class Observer:
         else:
             team_frames(state, self.team, False, self.frames, self.fog_memory, self.seen, parallel=self.parallel)
         if self.mode == "agent":
-            agent_crops(self.frames, state, self.team, self.out, self.self_channel)
+            agent_crops(self.frames, state, self.team, self._crops, self.self_channel)
         elif self.self_channel:
-            self_frames(self.frames, state, self.team, self.out)
+            self_frames(self.frames, state, self.team, self._crops)
+        if self.clock_steps:
+            self._add_clock(state)
         return self.out
+
+    def _add_clock(self, state: GameState) -> None:
+        clock = self.out[..., -1, :, :]
+        if self.mode == "team" and not self.self_channel:
+            self.out[:, :-1] = self.frames
+        clock_plane(state.t, self.clock_steps, clock)
+        if self.mode == "agent":  # a dead agent's crop stays all zeros
+            dead = ~state.alive[:, state.layout.team_units(self.team)]
+            clock[dead] = 0

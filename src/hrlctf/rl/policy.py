@@ -56,9 +56,7 @@ class PolicyPlayer:
         self._gen.manual_seed(int(np.bitwise_xor.reduce(seeds * 0x9E3779B1 + 7)) & (2**62 - 1))
 
     def _alloc(self, state: GameState) -> None:
-        obs = self.train_cfg.game.obs
-        self.observer = Observer(state, self.team, full=obs.full, mode=obs.mode, fog_memory=obs.fog_memory,
-                                 self_channel=obs.self_channel)
+        self.observer = Observer.for_game(state, self.team, self.train_cfg.game)
         shape = self.observer.shape  # (A, C, H, W)
         k = self.train_cfg.frame_stack
         want = tuple(self.net.obs_shape)

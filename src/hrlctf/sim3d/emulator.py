@@ -90,10 +90,7 @@ class CTFEmulator:
     def observer(self, team: int, **kw) -> Observer:
         """A 2D :class:`~hrlctf.game.observe.Observer` of ``team`` over this game (``cfg.obs`` settings unless
         overridden in ``kw``)."""
-        o = self.cfg.obs
-        args = {"full": o.full, "mode": o.mode, "fog_memory": o.fog_memory, "self_channel": o.self_channel}
-        args.update(kw)
-        return Observer(self.state, team, **args)
+        return Observer.for_game(self.state, team, self.cfg, **kw)
 
     # ---------------------------------------------------------------- localisation
     def localise(self, fixes: list[GpsFix]) -> list[GameEvent]:

@@ -68,9 +68,7 @@ class Sim3DEnv(gym.Env):
         self.agent_units = lay.team_units(self.team)
         self.enemy_units = lay.team_units(1 - self.team)
         self.n_agents = int(self.agent_units.size)
-        o = self.config.obs
-        shape = Observer(probe, self.team, full=o.full, mode=o.mode, fog_memory=o.fog_memory,
-                         self_channel=o.self_channel).shape
+        shape = Observer.for_game(probe, self.team, self.config).shape
         self.observation_space = gym.spaces.Box(0, 1, shape, np.uint8)
         self.action_space = gym.spaces.MultiDiscrete(np.full(self.n_agents, 5, np.int64))
         self.match: Sim3DMatch | None = None
