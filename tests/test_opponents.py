@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from hrlctf.envs.opponents import (
     OPPONENTS,
     AStarOpponent,
+    DefendOpponent,
     Opponent,
     SamplerOpponent,
     _run_bfs,
@@ -416,6 +417,74 @@ def test_defend_astar_holds_then_attacks_and_beats_each_pool_opponent():
         wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
         # measured about 0.77-0.83 over 300 games each; 0.6 is more than 4 standard errors below
         assert wins >= 0.6 * n and wins > 2 * losses, (enemy, wins, losses)
+
+
+def test_raid_keeps_clear_of_defenders_and_beats_astar_against_random():
+    """A raider never ends a step in enemy territory next to a defender standing there, and that is worth its
+    detours: against random it wins more than A* does."""
+    eng = engine("thesis")
+    raid = make_opponent("raid", eng.cfg, 0)
+    bu, ru = (eng.new_state(1, seeds=0).layout.team_units(t) for t in (0, 1))
+    near = []
+
+    def check(s: GameState) -> None:
+        live = ~s.done
+        for b in bu:
+            for r in ru:
+                d = np.abs(s.pos[:, b].astype(int) - s.pos[:, r].astype(int)).max(-1)
+                games = np.arange(s.n_games)
+                home_r = s.territory[games, s.pos[:, r, 0], s.pos[:, r, 1]] == 1
+                away_b = s.territory[games, s.pos[:, b, 0], s.pos[:, b, 1]] == 1
+                near.append((live & s.alive[:, b] & s.alive[:, r] & home_r & away_b & (d <= 1)).sum())
+
+    n = 96
+    s = play(eng, raid, make_opponent("stay", eng.cfg, 1), 32, seed=80, check=check)
+    assert sum(near) == 0, "a raider walked up to a defender"
+    # four standing defenders cut every way round in about half of the maps: it waits there (a draw)
+    assert (s.winner == 0).mean() > 0.3 and not (s.winner == 1).any()
+    wins = {}
+    for name in ("raid", "astar"):
+        s = play(eng, make_opponent(name, eng.cfg, 0), make_opponent("random", eng.cfg, 1), n, seed=81)
+        wins[name] = int((s.winner == 0).sum())
+    # measured 0.95 vs 0.83 over 300 games each
+    assert wins["raid"] >= 0.85 * n and wins["raid"] > wins["astar"], wins
+
+
+@pytest.mark.parametrize("assign", ["index", "nearest"])
+def test_defend_nearest_assignment_refills_the_guard_cell_of_the_dead(assign):
+    eng = engine("thesis")
+    me = DefendOpponent(eng.cfg, 0, assign=assign)
+    n = 24
+    s = eng.new_state(n, seeds=90)
+    s.alive[:, 0] = False  # blue's first ground unit (guard slot 0 by index) is dead from the start
+    me.seed(np.arange(n))
+    me.reset(s)
+    bu = s.layout.team_units(0)
+    acts = np.zeros((n, s.layout.n_units), np.int8)
+    for _ in range(40):
+        acts[:, bu] = me.act(s)
+        eng.step(s, acts)
+    cell = me._gcells[:, 0]
+    h, w = s.shape
+    held = np.zeros(n, bool)
+    for u in bu[1:]:
+        held |= s.alive[:, u] & (s.pos[:, u, 0].astype(int) * w + s.pos[:, u, 1] == cell)
+    if assign == "nearest":
+        assert held.mean() > 0.9, "the survivors take the first guard cell"
+    else:
+        assert not held.any(), "by index, the dead unit's cell stays empty"
+    with pytest.raises(ValueError, match="assign"):
+        DefendOpponent(eng.cfg, 0, assign="closest")
+
+
+def test_defend_raid_beats_each_pool_opponent():
+    eng = engine("thesis")
+    n = 96
+    for enemy in ("random", "patrol", "astar"):
+        s = play(eng, make_opponent("defend-raid", eng.cfg, 0), make_opponent(enemy, eng.cfg, 1), n, seed=72)
+        wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
+        # measured 0.91 / 0.84 / 0.80 over 300 games each; 0.6 is 4.8 standard errors below the last
+        assert wins >= 0.6 * n and wins > 1.5 * losses, (enemy, wins, losses)
 
 
 # ----------------------------------------------------------------------------------- territory

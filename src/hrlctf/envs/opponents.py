@@ -20,7 +20,8 @@ compares the game's map with the one it saw and, when it changed, recomputes the
 data. A map edited in place in the middle of an episode is not noticed: call ``reset`` for it.
 
 Opponents (:data:`OPPONENTS`): ``random``, ``stay``, ``patrol``, ``astar``, ``defend``, ``roomba``,
-``defend-astar`` (defend first and while intruded, then A*);
+``defend-astar`` (defend first and while intruded, then A*), ``raid`` (to the enemy flag around its
+defenders), ``defend-raid`` (``defend-astar`` with nearest-defender guard cells, raiding instead of A*);
 a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
 """
 
@@ -49,6 +50,8 @@ __all__ = [
     "DefendOpponent",
     "RoombaOpponent",
     "DefendThenAttackOpponent",
+    "RaidOpponent",
+    "DefendThenRaidOpponent",
     "SamplerOpponent",
     "OPPONENTS",
     "make_opponent",
@@ -732,6 +735,7 @@ def _defend_game(
     occ,
     fields,
     guard,
+    nearest,
     tfree,
     chase,
     dist,
@@ -772,14 +776,38 @@ def _defend_game(
                     d = dist[i, r, c]
                     if d >= 0 and (chase[i, r, c] < 0 or d < chase[i, r, c]):
                         chase[i, r, c] = d
+    slots = np.empty(units.shape[0], np.int64)
     g = 0
+    for k in range(units.shape[0]):
+        slots[k] = g
+        if not is_air[units[k]]:
+            g += 1
+    if nearest:
+        # guard slots in priority order (nearest the flag first), each to the nearest unassigned living
+        # ground unit by path through the own territory (units outside it last; ties: the lower index)
+        taken = np.zeros(units.shape[0], np.bool_)
+        for s in range(guard.shape[1]):
+            best = -1
+            bd = np.int64(_INF)
+            for k in range(units.shape[0]):
+                u = units[k]
+                if taken[k] or is_air[u] or not alive[i, u] or not _inb(pos[i, u, 0], pos[i, u, 1], h, w):
+                    continue
+                d = np.int64(guard[i, s, pos[i, u, 0], pos[i, u, 1]])
+                if d < 0:
+                    d = np.int64(_INF) - 1
+                if best < 0 or d < bd:
+                    best = k
+                    bd = d
+            if best < 0:
+                break
+            taken[best] = True
+            slots[best] = s
     for k in range(units.shape[0]):
         u = units[k]
         out[i, k] = 0
         air = is_air[u]
-        slot = g
-        if not air:
-            g += 1
+        slot = slots[k]
         if not alive[i, u]:
             continue
         r = pos[i, u, 0]
@@ -1108,6 +1136,64 @@ def _roomba_game(
 
 
 @njit(cache=True)
+def _raid_serial(active, obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full,
+                 occ, fields, margin, free, dist, queue, rng, out):
+    """``raid``: per game one BFS field to the enemy flag over the free cells, with every enemy-territory
+    cell within ``margin`` (Chebyshev) of a seen enemy ground unit standing in its own territory blocked (the
+    flag cell stays open); each ground unit steps to the neighbour that lowers it most (the first such move
+    in action order; it stays when none does). UAVs fly straight-line greedy toward the enemy flag."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    for i in range(active.shape[0]):
+        if not active[i]:
+            continue
+        _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+        for r in range(h):
+            for c in range(w):
+                free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
+        for v in range(nu):
+            if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                continue
+            vr = pos[i, v, 0]
+            vc = pos[i, v, 1]
+            if territory[i, vr, vc] == team:
+                continue
+            for r in range(max(0, vr - margin), min(h, vr + margin + 1)):
+                for c in range(max(0, vc - margin), min(w, vc + margin + 1)):
+                    if territory[i, r, c] != team:
+                        free[i, r, c] = 0
+        tr = flags[i, 1 - team, 0]
+        tc = flags[i, 1 - team, 1]
+        free[i, tr, tc] = 1
+        bfs_distances(free[i], tr, tc, dist[i], queue[i])
+        for k in range(units.shape[0]):
+            u = units[k]
+            out[i, k] = 0
+            if not alive[i, u]:
+                continue
+            r = pos[i, u, 0]
+            c = pos[i, u, 1]
+            if not _inb(r, c, h, w):
+                continue
+            if is_air[u]:
+                a = _greedy(i, r, c, tr, tc, _speed(i, u, speed), True, obstacles, territory, team, False, occ, rng)
+                _claim(i, r, c, a, _speed(i, u, speed), True, obstacles, occ)
+                out[i, k] = a
+                continue
+            here = dist[i, r, c]
+            best = here if here >= 0 else _INF
+            move = 0
+            for a in range(1, 5):
+                nr = r + _DR[a]
+                nc = c + _DC[a]
+                if _inb(nr, nc, h, w) and 0 <= dist[i, nr, nc] < best:
+                    best = dist[i, nr, nc]
+                    move = a
+            out[i, k] = move
+
+
+@njit(cache=True)
 def _random_serial(active, alive, units, rng, out):
     for i in range(active.shape[0]):
         if active[i]:
@@ -1238,6 +1324,7 @@ def _defend_serial(
     occ,
     fields,
     guard,
+    nearest,
     tfree,
     chase,
     dist,
@@ -1264,6 +1351,7 @@ def _defend_serial(
                 occ,
                 fields,
                 guard,
+                nearest,
                 tfree,
                 chase,
                 dist,
@@ -1291,6 +1379,7 @@ def _defend_parallel(
     occ,
     fields,
     guard,
+    nearest,
     tfree,
     chase,
     dist,
@@ -1317,6 +1406,7 @@ def _defend_parallel(
                 occ,
                 fields,
                 guard,
+                nearest,
                 tfree,
                 chase,
                 dist,
@@ -1721,9 +1811,22 @@ class DefendOpponent(_MapOpponent):
     otherwise each returns to its own guard cell next to the own flag (defenders spread over
     different cells, the enemy side first). UAVs hover over the nearest seen intruder, else over the
     own flag. A unit found outside the own territory walks home.
+
+    ``assign`` says which defender takes which guard cell: ``"index"`` (default) gives the ``g``-th ground
+    unit the ``g``-th cell for the whole episode; ``"nearest"`` re-assigns every step, the cells in priority
+    order (nearest the flag first), each to the nearest unassigned living ground unit, so the survivors close
+    the gaps the dead leave, and a unit's role follows from where everyone stands -- what a learner with
+    shared weights sees (the unit index it does not).
     """
 
     name = "defend"
+    ASSIGN = ("index", "nearest")
+
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, assign: str = "index") -> None:
+        super().__init__(cfg, team, parallel)
+        if assign not in self.ASSIGN:
+            raise ValueError(f"assign = {assign!r} is not allowed; expected one of {', '.join(self.ASSIGN)}")
+        self.assign = assign
 
     def _alloc(self, n: int, h: int, w: int) -> None:
         g = int((~self._unit_air).sum())
@@ -1749,7 +1852,8 @@ class DefendOpponent(_MapOpponent):
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         fn = _defend_parallel if self._use_parallel(state.n_games) else _defend_serial
-        fn(active, *self._common(state), self._guard, self._tfree, self._chase, self._dist, self._queue, self.rng, out)
+        fn(active, *self._common(state), self._guard, self.assign == "nearest", self._tfree, self._chase, self._dist,
+           self._queue, self.rng, out)
 
 
 class PatrolOpponent(_MapOpponent):
@@ -1800,9 +1904,31 @@ class RoombaOpponent(_MapOpponent):
         _roomba_serial(active, *self._common(state), self._free, self._dist, self._queue, self._heading, self.rng, out)
 
 
+class RaidOpponent(_MapOpponent):
+    """Raids the enemy flag around its defenders: each step a BFS field to the enemy flag over the free cells
+    in which every enemy-territory cell within :attr:`margin` (default 2, Chebyshev) of a seen enemy ground
+    unit standing in its own territory is blocked; each ground unit steps down it (it stays when it is cut
+    off). In enemy territory a lone intruder next to a defender dies (the territory bias), so the detour is
+    worth its steps; against undefended flags it is A*'s shortest path. UAVs fly straight-line greedy toward
+    the enemy flag. A ground unit of speed ``s > 1`` judges only the first cell of each run.
+    """
+
+    name = "raid"
+
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, margin: int = 2) -> None:
+        super().__init__(cfg, team, parallel)
+        if not isinstance(margin, int) or isinstance(margin, bool) or margin < 0:
+            raise ValueError(f"margin = {margin!r} is not allowed; expected an integer >= 0")
+        self.margin = margin
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        _raid_serial(active, *self._common(state), self.margin, self._free, self._dist, self._queue, self.rng, out)
+
+
 class DefendThenAttackOpponent(Opponent):
     """Holds, then attacks: ``defend`` while an enemy ground unit stands in the own territory or for the first
     :attr:`hold_steps` steps of an episode, ``astar`` otherwise (every unit switches together, per game).
+    :class:`DefendThenRaidOpponent` raids instead of A*.
 
     The strongest all-round scripted team measured on the thesis game (``benchmarks/heuristic_ceiling.py``:
     0.77 / 0.83 / 0.83 against random / patrol / A* over 300 games): A* rushes the flag within 20 steps, so a team that
@@ -1813,27 +1939,32 @@ class DefendThenAttackOpponent(Opponent):
     """
 
     name = "defend-astar"
+    #: how the defend member assigns guard cells (:class:`DefendOpponent`)
+    assign = "index"
 
     def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, hold_steps: int = 20) -> None:
         super().__init__(cfg, team, parallel)
         if not isinstance(hold_steps, int) or isinstance(hold_steps, bool) or hold_steps < 0:
             raise ValueError(f"hold_steps = {hold_steps!r} is not allowed; expected an integer >= 0")
         self.hold_steps = hold_steps
-        self.defend = DefendOpponent(cfg, team, parallel=parallel)
-        self.astar = AStarOpponent(cfg, team, parallel=parallel)
+        self.defend = DefendOpponent(cfg, team, parallel=parallel, assign=self.assign)
+        self.attack = self._attacker(cfg, team, parallel)
         self.defend._stream = OPPONENT_STREAM + 11
-        self.astar._stream = OPPONENT_STREAM + 12
+        self.attack._stream = OPPONENT_STREAM + 12
+
+    def _attacker(self, cfg: GameConfig, team: int, parallel: bool | None) -> Opponent:
+        return AStarOpponent(cfg, team, parallel=parallel)
 
     def seed(self, seeds: np.ndarray) -> None:
         """Seed both members' streams from the per-game ``seeds``."""
         super().seed(seeds)
         self.defend.seed(seeds)
-        self.astar.seed(seeds)
+        self.attack.seed(seeds)
 
     def get_state(self) -> dict[str, Any]:
         """Its own state and both members' states."""
         out = super().get_state()
-        out["members"] = [self.defend.get_state(), self.astar.get_state()]
+        out["members"] = [self.defend.get_state(), self.attack.get_state()]
         return out
 
     def _check_state(self, state: Any, where: str = "opponent") -> None:
@@ -1842,17 +1973,17 @@ class DefendThenAttackOpponent(Opponent):
         if not isinstance(members, list) or len(members) != 2:
             raise ValueError(f"{where} mismatch: the state holds no member states for {self.name}")
         self.defend._check_state(members[0], f"{where} member defend")
-        self.astar._check_state(members[1], f"{where} member astar")
+        self.attack._check_state(members[1], f"{where} member {self.attack.name}")
 
     def _apply_state(self, state: dict[str, Any]) -> None:
         super()._apply_state(state)
         self.defend._apply_state(state["members"][0])
-        self.astar._apply_state(state["members"][1])
+        self.attack._apply_state(state["members"][1])
 
     def _prepare(self, state: GameState, force: np.ndarray | None) -> None:
         super()._prepare(state, force)
         self.defend._prepare(state, force)
-        self.astar._prepare(state, force)
+        self.attack._prepare(state, force)
 
     def holding(self, state: GameState) -> np.ndarray:
         """(N,) whether each game's team defends this step: in its first :attr:`hold_steps` steps, or while a
@@ -1873,7 +2004,22 @@ class DefendThenAttackOpponent(Opponent):
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         hold = self.holding(state)
         self.defend._act(state, active & hold, out)
-        self.astar._act(state, active & ~hold, out)
+        self.attack._act(state, active & ~hold, out)
+
+
+class DefendThenRaidOpponent(DefendThenAttackOpponent):
+    """``defend-astar``'s hold rule, with guard cells assigned to the nearest defenders every step (``defend``
+    with ``assign = "nearest"``) and a :class:`RaidOpponent` (around the enemy's defenders, ``margin`` 2)
+    instead of A* once it attacks. The strongest scripted team on the thesis game
+    (``benchmarks/heuristic_ceiling.py``), and a teacher (:mod:`hrlctf.rl.teacher`) whose every decision
+    but the hold rule's step count follows from the board (which ``game.obs.clock`` shows too).
+    """
+
+    name = "defend-raid"
+    assign = "nearest"
+
+    def _attacker(self, cfg: GameConfig, team: int, parallel: bool | None) -> Opponent:
+        return RaidOpponent(cfg, team, parallel=parallel)
 
 
 class SamplerOpponent(Opponent):
@@ -1992,6 +2138,8 @@ OPPONENTS: dict[str, type[Opponent]] = {
     "defend": DefendOpponent,
     "roomba": RoombaOpponent,
     "defend-astar": DefendThenAttackOpponent,
+    "raid": RaidOpponent,
+    "defend-raid": DefendThenRaidOpponent,
 }
 
 _ALIASES = {"defense": "defend", "a*": "astar"}
