@@ -32,7 +32,12 @@ from pathlib import Path
 from typing import Any
 
 from _common import machine_info, write_report
-from hrlctf.envs.opponents import DefendThenAttackOpponent, DefendThenRaidOpponent, make_opponent
+from hrlctf.envs.opponents import (
+    DefendOpponent,
+    DefendThenAttackOpponent,
+    DefendThenRaidOpponent,
+    make_opponent,
+)
 from hrlctf.game.config import preset
 from hrlctf.rl.evaluate import evaluate
 
@@ -54,6 +59,8 @@ def strategies() -> dict[str, Any]:
     out["raid"] = lambda c, t: make_opponent("raid", c, t)
     out["defend-raid, index guards"] = lambda c, t: DefendThenRaidByIndex(c, t)
     out["defend-raid"] = lambda c, t: make_opponent("defend-raid", c, t)
+    out["defend, sitter"] = lambda c, t: DefendOpponent(c, t, assign="nearest", sit=True)
+    out["guard-raid"] = lambda c, t: make_opponent("guard-raid", c, t)
     return out
 
 

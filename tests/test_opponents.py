@@ -14,6 +14,7 @@ from hrlctf.envs.opponents import (
     OPPONENTS,
     AStarOpponent,
     DefendOpponent,
+    DefendThenRaidOpponent,
     Opponent,
     SamplerOpponent,
     _run_bfs,
@@ -475,6 +476,32 @@ def test_defend_nearest_assignment_refills_the_guard_cell_of_the_dead(assign):
         assert not held.any(), "by index, the dead unit's cell stays empty"
     with pytest.raises(ValueError, match="assign"):
         DefendOpponent(eng.cfg, 0, assign="closest")
+
+
+def test_a_sitting_defender_holds_the_flag():
+    eng = engine("thesis")
+    n = 24
+    for name in ("defend", "defend-raid"):
+        if name == "defend":
+            me = DefendOpponent(eng.cfg, 0, assign="nearest", sit=True)
+        else:  # holding for all 40 steps: its defence sits
+            me = DefendThenRaidOpponent(eng.cfg, 0, hold_steps=50, sit=True)
+        s = eng.new_state(n, seeds=95)
+        me.seed(np.arange(n))
+        me.reset(s)
+        bu = s.layout.team_units(0)
+        acts = np.zeros((n, s.layout.n_units), np.int8)
+        for _ in range(40):
+            acts[:, bu] = me.act(s)
+            eng.step(s, acts)
+        games = np.arange(n)
+        on_flag = (s.pos[:, bu] == s.flags[:, None, 0]).all(-1) & s.alive[:, bu]
+        k = me.sitter(s) if name == "defend" else me.defend.sitter(s)
+        assert on_flag.sum(1).max() <= 1 and on_flag[games, k].mean() > 0.9, (name, on_flag.sum(1))
+    with pytest.raises(ValueError, match="sit"):
+        DefendOpponent(eng.cfg, 0, assign="nearest", sit=1)
+    with pytest.raises(ValueError, match="nearest"):
+        DefendOpponent(eng.cfg, 0, sit=True)
 
 
 def test_defend_raid_beats_each_pool_opponent():

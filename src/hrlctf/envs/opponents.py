@@ -21,7 +21,8 @@ data. A map edited in place in the middle of an episode is not noticed: call ``r
 
 Opponents (:data:`OPPONENTS`): ``random``, ``stay``, ``patrol``, ``astar``, ``defend``, ``roomba``,
 ``defend-astar`` (defend first and while intruded, then A*), ``raid`` (to the enemy flag around its
-defenders), ``defend-raid`` (``defend-astar`` with nearest-defender guard cells, raiding instead of A*);
+defenders), ``defend-raid`` (``defend-astar`` with nearest-defender guard cells, raiding instead of A*), ``guard-raid``
+(``defend-raid`` with a defender on the own flag while it holds);
 a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
 """
 
@@ -52,6 +53,7 @@ __all__ = [
     "DefendThenAttackOpponent",
     "RaidOpponent",
     "DefendThenRaidOpponent",
+    "GuardThenRaidOpponent",
     "SamplerOpponent",
     "OPPONENTS",
     "make_opponent",
@@ -529,13 +531,14 @@ def _border_fields(mask, territory, team, border):
 
 
 @njit(cache=True)
-def _guard_fields(mask, obstacles, territory, flags, team, fields, tfree, dist, queue, gcells, guard):
+def _guard_fields(mask, obstacles, territory, flags, team, fields, tfree, dist, queue, gcells, guard, sit):
     """Guard cells around the own flag and, per defender slot ``g``, the BFS field ``guard[i, g]`` to
     its cell through own-territory free cells.
 
     Guard cells are the own-territory cells nearest the flag by path through own territory (the
     flag itself excluded), nearer the enemy flag first, then row-major; slot ``g`` takes the
     ``g``-th (cyclically when there are fewer cells than defenders; the flag when there are none).
+    With ``sit`` slot 0 is the flag cell itself and the others take the guard cells in that order.
     """
     n, h, w = obstacles.shape
     g_n = guard.shape[1]
@@ -553,6 +556,10 @@ def _guard_fields(mask, obstacles, territory, flags, team, fields, tfree, dist, 
         last = np.int64(-1)
         n_cand = 0
         for g in range(g_n):
+            if sit and g == 0:
+                gcells[i, 0] = np.int64(fr) * w + fc
+                n_cand += 1
+                continue
             best = np.int64(-1)
             for r in range(h):
                 for c in range(w):
@@ -736,6 +743,7 @@ def _defend_game(
     fields,
     guard,
     nearest,
+    sit,
     tfree,
     chase,
     dist,
@@ -847,7 +855,7 @@ def _defend_game(
                         engaged = True
             if engaged:
                 a = 0
-            elif n_intr > 0 and chase[i, r, c] > 0:
+            elif n_intr > 0 and chase[i, r, c] > 0 and not (sit and slot == 0):
                 a = _descend(
                     i,
                     r,
@@ -1325,6 +1333,7 @@ def _defend_serial(
     fields,
     guard,
     nearest,
+    sit,
     tfree,
     chase,
     dist,
@@ -1352,6 +1361,7 @@ def _defend_serial(
                 fields,
                 guard,
                 nearest,
+                sit,
                 tfree,
                 chase,
                 dist,
@@ -1380,6 +1390,7 @@ def _defend_parallel(
     fields,
     guard,
     nearest,
+    sit,
     tfree,
     chase,
     dist,
@@ -1407,6 +1418,7 @@ def _defend_parallel(
                 fields,
                 guard,
                 nearest,
+                sit,
                 tfree,
                 chase,
                 dist,
@@ -1817,16 +1829,48 @@ class DefendOpponent(_MapOpponent):
     order (nearest the flag first), each to the nearest unassigned living ground unit, so the survivors close
     the gaps the dead leave, and a unit's role follows from where everyone stands -- what a learner with
     shared weights sees (the unit index it does not).
+
+    ``sit`` (default False; needs ``assign = "nearest"``) makes guard slot 0 the flag cell itself: its
+    defender, the one nearest the flag, stands on the own flag and never chases, and since ground units block each other, no enemy can capture while it lives (it fights
+    there with the territory bias).
     """
 
     name = "defend"
     ASSIGN = ("index", "nearest")
 
-    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, assign: str = "index") -> None:
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, assign: str = "index",
+                 sit: bool = False) -> None:
         super().__init__(cfg, team, parallel)
         if assign not in self.ASSIGN:
             raise ValueError(f"assign = {assign!r} is not allowed; expected one of {', '.join(self.ASSIGN)}")
+        if not isinstance(sit, bool):
+            raise ValueError(f"sit = {sit!r} is not allowed; expected true or false")
+        if sit and assign != "nearest":
+            # by index the sitter may spawn far away and find the flag walled in by the other guards
+            raise ValueError("sit = true needs assign = 'nearest' (the defender nearest the flag sits on it)")
         self.assign = assign
+        self.sit = sit
+
+    def sitter(self, state: GameState) -> np.ndarray:
+        """(N,) the index (in the team's unit order) of the defender of guard slot 0 (the flag's, with ``sit``):
+        with ``assign = "nearest"`` the living ground unit nearest the own flag by path through the own
+        territory, with ``"index"`` the first ground unit; -1 where it is dead (or none is alive). Call
+        after :meth:`act` in the same step (it reads the per-map guard fields)."""
+        n = state.n_games
+        if self.assign == "index":
+            first = int(np.flatnonzero(~self._unit_air)[0]) if (~self._unit_air).any() else -1
+            if first < 0:
+                return np.full(n, -1, np.int64)
+            return np.where(state.alive[:, self.units[first]], first, -1)
+        games = np.arange(n)[:, None]
+        pos = state.pos[:, self.units].astype(np.intp)
+        d = self._guard[:, 0][games, pos[..., 0], pos[..., 1]].astype(np.int64) if self._guard.shape[1] else \
+            np.full((n, self.units.size), -1, np.int64)
+        d = np.where(d < 0, 1 << 30, d)
+        ok = state.alive[:, self.units] & ~self._unit_air[None, :]
+        d = np.where(ok, d, 1 << 40)
+        k = np.argmin(d, axis=1)  # ties: the lower index, as the kernel's assignment
+        return np.where(ok.any(axis=1), k, -1)
 
     def _alloc(self, n: int, h: int, w: int) -> None:
         g = int((~self._unit_air).sum())
@@ -1848,12 +1892,13 @@ class DefendOpponent(_MapOpponent):
             self._queue,
             self._gcells,
             self._guard,
+            self.sit,
         )
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         fn = _defend_parallel if self._use_parallel(state.n_games) else _defend_serial
-        fn(active, *self._common(state), self._guard, self.assign == "nearest", self._tfree, self._chase, self._dist,
-           self._queue, self.rng, out)
+        fn(active, *self._common(state), self._guard, self.assign == "nearest", self.sit, self._tfree, self._chase,
+           self._dist, self._queue, self.rng, out)
 
 
 class PatrolOpponent(_MapOpponent):
@@ -1928,7 +1973,10 @@ class RaidOpponent(_MapOpponent):
 class DefendThenAttackOpponent(Opponent):
     """Holds, then attacks: ``defend`` while an enemy ground unit stands in the own territory or for the first
     :attr:`hold_steps` steps of an episode, ``astar`` otherwise (every unit switches together, per game).
-    :class:`DefendThenRaidOpponent` raids instead of A*.
+    :class:`DefendThenRaidOpponent` raids instead of A*. With ``sit`` the defence puts one defender on the own
+    flag (the living ground unit nearest it, :meth:`DefendOpponent.sitter`; the guard cells then go to the
+    nearest defenders); once it attacks, every unit attacks. (A sitter that stays home while the others attack
+    measured worse: 0.88 / 0.78 / 0.93 against random / patrol / A*, the three raiders drawing often.)
 
     The strongest all-round scripted team measured on the thesis game (``benchmarks/heuristic_ceiling.py``:
     0.77 / 0.83 / 0.83 against random / patrol / A* over 300 games): A* rushes the flag within 20 steps, so a team that
@@ -1941,13 +1989,21 @@ class DefendThenAttackOpponent(Opponent):
     name = "defend-astar"
     #: how the defend member assigns guard cells (:class:`DefendOpponent`)
     assign = "index"
+    #: whether the defence puts one defender on the own flag (:class:`DefendOpponent` ``sit``)
+    sit = False
 
-    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, hold_steps: int = 20) -> None:
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, hold_steps: int = 20,
+                 sit: bool | None = None) -> None:
         super().__init__(cfg, team, parallel)
         if not isinstance(hold_steps, int) or isinstance(hold_steps, bool) or hold_steps < 0:
             raise ValueError(f"hold_steps = {hold_steps!r} is not allowed; expected an integer >= 0")
+        if sit is not None and not isinstance(sit, bool):
+            raise ValueError(f"sit = {sit!r} is not allowed; expected true or false")
         self.hold_steps = hold_steps
-        self.defend = DefendOpponent(cfg, team, parallel=parallel, assign=self.assign)
+        if sit is not None:
+            self.sit = sit
+        self.defend = DefendOpponent(cfg, team, parallel=parallel, assign="nearest" if self.sit else self.assign,
+                                     sit=self.sit)
         self.attack = self._attacker(cfg, team, parallel)
         self.defend._stream = OPPONENT_STREAM + 11
         self.attack._stream = OPPONENT_STREAM + 12
@@ -2020,6 +2076,16 @@ class DefendThenRaidOpponent(DefendThenAttackOpponent):
 
     def _attacker(self, cfg: GameConfig, team: int, parallel: bool | None) -> Opponent:
         return RaidOpponent(cfg, team, parallel=parallel)
+
+
+class GuardThenRaidOpponent(DefendThenRaidOpponent):
+    """``defend-raid`` whose defence puts a sitter on the own flag (``sit``): while it holds, the defender
+    nearest the flag stands on it, so no enemy can capture while it lives, and the others guard and chase;
+    once it attacks, all four raid. Against A*'s rush that is worth 0.93 wins instead of 0.80
+    (``benchmarks/heuristic_ceiling.py``)."""
+
+    name = "guard-raid"
+    sit = True
 
 
 class SamplerOpponent(Opponent):
@@ -2140,6 +2206,7 @@ OPPONENTS: dict[str, type[Opponent]] = {
     "defend-astar": DefendThenAttackOpponent,
     "raid": RaidOpponent,
     "defend-raid": DefendThenRaidOpponent,
+    "guard-raid": GuardThenRaidOpponent,
 }
 
 _ALIASES = {"defense": "defend", "a*": "astar"}
