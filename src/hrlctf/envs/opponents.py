@@ -1831,8 +1831,8 @@ class DefendOpponent(_MapOpponent):
     shared weights sees (the unit index it does not).
 
     ``sit`` (default False; needs ``assign = "nearest"``) makes guard slot 0 the flag cell itself: its
-    defender, the one nearest the flag, stands on the own flag and never chases, and since ground units block each other, no enemy can capture while it lives (it fights
-    there with the territory bias).
+    defender, the one nearest the flag, stands on the own flag and never chases; since ground units block
+    each other, no enemy can capture while it lives (it fights there with the territory bias).
     """
 
     name = "defend"
