@@ -19,7 +19,10 @@ rates with Wilson 95 % intervals:
     the library's :class:`~hrlctf.envs.opponents.DefendThenRaidOpponent`: ``defend-astar``'s hold rule (20
     steps), guard cells re-assigned to the nearest defenders every step, and ``raid`` instead of A*;
 ``defend-raid, index guards``
-    the same with ``defend-astar``'s guard cells by unit index (the previous benchmark's ``defend-then-raid:20``).
+    the same with ``defend-astar``'s guard cells by unit index (the previous benchmark's ``defend-then-raid:20``);
+``defend, sitter`` and ``guard-raid``
+    ``defend`` with one defender standing on the own flag (``sit``), and ``defend-raid`` whose defence does that
+    while it holds (:class:`~hrlctf.envs.opponents.GuardThenRaidOpponent`).
 
 Run: ``python benchmarks/heuristic_ceiling.py [--games 300]``; writes ``results/heuristic_ceiling.json``.
 """

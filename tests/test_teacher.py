@@ -107,6 +107,18 @@ def test_the_distillation_loss_makes_the_policy_follow_the_teacher():
     assert max(r["teacher_ce"] for r in last[5.0]) < 0.3 < min(r["teacher_ce"] for r in last[0.0])
 
 
+def test_the_clock_lets_a_policy_follow_a_rule_of_time():
+    """``defend-astar`` holds for its first 20 steps, then attacks. Standing at its guard cell, the board looks the
+    same before and after step 20, so only a policy that sees the clock (``game.obs.clock``) can follow both."""
+    agree = {}
+    for clock in (False, True):
+        cfg = tiny(TeacherConfig(policy="defend-astar", coef=5.0), total_steps=40 * 128)
+        cfg = apply_overrides(cfg, [f"game.obs.clock={'true' if clock else 'false'}"])
+        rows = Trainer(cfg).train(progress=False)
+        agree[clock] = float(np.mean([r["teacher_agreement"] for r in rows[-5:]]))
+    assert agree[True] > agree[False] + 0.1, agree
+
+
 def test_kickstarted_runs_resume_exactly(tmp_path):
     cfg = tiny(TeacherConfig(policy="defend-astar", coef=1.0, decay_steps=600), frame_stack=2, total_steps=10**6,
                checkpoint_every=2)

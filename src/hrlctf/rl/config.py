@@ -227,11 +227,14 @@ def _thesis_tuned() -> TrainConfig:
 
 
 def _thesis_kickstart() -> TrainConfig:
-    """``thesis-tuned`` kickstarted (:mod:`hrlctf.rl.teacher`) by the ``defend-astar`` heuristic: the
-    distillation weight starts at 3 and falls linearly over 3M game steps (so it was still 2 after an hour,
-    about 1M steps, on 2 CPU cores): the best all-round flat-PPO result measured on the CPU (docs/performance.md)."""
+    """``thesis-tuned`` with the clock channel (``game.obs.clock``), kickstarted (:mod:`hrlctf.rl.teacher`) by
+    the ``guard-raid`` heuristic: the distillation weight starts at 3 and falls linearly over 3M game steps (so
+    it was still about 2 after an hour, 0.9M steps, on 2 CPU cores): the best all-round flat-PPO result measured
+    on the CPU (docs/performance.md). Until the sixth session the preset was taught by ``defend-astar``, without
+    the clock."""
     base = _thesis_tuned()
-    return replace(base, teacher=TeacherConfig(policy="defend-astar", coef=3.0, decay_steps=3_000_000))
+    game = base.game.replace(obs=replace(base.game.obs, clock=True))
+    return replace(base, game=game, teacher=TeacherConfig(policy="guard-raid", coef=3.0, decay_steps=3_000_000))
 
 
 #: Table 4.1's partial games: (blue ground units, red ground units, red policies, sub-reward).
