@@ -270,8 +270,9 @@ def train_preset(name: str) -> TrainConfig:
     """The named training preset: ``thesis`` (thesis game, compact network), ``thesis-net`` (thesis game
     and network), ``thesis-tuned`` (thesis game, compact network, the best flat-PPO settings measured on the
     CPU), ``thesis-kickstart`` (``thesis-tuned`` with the clock channel and a decaying distillation loss towards
-    the ``guard-raid`` heuristic), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and ``sub-attack``, ``sub-scout``,
-    ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy library)."""
+    the ``guard-raid`` heuristic), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and
+    ``sub-attack``, ``sub-scout``, ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy
+    library)."""
     if name not in TRAIN_PRESETS:
         raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(TRAIN_PRESETS)}")
     return TRAIN_PRESETS[name]()
