@@ -451,6 +451,18 @@ def test_raid_keeps_clear_of_defenders_and_beats_astar_against_random():
     assert wins["raid"] >= 0.85 * n and wins["raid"] > wins["astar"], wins
 
 
+def _play_alone(eng: Engine, me: Opponent, s: GameState, steps: int = 40) -> np.ndarray:
+    """Blue played by ``me`` for ``steps`` steps of the games of ``s`` while red stays; blue's units."""
+    me.seed(np.arange(s.n_games))
+    me.reset(s)
+    bu = s.layout.team_units(0)
+    acts = np.zeros((s.n_games, s.layout.n_units), np.int8)
+    for _ in range(steps):
+        acts[:, bu] = me.act(s)
+        eng.step(s, acts)
+    return bu
+
+
 @pytest.mark.parametrize("assign", ["index", "nearest"])
 def test_defend_nearest_assignment_refills_the_guard_cell_of_the_dead(assign):
     eng = engine("thesis")
@@ -458,13 +470,7 @@ def test_defend_nearest_assignment_refills_the_guard_cell_of_the_dead(assign):
     n = 24
     s = eng.new_state(n, seeds=90)
     s.alive[:, 0] = False  # blue's first ground unit (guard slot 0 by index) is dead from the start
-    me.seed(np.arange(n))
-    me.reset(s)
-    bu = s.layout.team_units(0)
-    acts = np.zeros((n, s.layout.n_units), np.int8)
-    for _ in range(40):
-        acts[:, bu] = me.act(s)
-        eng.step(s, acts)
+    bu = _play_alone(eng, me, s)
     cell = me._gcells[:, 0]
     h, w = s.shape
     held = np.zeros(n, bool)
@@ -487,13 +493,7 @@ def test_a_sitting_defender_holds_the_flag():
         else:  # holding for all 40 steps: its defence sits
             me = DefendThenRaidOpponent(eng.cfg, 0, hold_steps=50, sit=True)
         s = eng.new_state(n, seeds=95)
-        me.seed(np.arange(n))
-        me.reset(s)
-        bu = s.layout.team_units(0)
-        acts = np.zeros((n, s.layout.n_units), np.int8)
-        for _ in range(40):
-            acts[:, bu] = me.act(s)
-            eng.step(s, acts)
+        bu = _play_alone(eng, me, s)
         games = np.arange(n)
         on_flag = (s.pos[:, bu] == s.flags[:, None, 0]).all(-1) & s.alive[:, bu]
         k = me.sitter(s) if name == "defend" else me.defend.sitter(s)
