@@ -478,8 +478,10 @@ def test_defend_nearest_assignment_refills_the_guard_cell_of_the_dead(assign):
         held |= s.alive[:, u] & (s.pos[:, u, 0].astype(int) * w + s.pos[:, u, 1] == cell)
     if assign == "nearest":
         assert held.mean() > 0.9, "the survivors take the first guard cell"
+        assert (me.sitter(s) > 0).all(), "slot 0's defender is one of the survivors"
     else:
         assert not held.any(), "by index, the dead unit's cell stays empty"
+        assert (me.sitter(s) == -1).all(), "by index, slot 0's defender is the dead first unit"
     with pytest.raises(ValueError, match="assign"):
         DefendOpponent(eng.cfg, 0, assign="closest")
 

@@ -1857,19 +1857,16 @@ class DefendOpponent(_MapOpponent):
         territory, with ``"index"`` the first ground unit; -1 where it is dead (or none is alive). Call
         after :meth:`act` in the same step (it reads the per-map guard fields)."""
         n = state.n_games
-        if self.assign == "index":
-            first = int(np.flatnonzero(~self._unit_air)[0]) if (~self._unit_air).any() else -1
-            if first < 0:
-                return np.full(n, -1, np.int64)
-            return np.where(state.alive[:, self.units[first]], first, -1)
-        games = np.arange(n)[:, None]
-        pos = state.pos[:, self.units].astype(np.intp)
-        d = self._guard[:, 0][games, pos[..., 0], pos[..., 1]].astype(np.int64) if self._guard.shape[1] else \
-            np.full((n, self.units.size), -1, np.int64)
-        d = np.where(d < 0, 1 << 30, d)
         ok = state.alive[:, self.units] & ~self._unit_air[None, :]
-        d = np.where(ok, d, 1 << 40)
-        k = np.argmin(d, axis=1)  # ties: the lower index, as the kernel's assignment
+        if not ok.shape[1] or not self._guard.shape[1]:  # no ground units
+            return np.full(n, -1, np.int64)
+        if self.assign == "index":
+            first = int(np.flatnonzero(~self._unit_air)[0])
+            return np.where(ok[:, first], first, -1)
+        pos = state.pos[:, self.units].astype(np.intp)
+        d = self._guard[:, 0][np.arange(n)[:, None], pos[..., 0], pos[..., 1]].astype(np.int64)
+        d = np.where(d < 0, 1 << 30, d)  # outside the own territory: last, as in the kernel
+        k = np.argmin(np.where(ok, d, 1 << 40), axis=1)  # ties: the lower index, as in the kernel
         return np.where(ok.any(axis=1), k, -1)
 
     def _alloc(self, n: int, h: int, w: int) -> None:

@@ -679,7 +679,7 @@ class CTFVectorEnv:
         for name in ("frames", "seen", "prev_pos", "prev_alive"):
             _check_array(f"observer buffer {name!r}", ob.get(name), getattr(target_obs, name))
         if (target_obs.out is not target_obs.frames) != ("out" in ob):
-            raise ValueError("observer mismatch: obs.mode / obs.self_channel differ")
+            raise ValueError("observer mismatch: obs.mode / obs.self_channel / obs.clock differ")
         if "out" in ob:
             _check_array("observer buffer 'out'", ob["out"], target_obs.out)
         self.opponent._check_state(state["opponent"])

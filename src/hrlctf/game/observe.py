@@ -13,10 +13,15 @@ a state built from outside (e.g. robots localised onto the grid) can be observed
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit, prange
 
 from .state import GameState
+
+if TYPE_CHECKING:
+    from .config import GameConfig
 
 __all__ = [
     "CHANNELS",
@@ -370,7 +375,8 @@ class Observer:
             self.out = self.frames if not clock else np.zeros((n, c + clock, h, w), np.uint8)
 
     @classmethod
-    def for_game(cls, state: GameState, team: int, cfg, parallel: bool = False, **overrides) -> Observer:
+    def for_game(cls, state: GameState, team: int, cfg: GameConfig, parallel: bool = False,
+                 **overrides: object) -> Observer:
         """The observer that ``cfg`` (a :class:`~hrlctf.game.config.GameConfig`) prescribes for ``team``:
         ``cfg.obs``'s fields, and the clock channel over ``cfg.max_steps`` when ``cfg.obs.clock``.
         ``overrides`` replace single arguments (e.g. ``self_channel=True``)."""
