@@ -22,7 +22,8 @@ data. A map edited in place in the middle of an episode is not noticed: call ``r
 Opponents (:data:`OPPONENTS`): ``random``, ``stay``, ``patrol``, ``astar``, ``defend``, ``roomba``,
 ``defend-astar`` (defend first and while intruded, then A*), ``raid`` (to the enemy flag around its
 defenders), ``defend-raid`` (``defend-astar`` with nearest-defender guard cells, raiding instead of A*), ``guard-raid``
-(``defend-raid`` with a defender on the own flag while it holds);
+(``defend-raid`` with a defender on the own flag while it holds), ``watch-raid`` (``guard-raid`` holding only
+while an enemy comes near);
 a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
 """
 
@@ -54,6 +55,7 @@ __all__ = [
     "RaidOpponent",
     "DefendThenRaidOpponent",
     "GuardThenRaidOpponent",
+    "WatchThenRaidOpponent",
     "SamplerOpponent",
     "OPPONENTS",
     "make_opponent",
@@ -2038,21 +2040,28 @@ class DefendThenAttackOpponent(Opponent):
         self.defend._prepare(state, force)
         self.attack._prepare(state, force)
 
-    def holding(self, state: GameState) -> np.ndarray:
-        """(N,) whether each game's team defends this step: in its first :attr:`hold_steps` steps, or while a
-        living enemy ground unit it sees stands in its territory."""
+    def seen_enemies(self, state: GameState) -> tuple[np.ndarray, np.ndarray]:
+        """The enemy ground units: (N, E, 2) positions and (N, E) whether each is alive and seen by the team."""
         lay = state.layout
         enemies = lay.team_units(1 - self.team)
         enemies = enemies[~lay.is_air[enemies]]
-        hold = np.asarray(state.t) < self.hold_steps
-        if enemies.size:
-            pos = state.pos[:, enemies].astype(np.intp)
+        pos = state.pos[:, enemies].astype(np.intp)
+        ok = state.alive[:, enemies].copy()
+        if enemies.size and not self.full:
             games = np.arange(state.n_games)[:, None]
-            inside = (state.territory[games, pos[..., 0], pos[..., 1]] == self.team) & state.alive[:, enemies]
-            if not self.full:  # only the intruders the team sees
-                inside &= self.defend._visibility(state)[games, pos[..., 0], pos[..., 1]] > 0
-            hold = hold | inside.any(axis=1)
-        return hold
+            ok &= self.defend._visibility(state)[games, pos[..., 0], pos[..., 1]] > 0
+        return pos, ok
+
+    def intruded(self, state: GameState) -> np.ndarray:
+        """(N,) whether a living enemy ground unit the team sees stands in its territory."""
+        pos, ok = self.seen_enemies(state)
+        games = np.arange(state.n_games)[:, None]
+        return ((state.territory[games, pos[..., 0], pos[..., 1]] == self.team) & ok).any(axis=1)
+
+    def holding(self, state: GameState) -> np.ndarray:
+        """(N,) whether each game's team defends this step: in its first :attr:`hold_steps` steps, or while a
+        living enemy ground unit it sees stands in its territory."""
+        return (np.asarray(state.t) < self.hold_steps) | self.intruded(state)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         hold = self.holding(state)
@@ -2083,6 +2092,57 @@ class GuardThenRaidOpponent(DefendThenRaidOpponent):
 
     name = "guard-raid"
     sit = True
+
+
+class WatchThenRaidOpponent(GuardThenRaidOpponent):
+    """``guard-raid`` that holds only when an attack comes: the defender nearest the own flag sits on it for the
+    first :attr:`sit_steps` steps (default 30), and the team defends during its first :attr:`hold_steps` steps
+    (default 20) only while an enemy ground unit it sees stands within :attr:`watch_radius` (default 12,
+    Manhattan) of the own flag, and at any time while one stands in the own territory; every other unit raids.
+
+    Every defend-first team above pays for its hold against enemies that never come: A* rushes the flag within
+    20 steps, patrol and random stay home. On the thesis game (``benchmarks/heuristic_ceiling.py``, 300 games)
+    this one wins 0.95 / 0.89 / 0.88 against random / patrol / A* where ``guard-raid`` wins 0.93 / 0.82 / 0.93:
+    the best worst case of the scripted teams. Its rule reads one board and the step count, so a policy that sees
+    ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`).
+    """
+
+    name = "watch-raid"
+
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, hold_steps: int = 20,
+                 sit_steps: int = 30, watch_radius: int = 12) -> None:
+        super().__init__(cfg, team, parallel, hold_steps=hold_steps)
+        for key, v in (("sit_steps", sit_steps), ("watch_radius", watch_radius)):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{key} = {v!r} is not allowed; expected an integer >= 0")
+        self.sit_steps = sit_steps
+        self.watch_radius = watch_radius
+
+    def watched(self, state: GameState) -> np.ndarray:
+        """(N,) whether an enemy ground unit the team sees stands within :attr:`watch_radius` of the own flag."""
+        pos, ok = self.seen_enemies(state)
+        flag = state.flags[:, self.team].astype(np.intp)
+        d = np.abs(pos - flag[:, None, :]).sum(axis=-1)
+        return ((d <= self.watch_radius) & ok).any(axis=1)
+
+    def holding(self, state: GameState) -> np.ndarray:
+        """(N,) whether each game's whole team defends this step: in its first :attr:`hold_steps` steps while an
+        enemy is :meth:`watched`, or while one stands in the own territory."""
+        early = np.asarray(state.t) < self.hold_steps
+        return (early & self.watched(state)) | self.intruded(state)
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        hold = self.holding(state)
+        # games where only the sitter defends: both members act, the sitter takes the defence's action
+        mixed = active & ~hold & (np.asarray(state.t) < self.sit_steps)
+        self.defend._act(state, active & (hold | mixed), out)
+        sitter_moves = out.copy()
+        self.attack._act(state, active & ~hold, out)
+        games = np.flatnonzero(mixed)
+        if games.size:
+            s = self.defend.sitter(state)[games]
+            keep = s >= 0
+            out[games[keep], s[keep]] = sitter_moves[games[keep], s[keep]]
 
 
 class SamplerOpponent(Opponent):
@@ -2204,6 +2264,7 @@ OPPONENTS: dict[str, type[Opponent]] = {
     "raid": RaidOpponent,
     "defend-raid": DefendThenRaidOpponent,
     "guard-raid": GuardThenRaidOpponent,
+    "watch-raid": WatchThenRaidOpponent,
 }
 
 _ALIASES = {"defense": "defend", "a*": "astar"}
