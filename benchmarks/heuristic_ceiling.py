@@ -22,7 +22,11 @@ rates with Wilson 95 % intervals:
     the same with ``defend-astar``'s guard cells by unit index (the previous benchmark's ``defend-then-raid:20``);
 ``defend, sitter`` and ``guard-raid``
     ``defend`` with one defender standing on the own flag (``sit``), and ``defend-raid`` whose defence does that
-    while it holds (:class:`~hrlctf.envs.opponents.GuardThenRaidOpponent`).
+    while it holds (:class:`~hrlctf.envs.opponents.GuardThenRaidOpponent`);
+``watch-raid``
+    :class:`~hrlctf.envs.opponents.WatchThenRaidOpponent`: ``guard-raid`` whose team holds its first 20 steps only
+    while an enemy ground unit stands within 12 (Manhattan) of the own flag, its sitter on the flag for 30 steps
+    whatever comes.
 
 Run: ``python benchmarks/heuristic_ceiling.py [--games 300]``; writes ``results/heuristic_ceiling.json``.
 """
@@ -64,6 +68,7 @@ def strategies() -> dict[str, Any]:
     out["defend-raid"] = lambda c, t: make_opponent("defend-raid", c, t)
     out["defend, sitter"] = lambda c, t: DefendOpponent(c, t, assign="nearest", sit=True)
     out["guard-raid"] = lambda c, t: make_opponent("guard-raid", c, t)
+    out["watch-raid"] = lambda c, t: make_opponent("watch-raid", c, t)
     return out
 
 

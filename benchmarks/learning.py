@@ -1,11 +1,13 @@
 """Learning benchmark: PPO on the ``thesis`` game with the ``compact`` network against {random, patrol, A*}.
 
 Trains for at most ``--minutes`` (default 60) of wall time or ``--steps`` game steps, then evaluates the
-final policy over ``--games`` (default 500) games against each opponent, with Wilson 95 % intervals.
+final policy over ``--games`` (default 500) games against each opponent, with Wilson 95 % intervals, twice on the
+same seeds: sampling its actions, and playing the most likely one (``hrlctf eval --deterministic``).
 The bar (issue "Learning"): win rate >= 0.9 against each, lower bound >= 0.85.
 
 Writes into ``--out`` (default ``benchmarks/results/learning``): the run folder (config, progress.csv,
-checkpoint), ``curve.png`` (rollout win rate against game steps), ``eval.md`` / ``eval.json`` and
+checkpoint), ``curve.png`` (rollout win rate against game steps), ``eval.md`` / ``eval.json`` (sampled),
+``eval-deterministic.md`` / ``.json`` (greedy) and
 ``<out>.json`` beside it (default ``benchmarks/results/learning.json``) with the figures.
 Run: ``python benchmarks/learning.py [--minutes M] [--preset thesis-tuned] [--threads T] [--set key=value ...]``.
 """
@@ -98,19 +100,29 @@ def main(argv: list[str] | None = None) -> int:
     tr.save()
     plot_curve(out / "run" / "progress.csv", out / "curve.png",
                f"PPO ({cfg.net.preset} net) vs {', '.join(OPPONENTS)}")
-    rows = evaluate(lambda c, t: load_player(out / "run", c, t), cfg.game, OPPONENTS, args.games, seed=10_000)
-    write_report(rows, out, f"PPO after {tr.global_step:,} steps ({train_s / 60:.1f} min)")
-    met = all(r["win"] >= 0.9 and r["win_lo"] >= 0.85 for r in rows)
-    for r in rows:
-        print(f"{r['opponent']:>8}: win {r['win']:.3f} [{r['win_lo']:.3f}, {r['win_hi']:.3f}]  "
-              f"draw {r['draw']:.3f}  loss {r['loss']:.3f}")
-    print(f"trained {tr.global_step:,} game steps in {train_s / 60:.1f} min; bar {'met' if met else 'NOT met'}")
+    title = f"PPO after {tr.global_step:,} steps ({train_s / 60:.1f} min)"
+    evals: dict[str, list] = {}
+    for mode, greedy in (("sampled", False), ("deterministic", True)):
+        rows = evaluate(lambda c, t, g=greedy: load_player(out / "run", c, t, deterministic=g), cfg.game, OPPONENTS,
+                        args.games, seed=10_000)
+        write_report(rows, out, f"{title}, {'most likely' if greedy else 'sampled'} actions",
+                     stem="eval-deterministic" if greedy else "eval")
+        evals[mode] = rows
+        met = all(r["win"] >= 0.9 and r["win_lo"] >= 0.85 for r in rows)
+        print(f"{mode} actions:")
+        for r in rows:
+            print(f"{r['opponent']:>8}: win {r['win']:.3f} [{r['win_lo']:.3f}, {r['win_hi']:.3f}]  "
+                  f"draw {r['draw']:.3f}  loss {r['loss']:.3f}")
+        print(f"  bar {'met' if met else 'NOT met'}")
+    bar = {mode: all(r["win"] >= 0.9 and r["win_lo"] >= 0.85 for r in rows) for mode, rows in evals.items()}
+    print(f"trained {tr.global_step:,} game steps in {train_s / 60:.1f} min")
     report = {
         "benchmark": "learning", "game_steps": tr.global_step, "iterations": tr.iteration,
         "train_minutes": train_s / 60, "net": cfg.net.preset, "preset": args.preset, "overrides": args.set,
         "opponents": OPPONENTS, "threads": args.threads,
-        "eval": rows,
-        "bar_met": met, "machine": machine_info(torch=torch.__version__),
+        "eval": evals["sampled"], "eval_deterministic": evals["deterministic"],
+        "bar_met": bar["sampled"], "bar_met_deterministic": bar["deterministic"],
+        "machine": machine_info(torch=torch.__version__),
     }
     summary = out.parent / f"{out.name}.json"
     summary.write_text(json.dumps(report, indent=2))

@@ -17,6 +17,7 @@ from hrlctf.envs.opponents import (
     DefendThenRaidOpponent,
     Opponent,
     SamplerOpponent,
+    WatchThenRaidOpponent,
     _run_bfs,
     make_opponent,
 )
@@ -514,6 +515,58 @@ def test_defend_raid_beats_each_pool_opponent():
         wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
         # measured 0.91 / 0.84 / 0.80 over 300 games each; 0.6 is 4.8 standard errors below the last
         assert wins >= 0.6 * n and wins > 1.5 * losses, (enemy, wins, losses)
+
+
+def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
+    """Against red units standing still, blue stays home through its first 20 steps in the games where one
+    stands within 12 (Manhattan) of blue's flag (until that one dies); elsewhere the others set out at once while
+    the sitter stands on the flag."""
+    eng = engine("thesis")
+    me = make_opponent("watch-raid", eng.cfg, 0)
+    n = 48
+    s = eng.new_state(n, seeds=100)
+    ru = s.layout.team_units(1)
+    d0 = np.abs(s.pos[:, ru].astype(int) - s.flags[:, 0][:, None].astype(int)).sum(-1).min(1)
+    watched = d0 <= me.watch_radius
+    assert 0 < watched.sum() < n, "the seeds give both kinds of game"
+    np.testing.assert_array_equal(me.watched(s), watched)
+    bu = _play_alone(eng, me, s, steps=0)
+    games = np.arange(n)
+    acts = np.zeros((n, s.layout.n_units), np.int8)
+    left, sat, live_steps = np.zeros(n, bool), np.zeros(n, int), np.zeros(n, int)
+    for step in range(1, me.sit_steps + 1):
+        now = me.watched(s)  # red stands still: a watched game turns unwatched only when its watched unit dies
+        acts[:, bu] = me.act(s)
+        eng.step(s, acts)
+        live = ~s.done
+        terr = s.territory[games[:, None], s.pos[:, bu, 0], s.pos[:, bu, 1]]
+        out = ((terr != 0) & s.alive[:, bu]).any(1) & live
+        assert not (out & now & (step <= me.hold_steps)).any(), "it left home while watched"
+        if step <= 10:
+            left |= out
+        on_flag = (s.pos[:, bu] == s.flags[:, None, 0]).all(-1) & s.alive[:, bu]
+        if step >= 10:
+            sat += on_flag.any(1) & live
+            live_steps += live
+    # four standing red units cut every way round in some maps: there the raiders wait at home (a draw)
+    assert left[~watched].mean() > 0.5, "unwatched, the raiders set out within 10 steps"
+    ok = ~watched & (live_steps > 0)
+    # (in a few maps the nearest unit needs more than 10 steps to reach the flag)
+    assert ok.sum() >= 10 and sat[ok].sum() >= 0.95 * live_steps[ok].sum(), "a sitter stands on the flag"
+    with pytest.raises(ValueError, match="watch_radius"):
+        WatchThenRaidOpponent(eng.cfg, 0, watch_radius=-1)
+    with pytest.raises(ValueError, match="sit_steps"):
+        WatchThenRaidOpponent(eng.cfg, 0, sit_steps=1.5)
+
+
+def test_watch_raid_beats_each_pool_opponent():
+    eng = engine("thesis")
+    n = 96
+    for enemy in ("random", "patrol", "astar"):
+        s = play(eng, make_opponent("watch-raid", eng.cfg, 0), make_opponent(enemy, eng.cfg, 1), n, seed=73)
+        wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
+        # measured 0.95 / 0.88 / 0.89 over 1200 games each; 0.75 is more than 4 standard errors below the lowest
+        assert wins >= 0.75 * n and wins > 3 * losses, (enemy, wins, losses)
 
 
 # ----------------------------------------------------------------------------------- territory

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -134,6 +135,11 @@ def test_cli_train_eval_play_and_resume(tmp_path, capsys):
     assert main(["eval", str(out), "--opponents", "stay,random", "--games", "20"]) == 0
     text = capsys.readouterr().out
     assert "| stay | 20 |" in text and (out / "eval.md").exists() and (out / "eval.json").exists()
+    sampled = (out / "eval.json").read_text()
+    assert main(["eval", str(out), "--opponents", "stay,random", "--games", "20", "--deterministic"]) == 0
+    assert "most likely actions" in capsys.readouterr().out
+    assert json.loads((out / "eval-deterministic.json").read_text())[0]["games"] == 20
+    assert (out / "eval.json").read_text() == sampled, "the greedy evaluation keeps the sampled one's files"
     gif = tmp_path / "m.gif"
     assert main(["play", "--preset", "tiny", "--blue", str(out), "--red", "stay", "--out", str(gif),
                  "--set", "map.bank_size=8"]) == 0

@@ -537,14 +537,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "eval",
         help="evaluate a trained policy against heuristics (win/draw/loss with 95%% intervals)",
-        description="Play --games games against each opponent; print and write eval.md / eval.json.",
+        description="Play --games games against each opponent; print and write eval.md / eval.json "
+        "(eval-deterministic.md / .json with --deterministic).",
         epilog="example: hrlctf eval runs/ppo-1 --opponents random,patrol,astar,defend,roomba --games 500",
     )
     p.add_argument("run", help="run folder, checkpoint or policy file, or a shipped policy: hrl, hrl-fixed, ppo")
     p.add_argument("--opponents", default="random,patrol,astar,defend,roomba", help="comma-separated names")
     p.add_argument("--games", type=int, default=500, help="games per opponent (default: 500)")
     p.add_argument("--seed", type=int, default=10_000, help="seed of the first game (default: 10000)")
-    p.add_argument("--deterministic", action="store_true", help="take the most likely action instead of sampling")
+    p.add_argument("--deterministic", action="store_true",
+                   help="take the most likely action instead of sampling (writes eval-deterministic.*)")
     p.add_argument("--out", default=None, help="folder for eval.md / eval.json (default: the run folder)")
     p.set_defaults(func=_cmd_eval)
 
@@ -840,11 +842,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         return load_player(args.run, c, t, args.deterministic)
 
     rows = evaluate(make, cfg, names, args.games, team=team, seed=args.seed)
-    title = f"{args.run} vs heuristics ({args.games} games each)"
+    title = f"{args.run} vs heuristics ({args.games} games each{', most likely actions' if args.deterministic else ''})"
     print(format_markdown(rows, title))
     out = Path(args.out) if args.out else (Path(f"eval-{Path(args.run).stem}") if shipped
                                            else run_checkpoint_path(args.run).parent)
-    for f in write_report(rows, out, title):
+    for f in write_report(rows, out, title, stem="eval-deterministic" if args.deterministic else "eval"):
         print(f"wrote {f}")
     return 0
 

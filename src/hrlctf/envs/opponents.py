@@ -2101,10 +2101,11 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
     Manhattan) of the own flag, and at any time while one stands in the own territory; every other unit raids.
 
     Every defend-first team above pays for its hold against enemies that never come: A* rushes the flag within
-    20 steps, patrol and random stay home. On the thesis game (``benchmarks/heuristic_ceiling.py``, 300 games)
-    this one wins 0.95 / 0.89 / 0.88 against random / patrol / A* where ``guard-raid`` wins 0.93 / 0.82 / 0.93:
-    the best worst case of the scripted teams. Its rule reads one board and the step count, so a policy that sees
-    ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`).
+    20 steps, patrol and random stay home. On the thesis game this one wins 0.95 / 0.88 / 0.89 against random /
+    patrol / A* over 1,200 games each where ``guard-raid`` wins 0.92 / 0.79 / 0.93 on the same seeds (0.96 / 0.89 /
+    0.91 over ``benchmarks/heuristic_ceiling.py``'s 300): the best worst case of the scripted teams. Its rule
+    reads one board and the step count, so a policy that sees ``game.obs.clock`` can follow it
+    (:mod:`hrlctf.rl.teacher`; as a teacher it measured no better than ``guard-raid``, docs/performance.md).
     """
 
     name = "watch-raid"

@@ -92,11 +92,12 @@ def format_markdown(rows: list[dict[str, Any]], title: str = "Evaluation", key: 
     return "\n".join(out) + "\n"
 
 
-def write_report(rows: list[dict[str, Any]], out_dir: str | Path, title: str = "Evaluation") -> list[Path]:
-    """Write ``eval.md`` and ``eval.json`` into ``out_dir``; returns the paths."""
+def write_report(rows: list[dict[str, Any]], out_dir: str | Path, title: str = "Evaluation",
+                 stem: str = "eval") -> list[Path]:
+    """Write ``<stem>.md`` and ``<stem>.json`` (default ``eval.*``) into ``out_dir``; returns the paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    md, js = out / "eval.md", out / "eval.json"
+    md, js = out / f"{stem}.md", out / f"{stem}.json"
     md.write_text(format_markdown(rows, title))
     js.write_text(json.dumps(rows, indent=2))
     return [md, js]
