@@ -102,19 +102,19 @@ def main(argv: list[str] | None = None) -> int:
                f"PPO ({cfg.net.preset} net) vs {', '.join(OPPONENTS)}")
     title = f"PPO after {tr.global_step:,} steps ({train_s / 60:.1f} min)"
     evals: dict[str, list] = {}
+    bar: dict[str, bool] = {}
     for mode, greedy in (("sampled", False), ("deterministic", True)):
         rows = evaluate(lambda c, t, g=greedy: load_player(out / "run", c, t, deterministic=g), cfg.game, OPPONENTS,
                         args.games, seed=10_000)
         write_report(rows, out, f"{title}, {'most likely' if greedy else 'sampled'} actions",
                      stem="eval-deterministic" if greedy else "eval")
         evals[mode] = rows
-        met = all(r["win"] >= 0.9 and r["win_lo"] >= 0.85 for r in rows)
+        bar[mode] = all(r["win"] >= 0.9 and r["win_lo"] >= 0.85 for r in rows)
         print(f"{mode} actions:")
         for r in rows:
             print(f"{r['opponent']:>8}: win {r['win']:.3f} [{r['win_lo']:.3f}, {r['win_hi']:.3f}]  "
                   f"draw {r['draw']:.3f}  loss {r['loss']:.3f}")
-        print(f"  bar {'met' if met else 'NOT met'}")
-    bar = {mode: all(r["win"] >= 0.9 and r["win_lo"] >= 0.85 for r in rows) for mode, rows in evals.items()}
+        print(f"  bar {'met' if bar[mode] else 'NOT met'}")
     print(f"trained {tr.global_step:,} game steps in {train_s / 60:.1f} min")
     report = {
         "benchmark": "learning", "game_steps": tr.global_step, "iterations": tr.iteration,

@@ -507,14 +507,22 @@ def test_a_sitting_defender_holds_the_flag():
         DefendOpponent(eng.cfg, 0, sit=True)
 
 
-def test_defend_raid_beats_each_pool_opponent():
+@pytest.mark.parametrize(
+    ("name", "seed", "least", "over_losses"),
+    [
+        # measured 0.91 / 0.84 / 0.80 over 300 games each; 0.6 is 4.8 standard errors below the last
+        ("defend-raid", 72, 0.6, 1.5),
+        # measured 0.95 / 0.88 / 0.89 over 1200 games each; 0.75 is more than 4 standard errors below the lowest
+        ("watch-raid", 73, 0.75, 3.0),
+    ],
+)
+def test_defend_first_raiders_beat_each_pool_opponent(name, seed, least, over_losses):
     eng = engine("thesis")
     n = 96
     for enemy in ("random", "patrol", "astar"):
-        s = play(eng, make_opponent("defend-raid", eng.cfg, 0), make_opponent(enemy, eng.cfg, 1), n, seed=72)
+        s = play(eng, make_opponent(name, eng.cfg, 0), make_opponent(enemy, eng.cfg, 1), n, seed=seed)
         wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
-        # measured 0.91 / 0.84 / 0.80 over 300 games each; 0.6 is 4.8 standard errors below the last
-        assert wins >= 0.6 * n and wins > 1.5 * losses, (enemy, wins, losses)
+        assert wins >= least * n and wins > over_losses * losses, (enemy, wins, losses)
 
 
 def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
@@ -557,16 +565,6 @@ def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
         WatchThenRaidOpponent(eng.cfg, 0, watch_radius=-1)
     with pytest.raises(ValueError, match="sit_steps"):
         WatchThenRaidOpponent(eng.cfg, 0, sit_steps=1.5)
-
-
-def test_watch_raid_beats_each_pool_opponent():
-    eng = engine("thesis")
-    n = 96
-    for enemy in ("random", "patrol", "astar"):
-        s = play(eng, make_opponent("watch-raid", eng.cfg, 0), make_opponent(enemy, eng.cfg, 1), n, seed=73)
-        wins, losses = int((s.winner == 0).sum()), int((s.winner == 1).sum())
-        # measured 0.95 / 0.88 / 0.89 over 1200 games each; 0.75 is more than 4 standard errors below the lowest
-        assert wins >= 0.75 * n and wins > 3 * losses, (enemy, wins, losses)
 
 
 # ----------------------------------------------------------------------------------- territory
