@@ -2052,9 +2052,10 @@ class DefendThenAttackOpponent(Opponent):
             ok &= self.defend._visibility(state)[games, pos[..., 0], pos[..., 1]] > 0
         return pos, ok
 
-    def intruded(self, state: GameState) -> np.ndarray:
-        """(N,) whether a living enemy ground unit the team sees stands in its territory."""
-        pos, ok = self.seen_enemies(state)
+    def intruded(self, state: GameState, seen: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """(N,) whether a living enemy ground unit the team sees stands in its territory (``seen``: what
+        :meth:`seen_enemies` gives for ``state``, to reuse it)."""
+        pos, ok = self.seen_enemies(state) if seen is None else seen
         games = np.arange(state.n_games)[:, None]
         return ((state.territory[games, pos[..., 0], pos[..., 1]] == self.team) & ok).any(axis=1)
 
@@ -2119,9 +2120,10 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
         self.sit_steps = sit_steps
         self.watch_radius = watch_radius
 
-    def watched(self, state: GameState) -> np.ndarray:
-        """(N,) whether an enemy ground unit the team sees stands within :attr:`watch_radius` of the own flag."""
-        pos, ok = self.seen_enemies(state)
+    def watched(self, state: GameState, seen: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """(N,) whether an enemy ground unit the team sees stands within :attr:`watch_radius` of the own flag
+        (``seen`` as for :meth:`intruded`)."""
+        pos, ok = self.seen_enemies(state) if seen is None else seen
         flag = state.flags[:, self.team].astype(np.intp)
         d = np.abs(pos - flag[:, None, :]).sum(axis=-1)
         return ((d <= self.watch_radius) & ok).any(axis=1)
@@ -2130,7 +2132,8 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
         """(N,) whether each game's whole team defends this step: in its first :attr:`hold_steps` steps while an
         enemy is :meth:`watched`, or while one stands in the own territory."""
         early = np.asarray(state.t) < self.hold_steps
-        return (early & self.watched(state)) | self.intruded(state)
+        seen = self.seen_enemies(state)  # the team's visibility, computed once for both tests
+        return (early & self.watched(state, seen)) | self.intruded(state, seen)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         hold = self.holding(state)
