@@ -527,10 +527,10 @@ def test_defend_first_raiders_beat_each_pool_opponent(name, seed, least, over_lo
 
 def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
     """Against red units standing still, blue stays home through its first 20 steps in the games where one
-    stands within 12 (Manhattan) of blue's flag (until that one dies); elsewhere the others set out at once while
-    the sitter stands on the flag."""
+    stands within 12 (Manhattan) of blue's flag (until that one dies, or from step 6 on stands within 2 of the
+    border); elsewhere the others set out at once while the sitter stands on the flag."""
     eng = engine("thesis")
-    me = make_opponent("watch-raid", eng.cfg, 0)
+    me = WatchThenRaidOpponent(eng.cfg, 0, watch_radius=12)
     n = 48
     s = eng.new_state(n, seeds=100)
     ru = s.layout.team_units(1)
@@ -550,14 +550,15 @@ def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
         terr = s.territory[games[:, None], s.pos[:, bu, 0], s.pos[:, bu, 1]]
         out = ((terr != 0) & s.alive[:, bu]).any(1) & live
         assert not (out & now & (step <= me.hold_steps)).any(), "it left home while watched"
-        if step <= 10:
+        if step <= 15:
             left |= out
         on_flag = (s.pos[:, bu] == s.flags[:, None, 0]).all(-1) & s.alive[:, bu]
         if step >= 10:
             sat += on_flag.any(1) & live
             live_steps += live
-    # four standing red units cut every way round in some maps: there the raiders wait at home (a draw)
-    assert left[~watched].mean() > 0.5, "unwatched, the raiders set out within 10 steps"
+    # four standing red units cut every way round in some maps (the raider keeps 2 cells from them even at
+    # home): there the raiders wait at home (a draw)
+    assert left[~watched].mean() > 0.5, "unwatched, the raiders set out within 15 steps"
     ok = ~watched & (live_steps > 0)
     # (in a few maps the nearest unit needs more than 10 steps to reach the flag)
     assert ok.sum() >= 10 and sat[ok].sum() >= 0.95 * live_steps[ok].sum(), "a sitter stands on the flag"

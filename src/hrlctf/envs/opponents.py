@@ -1147,14 +1147,17 @@ def _roomba_game(
 
 @njit(cache=True)
 def _raid_serial(active, obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full,
-                 occ, fields, margin, free, dist, queue, rng, out):
-    """``raid``: per game one BFS field to the enemy flag over the free cells, with every enemy-territory
-    cell within ``margin`` (Chebyshev) of a seen enemy ground unit standing in its own territory blocked (the
-    flag cell stays open); each ground unit steps to the neighbour that lowers it most (the first such move
-    in action order; it stays when none does). UAVs fly straight-line greedy toward the enemy flag."""
+                 occ, fields, margin, home_margin, free, dist, queue, rng, out):
+    """``raid``: per game one BFS field to the enemy flag over the free cells, with every cell within
+    ``margin`` (Chebyshev; ``home_margin`` for cells of the own territory) of a seen enemy ground unit standing
+    in its own territory blocked (the flag cell stays open); each ground unit steps to the neighbour that lowers
+    it most (the first such move in action order). A unit the blocks cut off from the flag steps to the cell
+    (staying included) farthest from those enemies, up to 3, the own territory and then staying preferred on
+    ties (:func:`_keep_away`). UAVs fly straight-line greedy toward the enemy flag."""
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     nu = pos.shape[1]
+    reach = max(margin, home_margin)
     for i in range(active.shape[0]):
         if not active[i]:
             continue
@@ -1169,9 +1172,10 @@ def _raid_serial(active, obstacles, territory, flags, pos, alive, speed, unit_te
             vc = pos[i, v, 1]
             if territory[i, vr, vc] == team:
                 continue
-            for r in range(max(0, vr - margin), min(h, vr + margin + 1)):
-                for c in range(max(0, vc - margin), min(w, vc + margin + 1)):
-                    if territory[i, r, c] != team:
+            for r in range(max(0, vr - reach), min(h, vr + reach + 1)):
+                for c in range(max(0, vc - reach), min(w, vc + reach + 1)):
+                    d = max(abs(r - vr), abs(c - vc))
+                    if d <= (home_margin if territory[i, r, c] == team else margin):
                         free[i, r, c] = 0
         tr = flags[i, 1 - team, 0]
         tc = flags[i, 1 - team, 1]
@@ -1200,7 +1204,38 @@ def _raid_serial(active, obstacles, territory, flags, pos, alive, speed, unit_te
                 if _inb(nr, nc, h, w) and 0 <= dist[i, nr, nc] < best:
                     best = dist[i, nr, nc]
                     move = a
+            if best == _INF:
+                move = _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full)
             out[i, k] = move
+
+
+@njit(cache=True)
+def _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full):
+    """The move (stay included) of a ground unit at ``(r, c)`` whose landing cell is farthest (Chebyshev,
+    counted up to 3: beyond one enemy step of attack range) from the seen enemy ground units standing in their
+    own territory; ties go to a cell of the own territory, then to staying, then to the first in action order.
+    Only obstacles and the map edge rule a cell out: a unit in the way blocks the move, which is a stay."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    best = -1
+    move = 0
+    for a in range(5):
+        nr = r + _DR[a]
+        nc = c + _DC[a]
+        if not _inb(nr, nc, h, w) or obstacles[i, nr, nc] != 0:
+            continue
+        near = 3
+        for v in range(pos.shape[1]):
+            if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                continue
+            if territory[i, pos[i, v, 0], pos[i, v, 1]] == team:
+                continue
+            near = min(near, max(abs(nr - pos[i, v, 0]), abs(nc - pos[i, v, 1])))
+        score = 4 * near + (2 if territory[i, nr, nc] == team else 0) + (1 if a == 0 else 0)
+        if score > best:
+            best = score
+            move = a
+    return move
 
 
 @njit(cache=True)
@@ -1950,23 +1985,35 @@ class RoombaOpponent(_MapOpponent):
 
 class RaidOpponent(_MapOpponent):
     """Raids the enemy flag around its defenders: each step a BFS field to the enemy flag over the free cells
-    in which every enemy-territory cell within :attr:`margin` (default 2, Chebyshev) of a seen enemy ground
-    unit standing in its own territory is blocked; each ground unit steps down it (it stays when it is cut
-    off). In enemy territory a lone intruder next to a defender dies (the territory bias), so the detour is
-    worth its steps; against undefended flags it is A*'s shortest path. UAVs fly straight-line greedy toward
-    the enemy flag. A ground unit of speed ``s > 1`` judges only the first cell of each run.
+    in which every cell within :attr:`margin` (default 2, Chebyshev) of a seen enemy ground unit standing in
+    its own territory is blocked, :attr:`home_margin` (default 2) for the cells of the own territory; each
+    ground unit steps down it. A unit the blocks cut off keeps away from those enemies (the move whose landing
+    cell is farthest from them, up to 3; the own territory, then staying, preferred on ties). In enemy
+    territory a lone intruder next to a defender dies (the territory bias), so the detour is worth its steps;
+    at home a fight across the border is even (each survives 2/3 under bias 2), so the raider waits out of
+    reach for a gap instead; against undefended flags it is A*'s shortest path. UAVs fly straight-line greedy
+    toward the enemy flag. A ground unit of speed ``s > 1`` judges only the first cell of each run.
+
+    The eighth session added ``home_margin`` and the keep-away move (before, a cut-off unit stood still, and
+    three in four of the raider's deaths against patrol were such units or fights at the border): on the
+    thesis game 0.952 / 0.898 / 0.342 against random / patrol / A* became 0.967 / 0.945 / 0.345 (600 games,
+    ``evaluate(..., seed=5)``; ``home_margin = 0`` with the old stand-still is not kept).
     """
 
     name = "raid"
 
-    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, margin: int = 2) -> None:
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, margin: int = 2,
+                 home_margin: int = 2) -> None:
         super().__init__(cfg, team, parallel)
-        if not isinstance(margin, int) or isinstance(margin, bool) or margin < 0:
-            raise ValueError(f"margin = {margin!r} is not allowed; expected an integer >= 0")
+        for key, v in (("margin", margin), ("home_margin", home_margin)):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{key} = {v!r} is not allowed; expected an integer >= 0")
         self.margin = margin
+        self.home_margin = home_margin
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        _raid_serial(active, *self._common(state), self.margin, self._free, self._dist, self._queue, self.rng, out)
+        _raid_serial(active, *self._common(state), self.margin, self.home_margin, self._free, self._dist,
+                     self._queue, self.rng, out)
 
 
 class DefendThenAttackOpponent(Opponent):
@@ -2098,35 +2145,57 @@ class GuardThenRaidOpponent(DefendThenRaidOpponent):
 class WatchThenRaidOpponent(GuardThenRaidOpponent):
     """``guard-raid`` that holds only when an attack comes: the defender nearest the own flag sits on it for the
     first :attr:`sit_steps` steps (default 30), and the team defends during its first :attr:`hold_steps` steps
-    (default 20) only while an enemy ground unit it sees stands within :attr:`watch_radius` (default 12,
-    Manhattan) of the own flag, and at any time while one stands in the own territory; every other unit raids.
+    (default 20) only while it sees an enemy ground unit within :attr:`watch_radius` (default 16, Manhattan) of
+    the own flag that is not walking the border, and at any time while one stands in the own territory; every
+    other unit raids. From step :attr:`band_after` (default 6) on, an enemy standing in its own territory within
+    :attr:`band` (default 2, Chebyshev) of the own territory is taken for a border guard, not an attacker
+    (``patrol`` walks that band; an attacker crossing it stands in the own territory a step later).
 
     Every defend-first team above pays for its hold against enemies that never come: A* rushes the flag within
-    20 steps, patrol and random stay home. On the thesis game this one wins 0.95 / 0.88 / 0.89 against random /
-    patrol / A* over 1,200 games each where ``guard-raid`` wins 0.92 / 0.79 / 0.93 on the same seeds (0.96 / 0.89 /
-    0.91 over ``benchmarks/heuristic_ceiling.py``'s 300): the best worst case of the scripted teams. Its rule
-    reads one board and the step count, so a policy that sees ``game.obs.clock`` can follow it
-    (:mod:`hrlctf.rl.teacher`; as a teacher it measured no better than ``guard-raid``, docs/performance.md).
+    20 steps, patrol and random stay home. On the thesis game this one wins 0.946 / 0.914 / 0.922 against random /
+    patrol / A* over 1,500 games each (``evaluate(..., seed=5)``), where ``guard-raid`` wins 0.92 / 0.84 / 0.93: the
+    best worst case of the scripted teams. Without the band rule (the seventh session's version, radius 12) it
+    was 0.96 / 0.89 / 0.90 with the same raider: a radius alone trades patrol against A*. Its rule reads one
+    board and the step count, so a policy that sees ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`).
     """
 
     name = "watch-raid"
 
     def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, hold_steps: int = 20,
-                 sit_steps: int = 30, watch_radius: int = 12) -> None:
+                 sit_steps: int = 30, watch_radius: int = 16, band: int = 2, band_after: int = 6) -> None:
         super().__init__(cfg, team, parallel, hold_steps=hold_steps)
-        for key, v in (("sit_steps", sit_steps), ("watch_radius", watch_radius)):
+        for key, v in (("sit_steps", sit_steps), ("watch_radius", watch_radius), ("band", band),
+                       ("band_after", band_after)):
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{key} = {v!r} is not allowed; expected an integer >= 0")
         self.sit_steps = sit_steps
         self.watch_radius = watch_radius
+        self.band = band
+        self.band_after = band_after
+
+    def guarding_border(self, state: GameState, pos: np.ndarray) -> np.ndarray:
+        """(N, E) whether each enemy at ``pos`` (N, E, 2) stands in its own territory within :attr:`band`
+        (Chebyshev) of a cell of the own territory, from step :attr:`band_after` on."""
+        terr = state.territory
+        n, h, w = terr.shape
+        games = np.arange(n)[:, None]
+        near = np.zeros(pos.shape[:2], np.bool_)
+        for dr in range(-self.band, self.band + 1):
+            rr = pos[..., 0] + dr
+            for dc in range(-self.band, self.band + 1):
+                cc = pos[..., 1] + dc
+                ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+                near |= ok & (terr[games, np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)] == self.team)
+        away = terr[games, pos[..., 0], pos[..., 1]] == 1 - self.team
+        return near & away & (np.asarray(state.t)[:, None] >= self.band_after)
 
     def watched(self, state: GameState, seen: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """(N,) whether an enemy ground unit the team sees stands within :attr:`watch_radius` of the own flag
-        (``seen`` as for :meth:`intruded`)."""
+        and is not :meth:`guarding_border` (``seen`` as for :meth:`intruded`)."""
         pos, ok = self.seen_enemies(state) if seen is None else seen
         flag = state.flags[:, self.team].astype(np.intp)
         d = np.abs(pos - flag[:, None, :]).sum(axis=-1)
-        return ((d <= self.watch_radius) & ok).any(axis=1)
+        return ((d <= self.watch_radius) & ok & ~self.guarding_border(state, pos)).any(axis=1)
 
     def holding(self, state: GameState) -> np.ndarray:
         """(N,) whether each game's whole team defends this step: in its first :attr:`hold_steps` steps while an
