@@ -16,6 +16,7 @@ from hrlctf.envs.opponents import (
     DefendOpponent,
     DefendThenRaidOpponent,
     Opponent,
+    RaidOpponent,
     SamplerOpponent,
     WatchThenRaidOpponent,
     _run_bfs,
@@ -452,6 +453,69 @@ def test_raid_keeps_clear_of_defenders_and_beats_astar_against_random():
     assert wins["raid"] >= 0.85 * n and wins["raid"] > wins["astar"], wins
 
 
+def test_raid_cut_off_keeps_away_from_the_defenders():
+    """With margins that block every cell but the enemy flag, every raider not next to that flag is cut off;
+    each then takes the move (stay included) whose landing cell is farthest (Chebyshev, up to 3) from the red
+    units standing in red territory, own territory then staying first on ties: checked against a brute force
+    over positions scattered by random play."""
+    eng = engine("thesis")
+    n = 24
+    s = eng.new_state(n, seeds=310)
+    walk = [make_opponent("random", eng.cfg, t) for t in (0, 1)]
+    bu, ru = s.layout.team_units(0), s.layout.team_units(1)
+    acts = np.zeros((n, s.layout.n_units), np.int8)
+    for p in walk:
+        p.seed(np.arange(n))
+        p.reset(s)
+    raid = RaidOpponent(eng.cfg, 0, margin=40, home_margin=40)
+    raid.seed(np.arange(n))
+    raid.reset(s)
+    checked = 0
+    dr, dc = (0, -1, 0, 1, 0), (0, 0, 1, 0, -1)
+    h, w = s.shape
+    for _ in range(12):
+        for t, p in enumerate(walk):
+            acts[:, (bu, ru)[t]] = p.act(s)
+        eng.step(s, acts)
+        got = raid.act(s)
+        for i in np.flatnonzero(~s.done):
+            fr, fc = (int(x) for x in s.flags[i, 1])
+            guards = [tuple(int(x) for x in s.pos[i, r]) for r in ru
+                      if s.alive[i, r] and s.territory[i, s.pos[i, r, 0], s.pos[i, r, 1]] == 1]
+            for k, u in enumerate(bu):
+                r, c = (int(x) for x in s.pos[i, u])
+                if not s.alive[i, u] or abs(r - fr) + abs(c - fc) <= 1:
+                    continue
+                best, want = -1, 0
+                for a in range(5):
+                    nr, nc = r + dr[a], c + dc[a]
+                    if not (0 <= nr < h and 0 <= nc < w) or s.obstacles[i, nr, nc]:
+                        continue
+                    near = min([3] + [max(abs(nr - gr), abs(nc - gc)) for gr, gc in guards])
+                    score = 4 * near + 2 * (s.territory[i, nr, nc] == 0) + (a == 0)
+                    if score > best:
+                        best, want = score, a
+                assert got[i, k] == want, (i, k, (r, c), guards)
+                checked += 1
+    assert checked > 500
+
+
+def test_raid_waits_out_of_reach_of_border_guards():
+    """Against patrol (guards walking the border band) the raider that keeps 2 cells from them at home too
+    loses fewer units than one that walks up to the border (``home_margin = 0``), and still wins."""
+    eng = engine("thesis")
+    n = 96
+    res = {}
+    for hm in (2, 0):
+        s = play(eng, RaidOpponent(eng.cfg, 0, home_margin=hm), make_opponent("patrol", eng.cfg, 1), n, seed=83)
+        res[hm] = (int((s.winner == 0).sum()), int((~s.alive[:, s.layout.team_units(0)]).sum()))
+    # measured over 600 games (seed 5): 0.89 vs 1.21 units dead per game, wins 0.93 either way; here 87 vs 126
+    assert res[2][0] >= 0.85 * n, res
+    assert res[2][1] < 0.85 * res[0][1], res
+    with pytest.raises(ValueError, match="home_margin"):
+        RaidOpponent(eng.cfg, 0, home_margin=-1)
+
+
 def _play_alone(eng: Engine, me: Opponent, s: GameState, steps: int = 40) -> np.ndarray:
     """Blue played by ``me`` for ``steps`` steps of the games of ``s`` while red stays; blue's units."""
     me.seed(np.arange(s.n_games))
@@ -566,6 +630,46 @@ def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
         WatchThenRaidOpponent(eng.cfg, 0, watch_radius=-1)
     with pytest.raises(ValueError, match="sit_steps"):
         WatchThenRaidOpponent(eng.cfg, 0, sit_steps=1.5)
+
+
+def test_watch_raid_takes_enemies_in_their_border_band_for_guards_from_step_6():
+    """``guarding_border`` against a brute force over positions scattered by random play: an enemy in its own
+    territory with a cell of blue territory within 2 (Chebyshev) counts as a border guard from step 6 on, and a
+    guard alone within the watch radius does not make the team hold."""
+    eng = engine("thesis")
+    n = 32
+    s = eng.new_state(n, seeds=320)
+    me = WatchThenRaidOpponent(eng.cfg, 0)
+    walk = [make_opponent("random", eng.cfg, t) for t in (0, 1)]
+    bu, ru = s.layout.team_units(0), s.layout.team_units(1)
+    acts = np.zeros((n, s.layout.n_units), np.int8)
+    for p in walk:
+        p.seed(np.arange(n))
+        p.reset(s)
+    h, w = s.shape
+    seen_guard = seen_other = 0
+    for _ in range(10):
+        pos, ok = me.seen_enemies(s)
+        got = me.guarding_border(s, pos)
+        for i in range(n):
+            for e in range(pos.shape[1]):
+                r, c = pos[i, e]
+                near = any(s.territory[i, rr, cc] == 0 for rr in range(max(0, r - 2), min(h, r + 3))
+                           for cc in range(max(0, c - 2), min(w, c + 3)))
+                want = bool(near and s.territory[i, r, c] == 1 and s.t[i] >= 6)
+                assert got[i, e] == want, (i, e, (r, c), int(s.t[i]))
+                seen_guard += want
+                seen_other += not want
+        flag = s.flags[:, 0].astype(int)
+        d = np.abs(pos - flag[:, None]).sum(-1)
+        np.testing.assert_array_equal(me.watched(s), ((d <= me.watch_radius) & ok & ~got).any(1))
+        for t, p in enumerate(walk):
+            acts[:, (bu, ru)[t]] = p.act(s)
+        eng.step(s, acts)
+    assert seen_guard > 50 and seen_other > 50, (seen_guard, seen_other)
+    for key in ("band", "band_after"):
+        with pytest.raises(ValueError, match=key):
+            WatchThenRaidOpponent(eng.cfg, 0, **{key: -1})
 
 
 # ----------------------------------------------------------------------------------- territory
