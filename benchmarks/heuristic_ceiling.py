@@ -12,9 +12,11 @@ rates with Wilson 95 % intervals:
     territory or for the first ``W`` steps, and ``astar`` (shortest path to the enemy flag) otherwise;
 ``raid``
     the library's :class:`~hrlctf.envs.opponents.RaidOpponent`: the shortest path to the enemy flag that keeps
-    out of the cells within 2 (Chebyshev) of an enemy ground unit standing in the enemy's territory, waiting
-    where no such path leads on. Under the thesis rules (territory bias 2) a lone intruder next to a defender
-    dies for certain, so raiding means not being seen next to one;
+    out of the cells within 2 (Chebyshev) of an enemy ground unit standing in the enemy's territory, at home as
+    well as away; a unit cut off from the flag keeps away from those enemies. Under the thesis rules (territory
+    bias 2) a lone intruder next to a defender dies for certain, so raiding means not being seen next to one;
+``raid, home margin 0``
+    the same walking up to the border (fights across it are even: each side survives 2/3);
 ``defend-raid``
     the library's :class:`~hrlctf.envs.opponents.DefendThenRaidOpponent`: ``defend-astar``'s hold rule (20
     steps), guard cells re-assigned to the nearest defenders every step, and ``raid`` instead of A*;
@@ -25,8 +27,10 @@ rates with Wilson 95 % intervals:
     while it holds (:class:`~hrlctf.envs.opponents.GuardThenRaidOpponent`);
 ``watch-raid``
     :class:`~hrlctf.envs.opponents.WatchThenRaidOpponent`: ``guard-raid`` whose team holds its first 20 steps only
-    while an enemy ground unit stands within 12 (Manhattan) of the own flag, its sitter on the flag for 30 steps
-    whatever comes.
+    while an enemy ground unit stands within 16 (Manhattan) of the own flag and, from step 6 on, not within 2 of
+    the border in its own territory (where ``patrol`` walks), its sitter on the flag for 30 steps whatever comes;
+``watch-raid, radius 12, no band``
+    the seventh session's rule: any enemy within 12 counts.
 
 Run: ``python benchmarks/heuristic_ceiling.py [--games 300]``; writes ``results/heuristic_ceiling.json``.
 """
@@ -43,6 +47,8 @@ from hrlctf.envs.opponents import (
     DefendOpponent,
     DefendThenAttackOpponent,
     DefendThenRaidOpponent,
+    RaidOpponent,
+    WatchThenRaidOpponent,
     make_opponent,
 )
 from hrlctf.game.config import preset
@@ -64,11 +70,13 @@ def strategies() -> dict[str, Any]:
     for wait in (10, 20, 30):
         out[f"defend-then-astar:{wait}"] = lambda c, t, w=wait: DefendThenAttackOpponent(c, t, hold_steps=w)
     out["raid"] = lambda c, t: make_opponent("raid", c, t)
+    out["raid, home margin 0"] = lambda c, t: RaidOpponent(c, t, home_margin=0)
     out["defend-raid, index guards"] = lambda c, t: DefendThenRaidByIndex(c, t)
     out["defend-raid"] = lambda c, t: make_opponent("defend-raid", c, t)
     out["defend, sitter"] = lambda c, t: DefendOpponent(c, t, assign="nearest", sit=True)
     out["guard-raid"] = lambda c, t: make_opponent("guard-raid", c, t)
     out["watch-raid"] = lambda c, t: make_opponent("watch-raid", c, t)
+    out["watch-raid, radius 12, no band"] = lambda c, t: WatchThenRaidOpponent(c, t, watch_radius=12, band_after=10**6)
     return out
 
 
