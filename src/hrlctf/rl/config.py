@@ -228,13 +228,14 @@ def _thesis_tuned() -> TrainConfig:
 
 def _thesis_kickstart() -> TrainConfig:
     """``thesis-tuned`` with the clock channel (``game.obs.clock``), kickstarted (:mod:`hrlctf.rl.teacher`) by
-    the ``guard-raid`` heuristic: the distillation weight starts at 3 and falls linearly over 3M game steps (so
-    it was still about 2 after an hour, 0.9M steps, on 2 CPU cores): the best all-round flat-PPO result measured
-    on the CPU (docs/performance.md). Until the sixth session the preset was taught by ``defend-astar``, without
-    the clock."""
+    the ``watch-raid`` heuristic: the distillation weight starts at 3 and falls linearly over 3M game steps (so
+    it is still about 2 after an hour, 0.96M steps, on 2 CPU cores): the best flat-PPO result measured on the
+    CPU (docs/performance.md, round 5: 0.93 / 0.93 / 0.84 against random / patrol / A* after 58 minutes).
+    Taught by ``guard-raid`` until the eighth session, and by ``defend-astar``, without the clock, until the
+    sixth."""
     base = _thesis_tuned()
     game = base.game.replace(obs=replace(base.game.obs, clock=True))
-    return replace(base, game=game, teacher=TeacherConfig(policy="guard-raid", coef=3.0, decay_steps=3_000_000))
+    return replace(base, game=game, teacher=TeacherConfig(policy="watch-raid", coef=3.0, decay_steps=3_000_000))
 
 
 #: Table 4.1's partial games: (blue ground units, red ground units, red policies, sub-reward).
@@ -270,7 +271,7 @@ def train_preset(name: str) -> TrainConfig:
     """The named training preset: ``thesis`` (thesis game, compact network), ``thesis-net`` (thesis game
     and network), ``thesis-tuned`` (thesis game, compact network, the best flat-PPO settings measured on the
     CPU), ``thesis-kickstart`` (``thesis-tuned`` with the clock channel and a decaying distillation loss towards
-    the ``guard-raid`` heuristic), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and
+    the ``watch-raid`` heuristic), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and
     ``sub-attack``, ``sub-scout``, ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy
     library)."""
     if name not in TRAIN_PRESETS:
