@@ -453,6 +453,23 @@ def test_raid_keeps_clear_of_defenders_and_beats_astar_against_random():
     assert wins["raid"] >= 0.85 * n and wins["raid"] > wins["astar"], wins
 
 
+def _random_play(eng: Engine, s: GameState, steps: int):
+    """Yield ``s`` before each of ``steps`` steps in which both teams play ``random`` (positions to check a rule
+    on), then once after the last."""
+    walk = [make_opponent("random", eng.cfg, t) for t in (0, 1)]
+    units = [s.layout.team_units(t) for t in (0, 1)]
+    acts = np.zeros((s.n_games, s.layout.n_units), np.int8)
+    for p in walk:
+        p.seed(np.arange(s.n_games))
+        p.reset(s)
+    for _ in range(steps):
+        yield s
+        for t, p in enumerate(walk):
+            acts[:, units[t]] = p.act(s)
+        eng.step(s, acts)
+    yield s
+
+
 def test_raid_cut_off_keeps_away_from_the_defenders():
     """With margins that block every cell but the enemy flag, every raider not next to that flag is cut off;
     each then takes the move (stay included) whose landing cell is farthest (Chebyshev, up to 3) from the red
@@ -461,22 +478,14 @@ def test_raid_cut_off_keeps_away_from_the_defenders():
     eng = engine("thesis")
     n = 24
     s = eng.new_state(n, seeds=310)
-    walk = [make_opponent("random", eng.cfg, t) for t in (0, 1)]
     bu, ru = s.layout.team_units(0), s.layout.team_units(1)
-    acts = np.zeros((n, s.layout.n_units), np.int8)
-    for p in walk:
-        p.seed(np.arange(n))
-        p.reset(s)
     raid = RaidOpponent(eng.cfg, 0, margin=40, home_margin=40)
     raid.seed(np.arange(n))
     raid.reset(s)
     checked = 0
     dr, dc = (0, -1, 0, 1, 0), (0, 0, 1, 0, -1)
     h, w = s.shape
-    for _ in range(12):
-        for t, p in enumerate(walk):
-            acts[:, (bu, ru)[t]] = p.act(s)
-        eng.step(s, acts)
+    for _ in _random_play(eng, s, 12):
         got = raid.act(s)
         for i in np.flatnonzero(~s.done):
             fr, fc = (int(x) for x in s.flags[i, 1])
@@ -640,15 +649,9 @@ def test_watch_raid_takes_enemies_in_their_border_band_for_guards_from_step_6():
     n = 32
     s = eng.new_state(n, seeds=320)
     me = WatchThenRaidOpponent(eng.cfg, 0)
-    walk = [make_opponent("random", eng.cfg, t) for t in (0, 1)]
-    bu, ru = s.layout.team_units(0), s.layout.team_units(1)
-    acts = np.zeros((n, s.layout.n_units), np.int8)
-    for p in walk:
-        p.seed(np.arange(n))
-        p.reset(s)
     h, w = s.shape
     seen_guard = seen_other = 0
-    for _ in range(10):
+    for _ in _random_play(eng, s, 10):
         pos, ok = me.seen_enemies(s)
         got = me.guarding_border(s, pos)
         for i in range(n):
@@ -663,9 +666,6 @@ def test_watch_raid_takes_enemies_in_their_border_band_for_guards_from_step_6():
         flag = s.flags[:, 0].astype(int)
         d = np.abs(pos - flag[:, None]).sum(-1)
         np.testing.assert_array_equal(me.watched(s), ((d <= me.watch_radius) & ok & ~got).any(1))
-        for t, p in enumerate(walk):
-            acts[:, (bu, ru)[t]] = p.act(s)
-        eng.step(s, acts)
     assert seen_guard > 50 and seen_other > 50, (seen_guard, seen_other)
     for key in ("band", "band_after"):
         with pytest.raises(ValueError, match=key):
