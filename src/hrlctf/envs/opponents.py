@@ -2023,10 +2023,11 @@ class DefendThenAttackOpponent(Opponent):
     :class:`DefendThenRaidOpponent` raids instead of A*. With ``sit`` the defence puts one defender on the own
     flag (the living ground unit nearest it, :meth:`DefendOpponent.sitter`; the guard cells then go to the
     nearest defenders); once it attacks, every unit attacks. (A sitter that stays home while the others attack
-    measured worse: 0.88 / 0.78 / 0.93 against random / patrol / A*, the three raiders drawing often.)
+    measured worse in the sixth session, with the raider of then: 0.88 / 0.78 / 0.93 against random / patrol /
+    A*, the three raiders drawing often.)
 
     On the thesis game (``benchmarks/heuristic_ceiling.py``) it wins 0.77 / 0.83 / 0.83 against random / patrol /
-    A* over 300 games (``guard-raid`` does best, 0.93 / 0.82 / 0.93): A* rushes the flag within 20 steps, so a team that
+    A* over 300 games (``watch-raid`` does best, 0.95 / 0.93 / 0.94): A* rushes the flag within 20 steps, so a team that
     attacks at once loses to it, while one that only defends never wins. Reads enemy positions only where the
     team sees them (``cfg.obs.full`` False), like its members. The members draw from their own streams
     (``OPPONENT_STREAM + 11`` and ``+ 12``). ``hold_steps`` (default 20): the steps at the start of an episode
@@ -2121,7 +2122,7 @@ class DefendThenAttackOpponent(Opponent):
 class DefendThenRaidOpponent(DefendThenAttackOpponent):
     """``defend-astar``'s hold rule, with guard cells assigned to the nearest defenders every step (``defend``
     with ``assign = "nearest"``) and a :class:`RaidOpponent` (around the enemy's defenders, ``margin`` 2)
-    instead of A* once it attacks: 0.91 / 0.84 / 0.80 against random / patrol / A* on the thesis game
+    instead of A* once it attacks: 0.92 / 0.89 / 0.80 against random / patrol / A* on the thesis game
     (``benchmarks/heuristic_ceiling.py``), and a teacher (:mod:`hrlctf.rl.teacher`) whose every decision
     but the hold rule's step count follows from the board (which ``game.obs.clock`` shows too).
     """
