@@ -12,6 +12,12 @@ over ``decay_steps`` game steps (``0``: it stays constant), so the policy starts
 own objective takes over: the policy is free to become better than its teacher. The teacher never acts in the
 game; only its advice is recorded.
 
+With ``early_steps`` > 0 the samples taken in a game's first ``early_steps`` steps are weighted by ``early_coef``
+instead, a constant that does not decay: where a teacher is much better than what PPO finds in one phase of the
+game (``watch-raid``'s defence against A*'s rush in the first 20 steps), the policy keeps following it there
+while it is free to leave it elsewhere. The loss term is then the mean over the living agents' samples of
+``w * -log pi(a_teacher | s)``, with ``w`` = ``early_coef`` or ``coef(step)``.
+
 Configuration: :class:`TeacherConfig` (``TrainConfig.teacher``); off by default. Only flat PPO runs take a
 teacher: an HC's outputs are options, which a heuristic does not choose.
 """
@@ -31,8 +37,11 @@ from ..game.state import GameState
 __all__ = ["TeacherConfig", "Teacher", "TEACHER_FIELDS"]
 
 #: Extra log columns of a kickstarted run: the distillation weight of the iteration, the cross-entropy from the
-#: teacher's actions to the policy, and how often the policy's most likely action is the teacher's.
-TEACHER_FIELDS = ("teacher_coef", "teacher_ce", "teacher_agreement")
+#: teacher's actions to the policy, how often the policy's most likely action is the teacher's, and that
+#: agreement on the samples of the games' first ``early_steps`` steps and on the others (NaN where there are none:
+#: with ``early_steps`` 0 every sample is a late one).
+TEACHER_FIELDS = ("teacher_coef", "teacher_ce", "teacher_agreement", "teacher_agreement_early",
+                  "teacher_agreement_late")
 
 
 @dataclass(frozen=True)
@@ -41,12 +50,15 @@ class TeacherConfig:
 
     ``policy``: a heuristic of :data:`hrlctf.envs.opponents.OPPONENTS` (``""``: no teacher, the default);
     ``coef``: the distillation loss's weight at the start; ``decay_steps``: game steps over which that weight
-    falls linearly to 0 (``0``: it stays at ``coef``).
+    falls linearly to 0 (``0``: it stays at ``coef``); ``early_steps``: the first steps of every game whose
+    samples are weighted by the constant ``early_coef`` instead (``0``: none, the default).
     """
 
     policy: str = ""
     coef: float = 1.0
     decay_steps: int = 0
+    early_steps: int = 0
+    early_coef: float = 0.0
 
     @property
     def enabled(self) -> bool:
@@ -68,6 +80,11 @@ class TeacherConfig:
         _check(isinstance(self.decay_steps, int) and not isinstance(self.decay_steps, bool)
                and 0 <= self.decay_steps <= 10**13, f"{name}.decay_steps",
                "an integer >= 0 (game steps; 0 = no decay)", self.decay_steps)
+        _check(isinstance(self.early_steps, int) and not isinstance(self.early_steps, bool)
+               and 0 <= self.early_steps <= 10**6, f"{name}.early_steps",
+               "an integer in [0, 1000000] (steps of a game; 0 = off)", self.early_steps)
+        _check(isinstance(self.early_coef, int | float) and not isinstance(self.early_coef, bool)
+               and 0.0 <= self.early_coef <= 100.0, f"{name}.early_coef", "a number in [0, 100]", self.early_coef)
 
     def coef_at(self, global_step: int) -> float:
         """The distillation weight after ``global_step`` game steps (0 when no teacher is set)."""
@@ -76,6 +93,10 @@ class TeacherConfig:
         if self.decay_steps == 0:
             return float(self.coef)
         return float(self.coef) * max(0.0, 1.0 - global_step / self.decay_steps)
+
+    def early(self, t: np.ndarray) -> np.ndarray:
+        """Whether samples taken at game steps ``t`` get the constant ``early_coef`` (``t < early_steps``)."""
+        return np.asarray(t) < self.early_steps
 
 
 class Teacher:

@@ -190,6 +190,7 @@ class Trainer:
         if cfg.teacher.enabled:
             self.teacher = Teacher(cfg.teacher, cfg.game, base.team, p.num_envs, cfg.seed)
             self.buf_teacher = torch.zeros((t, b), dtype=torch.int64)
+            self.buf_early = torch.zeros((t, b), dtype=torch.bool)  # taken in a game's first teacher.early_steps
         self._ep_return = np.zeros(p.num_envs)
         #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
         self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(opponent_name(o) for o in cfg.opponents))
@@ -300,6 +301,7 @@ class Trainer:
                     self.buf_sub_val[t] = self._dead_take_team_value(self.buf_sub_val[t], alive)
             if self.teacher is not None:  # its advice in the state the policy acts in
                 self.buf_teacher[t] = torch.from_numpy(self.teacher.actions(self.base.state).reshape(-1))
+                self.buf_early[t] = torch.from_numpy(np.repeat(self.cfg.teacher.early(self.base.state.t), a_n))
             t1 = time.perf_counter()
             self.obs, rew, term, trunc, info = self.env.step(env_act.view(n, a_n).numpy())
             t2 = time.perf_counter()
@@ -433,7 +435,9 @@ class Trainer:
         self._schedule_lr(self.opt, p.lr)
         t0 = time.perf_counter()
         teacher_coef = self.cfg.teacher.coef_at(self.global_step)
+        early_coef = float(self.cfg.teacher.early_coef)
         t_stats: dict[str, list[float]] = {"teacher_ce": [], "teacher_agreement": []}
+        agree_phase = np.zeros((2, 2))  # [late, early] x [agreeing samples, samples]
 
         def loss_of(mb: torch.Tensor) -> Any:
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
@@ -448,11 +452,16 @@ class Trainer:
                             normalize_advantages=p.normalize_advantages)
             if self.teacher is not None:  # kickstarting: cross-entropy from the teacher's actions
                 advice = self.buf_teacher.reshape(-1)[mb].to(self.device)
-                ce = -logp_all.gather(1, advice[:, None]).mean()
-                if teacher_coef > 0.0:
-                    loss.total = loss.total + teacher_coef * ce
-                t_stats["teacher_ce"].append(ce.item())
-                t_stats["teacher_agreement"].append((logits.argmax(-1) == advice).float().mean().item())
+                early = self.buf_early.reshape(-1)[mb].to(self.device)
+                ce_i = -logp_all.gather(1, advice[:, None]).squeeze(1)
+                weight = torch.where(early, early_coef, teacher_coef)
+                if teacher_coef > 0.0 or (early_coef > 0.0 and bool(early.any())):
+                    loss.total = loss.total + (weight * ce_i).mean()
+                agree = logits.argmax(-1) == advice
+                t_stats["teacher_ce"].append(ce_i.mean().item())
+                t_stats["teacher_agreement"].append(agree.float().mean().item())
+                for k, sel in enumerate((~early, early)):
+                    agree_phase[k] += (int((agree & sel).sum()), int(sel.sum()))
             return loss
 
         def clip() -> None:
@@ -466,6 +475,8 @@ class Trainer:
         if self.teacher is not None:
             out["teacher_coef"] = teacher_coef
             out.update({k: float(np.mean(v)) if v else float("nan") for k, v in t_stats.items()})
+            for k, name in enumerate(("teacher_agreement_late", "teacher_agreement_early")):
+                out[name] = float(agree_phase[k, 0] / agree_phase[k, 1]) if agree_phase[k, 1] else float("nan")
         if self.finetune:  # after the HC's own update: the sub-policies' PPO update on every step they acted
             out.update(self._update_subpolicies(obs_last))
         out["time_update_s"] = time.perf_counter() - t0
