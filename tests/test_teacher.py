@@ -107,6 +107,19 @@ def test_the_distillation_loss_makes_the_policy_follow_the_teacher():
     assert max(r["teacher_ce"] for r in last[5.0]) < 0.3 < min(r["teacher_ce"] for r in last[0.0])
 
 
+def test_the_early_weight_applies_to_a_games_first_steps_only():
+    """``early_steps`` 2 with ``early_coef`` 5 and ``coef`` 0: the policy follows a teacher that stays on the
+    samples of each game's first two steps, where the same run with ``early_coef`` 0 never stays (it learns to
+    move, to capture); the early and late agreements are logged apart."""
+    early = {}
+    for ec in (0.0, 5.0):
+        cfg = tiny(TeacherConfig(policy="stay", coef=0.0, early_steps=2, early_coef=ec), total_steps=30 * 128)
+        rows = Trainer(apply_overrides(cfg, ["game.obs.clock=true"])).train(progress=False)
+        assert all(r["teacher_coef"] == 0.0 for r in rows)
+        early[ec] = float(np.nanmean([r["teacher_agreement_early"] for r in rows[-5:]]))
+    assert early[5.0] > 0.95 and early[0.0] < 0.3, early
+
+
 def test_the_clock_lets_a_policy_follow_a_rule_of_time():
     """``defend-astar`` holds for its first 20 steps, then attacks. Standing at its guard cell, the board looks the
     same before and after step 20, so only a policy that sees the clock (``game.obs.clock``) can follow both."""
@@ -146,6 +159,9 @@ def test_kickstarted_runs_resume_exactly(tmp_path):
     ('teacher.policy="astar,defend"', "teacher.policy"),
     ("teacher.coef=-1", "teacher.coef"),
     ("teacher.decay_steps=-5", "teacher.decay_steps"),
+    ("teacher.early_steps=-1", "teacher.early_steps"),
+    ("teacher.early_steps=2.5", "teacher.early_steps"),
+    ("teacher.early_coef=101", "teacher.early_coef"),
 ])
 def test_bad_teacher_settings_name_the_field(override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
