@@ -798,3 +798,54 @@ def test_unknown_names_are_rejected_with_the_allowed_ones():
     assert opp.name == "defend" and make_opponent(opp, cfg, 0) is opp
     with pytest.raises(ValueError):
         make_opponent(opp, cfg, 1)
+
+
+TIE_FREE = [k for k, v in OPPONENTS.items() if v.random_only_on_ties]
+
+
+@pytest.mark.parametrize("name", TIE_FREE)
+def test_first_ties_make_play_a_function_of_the_state(name):
+    """With ``break_ties("first")`` two copies seeded apart give the same actions on every state of random play,
+    where random tie-breaks give different ones somewhere (but for ``stay`` and ``raid``, whose ground units
+    never tie: raid's field descent takes the first best move already)."""
+    eng = engine("thesis")
+    s = eng.new_state(32, seeds=77)
+    copies = {t: [make_opponent(name, eng.cfg, 0).break_ties(t) for _ in range(2)] for t in ("random", "first")}
+    for pair in copies.values():
+        for k, p in enumerate(pair):
+            p.seed(np.arange(32) + 1000 * k)
+            p.reset(s)
+    differ = 0
+    for st_ in _random_play(eng, s, 40):
+        a, b = (p.act(st_) for p in copies["first"])
+        np.testing.assert_array_equal(a, b)
+        r1, r2 = (p.act(st_) for p in copies["random"])
+        differ += int((r1 != r2).sum())
+    assert differ > 0 or name in ("stay", "raid"), name
+
+
+def test_first_ties_take_the_first_tied_move_in_action_order():
+    """A*: the first ground unit (it moves before any teammate claims a cell) takes the lowest action among those
+    random tie-breaks give it; every unit takes one of the moves random tie-breaks give it."""
+    eng = engine("thesis")
+    s = eng.new_state(16, seeds=5)
+    for st_ in _random_play(eng, s, 12):
+        first = make_opponent("astar", eng.cfg, 0).break_ties("first")
+        first.seed(np.arange(16))
+        seen = []
+        for k in range(40):
+            p = make_opponent("astar", eng.cfg, 0)
+            p.seed(np.arange(16) + 100 * k)
+            seen.append(p.act(st_))
+        seen = np.stack(seen)
+        got = first.act(st_)
+        np.testing.assert_array_equal(got[:, 0], seen[:, :, 0].min(axis=0))
+        assert ((seen == got[None]).any(axis=0) | st_.done[:, None]).all()
+
+
+@pytest.mark.parametrize("name", [k for k in OPPONENTS if k not in TIE_FREE])
+def test_first_ties_are_refused_where_moves_are_random_draws(name):
+    with pytest.raises(ValueError, match="ties = 'first' is not allowed for .*allowed for .*astar"):
+        make_opponent(name, preset("thesis"), 0).break_ties("first")
+    with pytest.raises(ValueError, match="ties = 'sometimes'.*random, first"):
+        make_opponent(name, preset("thesis"), 0).break_ties("sometimes")

@@ -46,12 +46,14 @@ def test_following_the_advice_plays_like_the_teacher(team):
     assert wins >= 0.8 * games, (wins, games)  # A* against stay captures > 0.6 of 96 games in 200 steps
 
 
-def test_advice_is_the_heuristics_action_and_restores_exactly():
+@pytest.mark.parametrize("ties", ["random", "first"])
+def test_advice_is_the_heuristics_action_and_restores_exactly(ties):
     cfg = apply_overrides(preset("thesis"), ["map.bank_size=16"])
     env = CTFVectorEnv(cfg, num_envs=6, team="red", opponent="random", seed=1)
     env.reset(seed=1)
-    teacher = Teacher(TeacherConfig(policy="defend-astar"), env.config, env.team, 6, seed=4)
-    twin = make_opponent("defend-astar", env.config, env.team)
+    teacher = Teacher(TeacherConfig(policy="defend-astar", ties=ties), env.config, env.team, 6, seed=4)
+    assert teacher.player.ties == teacher.player.defend.ties == teacher.player.attack.ties == ties
+    twin = make_opponent("defend-astar", env.config, env.team).break_ties(ties)
     twin.set_state(teacher.get_state())
     rng = np.random.default_rng(0)
     for _ in range(5):
@@ -162,10 +164,12 @@ def test_kickstarted_runs_resume_exactly(tmp_path):
     ("teacher.early_steps=-1", "teacher.early_steps"),
     ("teacher.early_steps=2.5", "teacher.early_steps"),
     ("teacher.early_coef=101", "teacher.early_coef"),
+    ('teacher.ties="sometimes"', "teacher.ties"),
+    ('teacher.policy="patrol" & teacher.ties="first"', "teacher.ties"),
 ])
 def test_bad_teacher_settings_name_the_field(override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
-        apply_overrides(train_preset("tiny"), [override])
+        apply_overrides(train_preset("tiny"), override.split(" & "))
 
 
 def test_a_teacher_is_refused_for_an_hc_run():

@@ -58,6 +58,7 @@ __all__ = [
     "WatchThenRaidOpponent",
     "SamplerOpponent",
     "OPPONENTS",
+    "TIES",
     "make_opponent",
 ]
 
@@ -221,6 +222,15 @@ def _claim(i, r, c, a, sp, air, obstacles, occ):
 
 
 @njit(cache=True)
+def _tie(rng, i, n):
+    """Which of ``n`` tied choices to take: uniform from game ``i``'s stream, or the first (0) when ``rng`` is
+    empty (an opponent with ``ties = "first"``, :meth:`Opponent.break_ties`)."""
+    if rng.shape[0] == 0:
+        return 0
+    return randint(rng, i, n)
+
+
+@njit(cache=True)
 def _descend(i, r, c, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units, rng):
     """The action whose landing cell has the smallest ``field`` value in [0, cur) (random ties).
 
@@ -244,7 +254,7 @@ def _descend(i, r, c, sp, air, field, cur, obstacles, territory, team, terr_only
             n_best += 1
     if n_best == 0:
         return 0
-    pick = randint(rng, i, n_best) if n_best > 1 else 0
+    pick = _tie(rng, i, n_best) if n_best > 1 else 0
     k = 0
     for a in range(1, 5):
         lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, allow_units)
@@ -305,7 +315,7 @@ def _greedy(i, r, c, tr, tc, sp, air, obstacles, territory, team, terr_only, occ
     elif abs(dc) > abs(dr):
         first = ah
         second = av
-    elif randint(rng, i, 2) == 0:
+    elif _tie(rng, i, 2) == 0:
         first = av
         second = ah
     else:
@@ -337,7 +347,7 @@ def _approach(i, r, c, tr, tc, sp, air, obstacles, territory, team, terr_only, o
             n_best += 1
     if n_best == 0:
         return 0
-    pick = randint(rng, i, n_best) if n_best > 1 else 0
+    pick = _tie(rng, i, n_best) if n_best > 1 else 0
     k = 0
     for a in range(1, 5):
         lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, False)
@@ -1576,6 +1586,11 @@ def _as_mask(mask: np.ndarray | None, n: int) -> np.ndarray:
     return np.ascontiguousarray(m, dtype=np.bool_)
 
 
+#: The ways to break ties between equally good moves (:meth:`Opponent.break_ties`).
+TIES = ("random", "first")
+_NO_STREAM = np.zeros(0, np.uint64)  # the kernels' "first tie" stream (:func:`_tie`)
+
+
 class Opponent:
     """Base class of the batched heuristic opponents.
 
@@ -1592,6 +1607,12 @@ class Opponent:
     name: str = "opponent"
     #: whether the opponent needs the per-game static BFS fields from the flags
     needs_maps: bool = False
+    #: how ties between equally good moves are broken: ``"random"`` (from the game's stream) or ``"first"``
+    #: (the first in action order, up / right / down / left): :meth:`break_ties`
+    ties: str = "random"
+    #: whether the opponent draws random numbers only to break ties, so that ``ties = "first"`` makes its play a
+    #: function of the state (:meth:`break_ties` refuses ``"first"`` for the others)
+    random_only_on_ties: bool = False
 
     def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None) -> None:
         if team not in (0, 1) or isinstance(team, bool):
@@ -1630,6 +1651,24 @@ class Opponent:
         out = np.zeros((state.n_games, self.n_units), np.int8)
         self._act(state, np.logical_not(state.done), out)
         return out
+
+    def break_ties(self, ties: str) -> Opponent:
+        """Set :attr:`ties` and return this opponent. ``"first"`` is allowed only where
+        :attr:`random_only_on_ties` holds (``stay``, ``astar``, ``defend``, ``raid`` and the teams built from them,
+        ``ValueError`` naming those otherwise): their play is then a function of the state, which a policy
+        distilled from them can match exactly (:mod:`hrlctf.rl.teacher`)."""
+        if ties not in TIES:
+            raise ValueError(f"ties = {ties!r} is not allowed; expected one of {', '.join(TIES)}")
+        if ties == "first" and not self.random_only_on_ties:
+            ok = ", ".join(k for k, v in OPPONENTS.items() if v.random_only_on_ties)
+            raise ValueError(f"ties = 'first' is not allowed for {self.name}: it draws random moves, not only "
+                             f"tie-breaks; allowed for {ok}")
+        self.ties = ties
+        return self
+
+    def _tie_stream(self) -> np.ndarray:
+        """The stream the kernels break ties from: :attr:`rng`, or an empty one with ``ties = "first"``."""
+        return _NO_STREAM if self.ties == "first" else self.rng
 
     # ------------------------------------------------------------------ checkpointing
     def get_state(self) -> dict[str, Any]:
@@ -1782,6 +1821,7 @@ class Opponent:
 class StayOpponent(Opponent):
     """Every unit stays (action 0) every step."""
 
+    random_only_on_ties = True
     name = "stay"
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
@@ -1841,6 +1881,7 @@ class AStarOpponent(_MapOpponent):
     cell lowers it. UAVs fly straight-line greedy toward the enemy flag.
     """
 
+    random_only_on_ties = True
     name = "astar"
 
     def _alloc(self, n: int, h: int, w: int) -> None:
@@ -1849,7 +1890,8 @@ class AStarOpponent(_MapOpponent):
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         fn = _astar_parallel if self._use_parallel(state.n_games) else _astar_serial
-        fn(active, *self._common(state), self._free, self._dist, self._free2, self._dist2, self._queue, self.rng, out)
+        fn(active, *self._common(state), self._free, self._dist, self._free2, self._dist2, self._queue,
+           self._tie_stream(), out)
 
 
 class DefendOpponent(_MapOpponent):
@@ -1872,6 +1914,7 @@ class DefendOpponent(_MapOpponent):
     each other, no enemy can capture while it lives (it fights there with the territory bias).
     """
 
+    random_only_on_ties = True
     name = "defend"
     ASSIGN = ("index", "nearest")
 
@@ -1932,7 +1975,7 @@ class DefendOpponent(_MapOpponent):
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         fn = _defend_parallel if self._use_parallel(state.n_games) else _defend_serial
         fn(active, *self._common(state), self._guard, self.assign == "nearest", self.sit, self._tfree, self._chase,
-           self._dist, self._queue, self.rng, out)
+           self._dist, self._queue, self._tie_stream(), out)
 
 
 class PatrolOpponent(_MapOpponent):
@@ -2001,6 +2044,7 @@ class RaidOpponent(_MapOpponent):
     lost to patrol by about a quarter (1.21 to 0.89 a game over 600 other seeds, where both won 0.93).
     """
 
+    random_only_on_ties = True
     name = "raid"
 
     def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, margin: int = 2,
@@ -2014,7 +2058,7 @@ class RaidOpponent(_MapOpponent):
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         _raid_serial(active, *self._common(state), self.margin, self.home_margin, self._free, self._dist,
-                     self._queue, self.rng, out)
+                     self._queue, self._tie_stream(), out)
 
 
 class DefendThenAttackOpponent(Opponent):
@@ -2034,6 +2078,7 @@ class DefendThenAttackOpponent(Opponent):
     during which the team defends whatever it sees.
     """
 
+    random_only_on_ties = True
     name = "defend-astar"
     #: how the defend member assigns guard cells (:class:`DefendOpponent`)
     assign = "index"
@@ -2058,6 +2103,13 @@ class DefendThenAttackOpponent(Opponent):
 
     def _attacker(self, cfg: GameConfig, team: int, parallel: bool | None) -> Opponent:
         return AStarOpponent(cfg, team, parallel=parallel)
+
+    def break_ties(self, ties: str) -> Opponent:
+        """Set :attr:`ties` for this team and both members (:meth:`Opponent.break_ties`)."""
+        super().break_ties(ties)
+        self.defend.break_ties(ties)
+        self.attack.break_ties(ties)
+        return self
 
     def seed(self, seeds: np.ndarray) -> None:
         """Seed both members' streams from the per-game ``seeds``."""

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..envs.opponents import OPPONENTS, make_opponent, opponent_name
+from ..envs.opponents import OPPONENTS, TIES, make_opponent, opponent_name
 from ..game.config import ConfigError, GameConfig, _check
 from ..game.observe import to_canonical_actions
 from ..game.state import GameState
@@ -51,7 +51,10 @@ class TeacherConfig:
     ``policy``: a heuristic of :data:`hrlctf.envs.opponents.OPPONENTS` (``""``: no teacher, the default);
     ``coef``: the distillation loss's weight at the start; ``decay_steps``: game steps over which that weight
     falls linearly to 0 (``0``: it stays at ``coef``); ``early_steps``: the first steps of every game whose
-    samples are weighted by the constant ``early_coef`` instead (``0``: none, the default).
+    samples are weighted by the constant ``early_coef`` instead (``0``: none, the default); ``ties``: how the
+    teacher breaks ties between equally good moves (:meth:`hrlctf.envs.opponents.Opponent.break_ties`):
+    ``"random"`` (default, as it plays) or ``"first"``, which makes its advice a function of the state the
+    learner sees, so one state never gets two answers (for the heuristics that draw random numbers only on ties).
     """
 
     policy: str = ""
@@ -59,6 +62,7 @@ class TeacherConfig:
     decay_steps: int = 0
     early_steps: int = 0
     early_coef: float = 0.0
+    ties: str = "random"
 
     @property
     def enabled(self) -> bool:
@@ -85,6 +89,11 @@ class TeacherConfig:
                "an integer in [0, 1000000] (steps of a game; 0 = off)", self.early_steps)
         _check(isinstance(self.early_coef, int | float) and not isinstance(self.early_coef, bool)
                and 0.0 <= self.early_coef <= 100.0, f"{name}.early_coef", "a number in [0, 100]", self.early_coef)
+        _check(self.ties in TIES, f"{name}.ties", " or ".join(repr(t) for t in TIES), self.ties)
+        if self.ties == "first" and self.policy and not OPPONENTS[opponent_name(self.policy)].random_only_on_ties:
+            ok = ", ".join(k for k, v in OPPONENTS.items() if v.random_only_on_ties)
+            raise ConfigError(f"{name}.ties = 'first' is not allowed with {name}.policy = {self.policy!r}, which "
+                              f"draws random moves, not only tie-breaks; allowed policies: {ok}")
 
     def coef_at(self, global_step: int) -> float:
         """The distillation weight after ``global_step`` game steps (0 when no teacher is set)."""
@@ -112,7 +121,7 @@ class Teacher:
             raise ValueError("Teacher needs teacher.policy set")
         self.cfg = cfg
         self.team = int(team)
-        self.player = make_opponent(cfg.policy, game, self.team)
+        self.player = make_opponent(cfg.policy, game, self.team).break_ties(cfg.ties)
         self.player.seed(np.arange(n_games, dtype=np.int64) + (int(seed) + 1) * 1_000_003)
 
     def actions(self, state: GameState) -> np.ndarray:
