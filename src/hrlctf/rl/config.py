@@ -229,13 +229,16 @@ def _thesis_tuned() -> TrainConfig:
 def _thesis_kickstart() -> TrainConfig:
     """``thesis-tuned`` with the clock channel (``game.obs.clock``), kickstarted (:mod:`hrlctf.rl.teacher`) by
     the ``watch-raid`` heuristic: the distillation weight starts at 3 and falls linearly over 3M game steps (so
-    it is still about 2 after an hour, 0.96M steps, on 2 CPU cores): the best flat-PPO result measured on the
-    CPU (docs/performance.md, round 5: 0.93 / 0.93 / 0.84 against random / patrol / A* after 58 minutes).
-    Taught by ``guard-raid`` until the eighth session, and by ``defend-astar``, without the clock, until the
-    sixth."""
+    it is still about 2 after an hour, 0.96M steps, on 2 CPU cores), except on the samples of a game's first
+    30 steps (``early_steps``), which keep the weight 6 (``early_coef``): the hold against A*'s rush is where
+    the teacher is best and the learner worst. After 58 minutes on 2 CPU cores its most likely actions win
+    0.93 / 0.94 / 0.91 against random / patrol / A* (docs/performance.md, round 6: the learning bar); without
+    the early weight 0.93 / 0.92 / 0.88. Taught by ``guard-raid`` until the eighth session, and by
+    ``defend-astar``, without the clock, until the sixth."""
     base = _thesis_tuned()
     game = base.game.replace(obs=replace(base.game.obs, clock=True))
-    return replace(base, game=game, teacher=TeacherConfig(policy="watch-raid", coef=3.0, decay_steps=3_000_000))
+    teacher = TeacherConfig(policy="watch-raid", coef=3.0, decay_steps=3_000_000, early_steps=30, early_coef=6.0)
+    return replace(base, game=game, teacher=teacher)
 
 
 #: Table 4.1's partial games: (blue ground units, red ground units, red policies, sub-reward).
