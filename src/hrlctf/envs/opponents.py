@@ -5,6 +5,9 @@ An opponent plays one team (0 blue, 1 red) of every game of a batch. ``act(state
 team's units in layout order (ground first, then UAVs). Every opponent owns one random stream per
 game (SplitMix64, seeded with :func:`hrlctf.game.rng.seed_states` and ``OPPONENT_STREAM``), so game
 ``k``'s actions depend only on its seed and its own states, never on the batch size or its slot.
+Where an opponent draws only to break ties between equally good moves (``stay``, ``astar``, ``defend``,
+``raid`` and the teams built from them), ``break_ties("first")`` takes the first of them in action order
+instead: its play is then a function of the state alone.
 
 What an opponent reads: the static map (obstacles, territory, flags) and its own units freely;
 enemy units only where its team sees them when ``cfg.obs.full`` is False
