@@ -1611,7 +1611,8 @@ class Opponent:
     #: whether the opponent needs the per-game static BFS fields from the flags
     needs_maps: bool = False
     #: how ties between equally good moves are broken: ``"random"`` (from the game's stream) or ``"first"``
-    #: (the first in action order, up / right / down / left): :meth:`break_ties`
+    #: (the first in action order, up / right / down / left; between the two axes of a straight-line greedy
+    #: move, the vertical one): :meth:`break_ties`
     ties: str = "random"
     #: whether the opponent draws random numbers only to break ties, so that ``ties = "first"`` makes its play a
     #: function of the state (:meth:`break_ties` refuses ``"first"`` for the others)
