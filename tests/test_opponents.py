@@ -20,6 +20,7 @@ from hrlctf.envs.opponents import (
     SamplerOpponent,
     WatchThenRaidOpponent,
     _run_bfs,
+    first_ties_allowed,
     make_opponent,
 )
 from hrlctf.game.config import GameConfig, MapConfig, ObsConfig, TeamConfig, preset
@@ -800,7 +801,7 @@ def test_unknown_names_are_rejected_with_the_allowed_ones():
         make_opponent(opp, cfg, 1)
 
 
-TIE_FREE = [k for k, v in OPPONENTS.items() if v.random_only_on_ties]
+TIE_FREE = first_ties_allowed()
 
 
 @pytest.mark.parametrize("name", TIE_FREE)

@@ -62,6 +62,7 @@ __all__ = [
     "SamplerOpponent",
     "OPPONENTS",
     "TIES",
+    "first_ties_allowed",
     "make_opponent",
 ]
 
@@ -1664,9 +1665,8 @@ class Opponent:
         if ties not in TIES:
             raise ValueError(f"ties = {ties!r} is not allowed; expected one of {', '.join(TIES)}")
         if ties == "first" and not self.random_only_on_ties:
-            ok = ", ".join(k for k, v in OPPONENTS.items() if v.random_only_on_ties)
             raise ValueError(f"ties = 'first' is not allowed for {self.name}: it draws random moves, not only "
-                             f"tie-breaks; allowed for {ok}")
+                             f"tie-breaks; allowed for {', '.join(first_ties_allowed())}")
         self.ties = ties
         return self
 
@@ -2419,6 +2419,11 @@ def _parse_token(token: str) -> tuple[str, float | None]:
         return name, float(weight)
     except ValueError:
         raise ValueError(f"opponent weight {weight.strip()!r} in {token.strip()!r} is not a number") from None
+
+
+def first_ties_allowed() -> list[str]:
+    """The names of the opponents that draw random numbers only to break ties (``break_ties("first")`` allowed)."""
+    return [k for k, v in OPPONENTS.items() if v.random_only_on_ties]
 
 
 def make_opponent(

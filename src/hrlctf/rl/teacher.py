@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from ..envs.opponents import OPPONENTS, TIES, make_opponent, opponent_name
+from ..envs.opponents import OPPONENTS, TIES, first_ties_allowed, make_opponent, opponent_name
 from ..game.config import ConfigError, GameConfig, _check
 from ..game.observe import to_canonical_actions
 from ..game.state import GameState
@@ -91,9 +91,9 @@ class TeacherConfig:
                and 0.0 <= self.early_coef <= 100.0, f"{name}.early_coef", "a number in [0, 100]", self.early_coef)
         _check(self.ties in TIES, f"{name}.ties", " or ".join(repr(t) for t in TIES), self.ties)
         if self.ties == "first" and self.policy and not OPPONENTS[opponent_name(self.policy)].random_only_on_ties:
-            ok = ", ".join(k for k, v in OPPONENTS.items() if v.random_only_on_ties)
             raise ConfigError(f"{name}.ties = 'first' is not allowed with {name}.policy = {self.policy!r}, which "
-                              f"draws random moves, not only tie-breaks; allowed policies: {ok}")
+                              f"draws random moves, not only tie-breaks; allowed policies: "
+                              f"{', '.join(first_ties_allowed())}")
 
     def coef_at(self, global_step: int) -> float:
         """The distillation weight after ``global_step`` game steps (0 when no teacher is set)."""

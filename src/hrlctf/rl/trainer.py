@@ -455,7 +455,7 @@ class Trainer:
                 early = self.buf_early.reshape(-1)[mb].to(self.device)
                 ce_i = -logp_all.gather(1, advice[:, None]).squeeze(1)
                 weight = torch.where(early, early_coef, teacher_coef)
-                if teacher_coef > 0.0 or (early_coef > 0.0 and bool(early.any())):
+                if teacher_coef > 0.0 or early_coef > 0.0:  # (a zero weight adds exact zeros)
                     loss.total = loss.total + (weight * ce_i).mean()
                 agree = logits.argmax(-1) == advice
                 t_stats["teacher_ce"].append(ce_i.mean().item())
