@@ -63,6 +63,7 @@ __all__ = [
     "OPPONENTS",
     "TIES",
     "first_ties_allowed",
+    "sitter_teams",
     "make_opponent",
 ]
 
@@ -1618,6 +1619,8 @@ class Opponent:
     #: whether the opponent draws random numbers only to break ties, so that ``ties = "first"`` makes its play a
     #: function of the state (:meth:`break_ties` refuses ``"first"`` for the others)
     random_only_on_ties: bool = False
+    #: whether the team puts one defender on its own flag at times (``sitters(state)`` says which unit, when)
+    has_sitter: bool = False
 
     def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None) -> None:
         if team not in (0, 1) or isinstance(team, bool):
@@ -2198,6 +2201,22 @@ class GuardThenRaidOpponent(DefendThenRaidOpponent):
 
     name = "guard-raid"
     sit = True
+    has_sitter = True
+
+    def sitting(self, state: GameState) -> np.ndarray:
+        """(N,) whether each game's team has a defender sitting on (or walking to) its own flag this step:
+        while it holds."""
+        return self.holding(state)
+
+    def sitters(self, state: GameState) -> np.ndarray:
+        """(N, team units) the defender that sits on the own flag this step (:meth:`DefendOpponent.sitter`, in
+        the games that are :meth:`sitting`): True for at most one unit per game. Call after :meth:`act` in the
+        same step."""
+        out = np.zeros((state.n_games, len(self.units)), np.bool_)
+        s = self.defend.sitter(state)
+        games = np.flatnonzero(self.sitting(state) & (s >= 0))
+        out[games, s[games]] = True
+        return out
 
 
 class WatchThenRaidOpponent(GuardThenRaidOpponent):
@@ -2261,6 +2280,11 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
         early = np.asarray(state.t) < self.hold_steps
         seen = self.seen_enemies(state)  # the team's visibility, computed once for both tests
         return (early & self.watched(state, seen)) | self.intruded(state, seen)
+
+    def sitting(self, state: GameState) -> np.ndarray:
+        """(N,) whether each game's team has a sitter this step: in its first :attr:`sit_steps` steps, and
+        while it holds."""
+        return self.holding(state) | (np.asarray(state.t) < self.sit_steps)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         hold = self.holding(state)
@@ -2424,6 +2448,11 @@ def _parse_token(token: str) -> tuple[str, float | None]:
 def first_ties_allowed() -> list[str]:
     """The names of the opponents that draw random numbers only to break ties (``break_ties("first")`` allowed)."""
     return [k for k, v in OPPONENTS.items() if v.random_only_on_ties]
+
+
+def sitter_teams() -> list[str]:
+    """The names of the opponents that put one defender on their own flag at times (``sitters(state)``)."""
+    return [k for k, v in OPPONENTS.items() if v.has_sitter]
 
 
 def make_opponent(

@@ -18,6 +18,12 @@ game (``watch-raid``'s defence against A*'s rush in the first 20 steps), the pol
 while it is free to leave it elsewhere. The loss term is then the mean over the living agents' samples of
 ``w * -log pi(a_teacher | s)``, with ``w`` = ``early_coef`` or ``coef(step)``.
 
+With ``sitter_coef`` > 0 (for a teacher that puts one defender on its own flag: ``guard-raid``, ``watch-raid``)
+the samples of the unit the teacher would send to sit on the flag get that weight instead, in the steps it has
+a sitter. That is one sample in four of a game's opening, and the decision that stops A*'s rush: the learner
+has to pick that unit out from where its team stands (the one nearest the flag by path), where its teammates
+raid or guard.
+
 Configuration: :class:`TeacherConfig` (``TrainConfig.teacher``); off by default. Only flat PPO runs take a
 teacher: an HC's outputs are options, which a heuristic does not choose.
 """
@@ -29,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ..envs.opponents import OPPONENTS, TIES, first_ties_allowed, make_opponent, opponent_name
+from ..envs.opponents import OPPONENTS, TIES, first_ties_allowed, make_opponent, opponent_name, sitter_teams
 from ..game.config import ConfigError, GameConfig, _check
 from ..game.observe import to_canonical_actions
 from ..game.state import GameState
@@ -39,9 +45,10 @@ __all__ = ["TeacherConfig", "Teacher", "TEACHER_FIELDS"]
 #: Extra log columns of a kickstarted run: the distillation weight of the iteration, the cross-entropy from the
 #: teacher's actions to the policy, how often the policy's most likely action is the teacher's, and that
 #: agreement on the samples of the games' first ``early_steps`` steps and on the others (NaN where there are none:
-#: with ``early_steps`` 0 every sample is a late one).
+#: with ``early_steps`` 0 every sample is a late one), and on the samples of the teacher's sitter (NaN without
+#: ``sitter_coef``).
 TEACHER_FIELDS = ("teacher_coef", "teacher_ce", "teacher_agreement", "teacher_agreement_early",
-                  "teacher_agreement_late")
+                  "teacher_agreement_late", "teacher_agreement_sitter")
 
 
 @dataclass(frozen=True)
@@ -54,7 +61,9 @@ class TeacherConfig:
     samples are weighted by the constant ``early_coef`` instead (``0``: none, the default); ``ties``: how the
     teacher breaks ties between equally good moves (:meth:`hrlctf.envs.opponents.Opponent.break_ties`):
     ``"random"`` (default, as it plays) or ``"first"``, which makes its advice a function of the state the
-    learner sees, so one state never gets two answers (for the heuristics that draw random numbers only on ties).
+    learner sees, so one state never gets two answers (for the heuristics that draw random numbers only on ties);
+    ``sitter_coef``: the weight of the samples of the unit the teacher sends to sit on its own flag, while it has
+    one (``0``: off, the default; only for the teachers of :func:`~hrlctf.envs.opponents.sitter_teams`).
     """
 
     policy: str = ""
@@ -63,6 +72,7 @@ class TeacherConfig:
     early_steps: int = 0
     early_coef: float = 0.0
     ties: str = "random"
+    sitter_coef: float = 0.0
 
     @property
     def enabled(self) -> bool:
@@ -94,6 +104,14 @@ class TeacherConfig:
             raise ConfigError(f"{name}.ties = 'first' is not allowed with {name}.policy = {self.policy!r}, which "
                               f"draws random moves, not only tie-breaks; allowed policies: "
                               f"{', '.join(first_ties_allowed())}")
+
+        _check(isinstance(self.sitter_coef, int | float) and not isinstance(self.sitter_coef, bool)
+               and 0.0 <= self.sitter_coef <= 100.0, f"{name}.sitter_coef", "a number in [0, 100]",
+               self.sitter_coef)
+        if self.sitter_coef > 0 and not (self.policy and OPPONENTS[opponent_name(self.policy)].has_sitter):
+            raise ConfigError(f"{name}.sitter_coef = {self.sitter_coef!r} needs a teacher that puts a defender on "
+                              f"its flag, but {name}.policy = {self.policy!r}; allowed policies: "
+                              f"{', '.join(sitter_teams())}")
 
     def coef_at(self, global_step: int) -> float:
         """The distillation weight after ``global_step`` game steps (0 when no teacher is set)."""
@@ -128,6 +146,13 @@ class Teacher:
         """What the teacher would do in each game now: ``(N, team units)`` canonical-frame int64 actions."""
         world = self.player.act(state)
         return to_canonical_actions(world, self.team).astype(np.int64)
+
+    def sitters(self, state: GameState) -> np.ndarray:
+        """``(N, team units)`` whether each unit is the one the teacher sends to sit on its own flag now (all
+        False for a teacher without a sitter). Call after :meth:`actions` in the same step."""
+        if not self.player.has_sitter:
+            return np.zeros((state.n_games, len(self.player.units)), np.bool_)
+        return self.player.sitters(state)
 
     def get_state(self) -> dict[str, Any]:
         """The heuristic's state (copies of its arrays)."""

@@ -191,6 +191,7 @@ class Trainer:
             self.teacher = Teacher(cfg.teacher, cfg.game, base.team, p.num_envs, cfg.seed)
             self.buf_teacher = torch.zeros((t, b), dtype=torch.int64)
             self.buf_early = torch.zeros((t, b), dtype=torch.bool)  # taken in a game's first teacher.early_steps
+            self.buf_sitter = torch.zeros((t, b), dtype=torch.bool)  # the teacher's flag sitter's samples
         self._ep_return = np.zeros(p.num_envs)
         #: Opponent names with a ``win_<name>`` column in the log (win rate against each in the rollout).
         self.opponent_names: tuple[str, ...] = tuple(dict.fromkeys(opponent_name(o) for o in cfg.opponents))
@@ -302,6 +303,8 @@ class Trainer:
             if self.teacher is not None:  # its advice in the state the policy acts in
                 self.buf_teacher[t] = torch.from_numpy(self.teacher.actions(self.base.state).reshape(-1))
                 self.buf_early[t] = torch.from_numpy(np.repeat(self.cfg.teacher.early(self.base.state.t), a_n))
+                if self.cfg.teacher.sitter_coef > 0:
+                    self.buf_sitter[t] = torch.from_numpy(self.teacher.sitters(self.base.state).reshape(-1))
             t1 = time.perf_counter()
             self.obs, rew, term, trunc, info = self.env.step(env_act.view(n, a_n).numpy())
             t2 = time.perf_counter()
@@ -436,8 +439,9 @@ class Trainer:
         t0 = time.perf_counter()
         teacher_coef = self.cfg.teacher.coef_at(self.global_step)
         early_coef = float(self.cfg.teacher.early_coef)
+        sitter_coef = float(self.cfg.teacher.sitter_coef)
         t_stats: dict[str, list[float]] = {"teacher_ce": [], "teacher_agreement": []}
-        agree_phase = np.zeros((2, 2))  # [late, early] x [agreeing samples, samples]
+        agree_phase = np.zeros((3, 2))  # [late, early, sitter] x [agreeing samples, samples]
 
         def loss_of(mb: torch.Tensor) -> Any:
             with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16):
@@ -455,12 +459,15 @@ class Trainer:
                 early = self.buf_early.reshape(-1)[mb].to(self.device)
                 ce_i = -logp_all.gather(1, advice[:, None]).squeeze(1)
                 weight = torch.where(early, early_coef, teacher_coef)
-                if teacher_coef > 0.0 or early_coef > 0.0:  # (a zero weight adds exact zeros)
+                sitter = self.buf_sitter.reshape(-1)[mb].to(self.device)
+                if sitter_coef > 0.0:
+                    weight = torch.where(sitter, sitter_coef, weight)
+                if teacher_coef > 0.0 or early_coef > 0.0 or sitter_coef > 0.0:  # (a zero weight adds exact zeros)
                     loss.total = loss.total + (weight * ce_i).mean()
                 agree = logits.argmax(-1) == advice
                 t_stats["teacher_ce"].append(ce_i.mean().item())
                 t_stats["teacher_agreement"].append(agree.float().mean().item())
-                for k, sel in enumerate((~early, early)):
+                for k, sel in enumerate((~early, early, sitter)):
                     agree_phase[k] += (int((agree & sel).sum()), int(sel.sum()))
             return loss
 
@@ -475,7 +482,8 @@ class Trainer:
         if self.teacher is not None:
             out["teacher_coef"] = teacher_coef
             out.update({k: float(np.mean(v)) if v else float("nan") for k, v in t_stats.items()})
-            for k, name in enumerate(("teacher_agreement_late", "teacher_agreement_early")):
+            for k, name in enumerate(("teacher_agreement_late", "teacher_agreement_early",
+                                      "teacher_agreement_sitter")):
                 out[name] = float(agree_phase[k, 0] / agree_phase[k, 1]) if agree_phase[k, 1] else float("nan")
         if self.finetune:  # after the HC's own update: the sub-policies' PPO update on every step they acted
             out.update(self._update_subpolicies(obs_last))
