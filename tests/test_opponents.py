@@ -22,6 +22,7 @@ from hrlctf.envs.opponents import (
     _run_bfs,
     first_ties_allowed,
     make_opponent,
+    sitter_teams,
 )
 from hrlctf.game.config import GameConfig, MapConfig, ObsConfig, TeamConfig, preset
 from hrlctf.game.engine import Engine
@@ -640,6 +641,49 @@ def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
         WatchThenRaidOpponent(eng.cfg, 0, watch_radius=-1)
     with pytest.raises(ValueError, match="sit_steps"):
         WatchThenRaidOpponent(eng.cfg, 0, sit_steps=1.5)
+
+
+@pytest.mark.parametrize("name", ["guard-raid", "watch-raid"])
+def test_sitters_name_the_defender_sent_to_the_flag_while_the_team_has_one(name):
+    """Against patrol: ``sitters`` marks one unit per game, the defence's sitter, exactly in the steps the team has
+    one (``guard-raid`` while it holds; ``watch-raid`` also through its first ``sit_steps``), and that unit does
+    what the defence does; the other teams have none."""
+    assert sitter_teams() == ["guard-raid", "watch-raid"]
+    eng = engine("thesis")
+    n = 32
+    # (ties broken by action order, so the defence's moves are a function of the state)
+    me, red = make_opponent(name, eng.cfg, 0).break_ties("first"), make_opponent("patrol", eng.cfg, 1)
+    s = eng.new_state(n, seeds=140)
+    me.seed(140 + np.arange(n))
+    red.seed(9_140 + np.arange(n))
+    me.reset(s)
+    red.reset(s)
+    bu, ru = s.layout.team_units(0), s.layout.team_units(1)
+    twin = DefendOpponent(eng.cfg, 0, assign="nearest", sit=True).break_ties("first")  # the defence alone
+    twin.reset(s)
+    acts = np.zeros((n, s.layout.n_units), np.int8)
+    games = np.arange(n)
+    sat = off = 0
+    for _ in range(50):
+        live = ~s.done
+        acts[:, bu] = me.act(s)
+        defence = twin.act(s)
+        got = me.sitters(s)
+        want_on = me.holding(s) if name == "guard-raid" else me.holding(s) | (s.t < me.sit_steps)
+        k = me.defend.sitter(s)
+        want = np.zeros_like(got)
+        want[games[want_on & (k >= 0)], k[want_on & (k >= 0)]] = True
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(me.sitting(s), want_on)
+        i, u = np.nonzero(got & live[:, None])
+        np.testing.assert_array_equal(acts[i, bu[u]], defence[i, u])  # the sitter moves as the defence does
+        sat += i.size
+        off += int((live & ~got.any(1)).sum())
+        acts[:, ru] = red.act(s)
+        eng.step(s, acts)
+    assert sat > 200 and off > 200, (sat, off)
+    for other in ("astar", "defend", "defend-raid", "raid"):
+        assert not OPPONENTS[other].has_sitter
 
 
 def test_watch_raid_takes_enemies_in_their_border_band_for_guards_from_step_6():

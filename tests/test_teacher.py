@@ -122,6 +122,20 @@ def test_the_early_weight_applies_to_a_games_first_steps_only():
     assert early[5.0] > 0.95 and early[0.0] < 0.3, early
 
 
+def test_the_sitter_weight_applies_to_the_teachers_flag_sitter():
+    """``watch-raid`` sends its unit nearest the own flag to sit on it through the first 30 steps: on the 1 v 1
+    game (games of under 30 steps) the lone unit is that sitter on every step. With only ``sitter_coef`` set the
+    policy learns to sit; with it 0 it learns to capture, and the sitter's agreement column stays NaN."""
+    agree, sitter = {}, {}
+    for sc in (0.0, 5.0):
+        cfg = tiny(TeacherConfig(policy="watch-raid", coef=0.0, sitter_coef=sc), total_steps=40 * 128)
+        rows = Trainer(cfg).train(progress=False)
+        agree[sc] = float(np.mean([r["teacher_agreement"] for r in rows[-5:]]))
+        sitter[sc] = [r["teacher_agreement_sitter"] for r in rows[-5:]]
+    assert np.isnan(sitter[0.0]).all() and agree[0.0] < 0.3, (agree, sitter)
+    assert np.mean(sitter[5.0]) > 0.8 and agree[5.0] > 0.6, (agree, sitter)
+
+
 def test_the_clock_lets_a_policy_follow_a_rule_of_time():
     """``defend-astar`` holds for its first 20 steps, then attacks. Standing at its guard cell, the board looks the
     same before and after step 20, so only a policy that sees the clock (``game.obs.clock``) can follow both."""
@@ -166,6 +180,10 @@ def test_kickstarted_runs_resume_exactly(tmp_path):
     ("teacher.early_coef=101", "teacher.early_coef"),
     ('teacher.ties="sometimes"', "teacher.ties"),
     ('teacher.policy="patrol" & teacher.ties="first"', "teacher.ties"),
+    ('teacher.policy="watch-raid" & teacher.sitter_coef=-1', "teacher.sitter_coef"),
+    ('teacher.policy="watch-raid" & teacher.sitter_coef=true', "teacher.sitter_coef"),
+    ('teacher.policy="defend-raid" & teacher.sitter_coef=2', "teacher.sitter_coef"),
+    ("teacher.sitter_coef=2", "teacher.sitter_coef"),
 ])
 def test_bad_teacher_settings_name_the_field(override, field):
     with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
