@@ -26,7 +26,7 @@ Opponents (:data:`OPPONENTS`): ``random``, ``stay``, ``patrol``, ``astar``, ``de
 ``defend-astar`` (defend first and while intruded, then A*), ``raid`` (to the enemy flag around its
 defenders), ``defend-raid`` (``defend-astar`` with nearest-defender guard cells, raiding instead of A*), ``guard-raid``
 (``defend-raid`` with a defender on the own flag while it holds), ``watch-raid`` (``guard-raid`` holding only
-while an enemy comes near);
+while an enemy comes near); the last two name their flag sitter with ``sitters(state)`` (:func:`sitter_teams`);
 a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
 """
 
