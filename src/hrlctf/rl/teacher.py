@@ -20,9 +20,9 @@ while it is free to leave it elsewhere. The loss term is then the mean over the 
 
 With ``sitter_coef`` > 0 (for a teacher that puts one defender on its own flag: ``guard-raid``, ``watch-raid``)
 the samples of the unit the teacher would send to sit on the flag get that weight instead, in the steps it has
-a sitter. That is one sample in four of a game's opening, and the decision that stops A*'s rush: the learner
-has to pick that unit out from where its team stands (the one nearest the flag by path), where its teammates
-raid or guard.
+a sitter. That is one sample in four of a game's opening, and the one the learner has to pick out from where
+its team stands (the unit nearest the flag by path) while its teammates raid or guard. (On the thesis game it
+put a unit on the flag more often but did not win more against A*: docs/performance.md, round 7.)
 
 Configuration: :class:`TeacherConfig` (``TrainConfig.teacher``); off by default. Only flat PPO runs take a
 teacher: an HC's outputs are options, which a heuristic does not choose.
@@ -104,7 +104,6 @@ class TeacherConfig:
             raise ConfigError(f"{name}.ties = 'first' is not allowed with {name}.policy = {self.policy!r}, which "
                               f"draws random moves, not only tie-breaks; allowed policies: "
                               f"{', '.join(first_ties_allowed())}")
-
         _check(isinstance(self.sitter_coef, int | float) and not isinstance(self.sitter_coef, bool)
                and 0.0 <= self.sitter_coef <= 100.0, f"{name}.sitter_coef", "a number in [0, 100]",
                self.sitter_coef)
