@@ -30,6 +30,7 @@ from hrlctf.game.maps import parse_map
 from hrlctf.game.observe import team_visibility
 from hrlctf.game.paths import distance_field
 from hrlctf.game.state import GameState
+from hrlctf.rl.evaluate import play_games
 
 from .conftest import place
 
@@ -641,6 +642,51 @@ def test_watch_raid_holds_only_while_watched_and_its_sitter_holds_the_flag():
         WatchThenRaidOpponent(eng.cfg, 0, watch_radius=-1)
     with pytest.raises(ValueError, match="sit_steps"):
         WatchThenRaidOpponent(eng.cfg, 0, sit_steps=1.5)
+
+
+def test_defenders_hold_their_guard_cells_until_chase_after():
+    """Against A*'s rush, ``defend`` (sitter, nearest guards) with ``chase_after`` beyond the game keeps every
+    living defender within 2 (Chebyshev) of its flag from step 20 on (its guard cells are the flag's neighbours
+    on open maps: measured 2 % of unit-steps beyond, on walled-in maps); chasing, 49 % are beyond."""
+    eng = engine("thesis")
+    n = 64
+    frac = {}
+    for after in (0, 200):
+        me = DefendOpponent(eng.cfg, 0, assign="nearest", sit=True, chase_after=after)
+        far = total = 0
+
+        def count(s, me=me):
+            nonlocal far, total
+            bu = me.units
+            d = np.abs(s.pos[:, bu].astype(int) - s.flags[:, None, 0].astype(int)).max(-1)
+            ok = s.alive[:, bu] & (~s.done & (s.t >= 20))[:, None]
+            far += int(((d > 2) & ok).sum())
+            total += int(ok.sum())
+
+        play(eng, me, make_opponent("astar", eng.cfg, 1), n, seed=410, steps=40, check=count)
+        frac[after] = far / max(total, 1)
+        assert total > 200, (after, total)
+    assert frac[200] < 0.06 and frac[0] > 0.3, frac
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="chase_after"):
+            DefendOpponent(eng.cfg, 0, chase_after=bad)
+
+
+def test_watch_raid_guards_holding_the_flag_lose_less_to_the_rush():
+    """``watch-raid``'s guards hold their cells through its first ``guard_steps`` (default 30) instead of chasing:
+    against A* over 1,200 games it loses 30 (guard_steps 0: 65, measured); the gap must exceed two standard
+    errors of the difference of the two counts (Poisson)."""
+    eng = engine("thesis")
+    assert WatchThenRaidOpponent(eng.cfg, 0).guard_steps == 30
+    losses = {}
+    for steps in (0, 30):
+        me = WatchThenRaidOpponent(eng.cfg, 0, guard_steps=steps)
+        assert me.defend.chase_after == steps
+        res = play_games(eng.cfg, (me, make_opponent("astar", eng.cfg, 1)), 1200, seed=77, engine=eng)
+        losses[steps] = int((res["winner"] == 1).sum())
+    assert losses[0] - losses[30] > 2 * math.sqrt(losses[0] + losses[30]), losses
+    with pytest.raises(ValueError, match="guard_steps"):
+        WatchThenRaidOpponent(eng.cfg, 0, guard_steps=-1)
 
 
 @pytest.mark.parametrize("name", ["guard-raid", "watch-raid"])

@@ -761,6 +761,7 @@ def _defend_game(
     guard,
     nearest,
     sit,
+    keep,
     tfree,
     chase,
     dist,
@@ -872,7 +873,7 @@ def _defend_game(
                         engaged = True
             if engaged:
                 a = 0
-            elif n_intr > 0 and chase[i, r, c] > 0 and not (sit and slot == 0):
+            elif n_intr > 0 and chase[i, r, c] > 0 and not (sit and slot == 0) and not keep[i]:
                 a = _descend(
                     i,
                     r,
@@ -1386,6 +1387,7 @@ def _defend_serial(
     guard,
     nearest,
     sit,
+    keep,
     tfree,
     chase,
     dist,
@@ -1414,6 +1416,7 @@ def _defend_serial(
                 guard,
                 nearest,
                 sit,
+                keep,
                 tfree,
                 chase,
                 dist,
@@ -1443,6 +1446,7 @@ def _defend_parallel(
     guard,
     nearest,
     sit,
+    keep,
     tfree,
     chase,
     dist,
@@ -1471,6 +1475,7 @@ def _defend_parallel(
                 guard,
                 nearest,
                 sit,
+                keep,
                 tfree,
                 chase,
                 dist,
@@ -1919,6 +1924,10 @@ class DefendOpponent(_MapOpponent):
     ``sit`` (default False; needs ``assign = "nearest"``) makes guard slot 0 the flag cell itself: its
     defender, the one nearest the flag, stands on the own flag and never chases; since ground units block
     each other, no enemy can capture while it lives (it fights there with the territory bias).
+
+    ``chase_after`` (default 0): the step from which defenders chase intruders; before it each stays on (or
+    walks to) its guard cell, holding still once an enemy is within reach, so the intruders meet the whole
+    defence next to the flag instead of defenders strung out along their path.
     """
 
     random_only_on_ties = True
@@ -1926,12 +1935,15 @@ class DefendOpponent(_MapOpponent):
     ASSIGN = ("index", "nearest")
 
     def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, assign: str = "index",
-                 sit: bool = False) -> None:
+                 sit: bool = False, chase_after: int = 0) -> None:
         super().__init__(cfg, team, parallel)
         if assign not in self.ASSIGN:
             raise ValueError(f"assign = {assign!r} is not allowed; expected one of {', '.join(self.ASSIGN)}")
         if not isinstance(sit, bool):
             raise ValueError(f"sit = {sit!r} is not allowed; expected true or false")
+        if not isinstance(chase_after, int) or isinstance(chase_after, bool) or chase_after < 0:
+            raise ValueError(f"chase_after = {chase_after!r} is not allowed; expected an integer >= 0")
+        self.chase_after = chase_after
         if sit and assign != "nearest":
             # by index the sitter may spawn far away and find the flag walled in by the other guards
             raise ValueError("sit = true needs assign = 'nearest' (the defender nearest the flag sits on it)")
@@ -1981,7 +1993,8 @@ class DefendOpponent(_MapOpponent):
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         fn = _defend_parallel if self._use_parallel(state.n_games) else _defend_serial
-        fn(active, *self._common(state), self._guard, self.assign == "nearest", self.sit, self._tfree, self._chase,
+        fn(active, *self._common(state), self._guard, self.assign == "nearest", self.sit,
+           np.asarray(state.t) < self.chase_after, self._tfree, self._chase,
            self._dist, self._queue, self._tie_stream(), out)
 
 
@@ -2226,12 +2239,16 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
     the own flag that is not walking the border, and at any time while one stands in the own territory; every
     other unit raids. From step :attr:`band_after` (default 6) on, an enemy standing in its own territory within
     :attr:`band` (default 2, Chebyshev) of the own territory is taken for a border guard, not an attacker
-    (``patrol`` walks that band; an attacker crossing it stands in the own territory a step later).
+    (``patrol`` walks that band; an attacker crossing it stands in the own territory a step later). Through its
+    first :attr:`guard_steps` steps (default 30) the defenders do not chase intruders: each holds its guard cell
+    next to the flag (``defend``'s ``chase_after``), so a rush meets the sitter with its guards beside it.
 
     Every defend-first team above pays for its hold against enemies that never come: A* rushes the flag within
-    20 steps, patrol and random stay home. On the thesis game this one wins 0.946 / 0.914 / 0.922 against random /
-    patrol / A* over 1,500 games each (``evaluate(..., seed=5)``), where ``guard-raid`` wins 0.92 / 0.84 / 0.93: the
-    best worst case of the scripted teams. Without the band rule (the seventh session's version, radius 12) it
+    20 steps, patrol and random stay home. On the thesis game this one wins 0.944 / 0.914 / 0.959 against random /
+    patrol / A* over 3,000 games each (``evaluate(..., seed=5)``); with ``guard_steps = 0`` (the version up to the tenth
+    version, guards chasing) 0.952 / 0.914 / 0.917, its A* losses 0.060 instead of 0.025, most of them a sitter killed
+    on the flag while its guards chased; ``guard-raid`` wins 0.92 / 0.84 / 0.93 over 1,500: the best worst case of
+    the scripted teams. Without the band rule (the seventh session's version, radius 12) it
     was 0.96 / 0.89 / 0.90 with the same raider: a radius alone trades patrol against A*. Its rule reads one
     board and the step count, so a policy that sees ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`).
     """
@@ -2239,12 +2256,15 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
     name = "watch-raid"
 
     def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, hold_steps: int = 20,
-                 sit_steps: int = 30, watch_radius: int = 16, band: int = 2, band_after: int = 6) -> None:
+                 sit_steps: int = 30, watch_radius: int = 16, band: int = 2, band_after: int = 6,
+                 guard_steps: int = 30) -> None:
         super().__init__(cfg, team, parallel, hold_steps=hold_steps)
         for key, v in (("sit_steps", sit_steps), ("watch_radius", watch_radius), ("band", band),
-                       ("band_after", band_after)):
+                       ("band_after", band_after), ("guard_steps", guard_steps)):
             if not isinstance(v, int) or isinstance(v, bool) or v < 0:
                 raise ValueError(f"{key} = {v!r} is not allowed; expected an integer >= 0")
+        self.guard_steps = guard_steps
+        self.defend.chase_after = guard_steps
         self.sit_steps = sit_steps
         self.watch_radius = watch_radius
         self.band = band
