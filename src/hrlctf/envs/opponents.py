@@ -2245,12 +2245,12 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
 
     Every defend-first team above pays for its hold against enemies that never come: A* rushes the flag within
     20 steps, patrol and random stay home. On the thesis game this one wins 0.944 / 0.914 / 0.959 against random /
-    patrol / A* over 3,000 games each (``evaluate(..., seed=5)``); with ``guard_steps = 0`` (the version up to the tenth
-    version, guards chasing) 0.952 / 0.914 / 0.917, its A* losses 0.060 instead of 0.025, most of them a sitter killed
-    on the flag while its guards chased; ``guard-raid`` wins 0.92 / 0.84 / 0.93 over 1,500: the best worst case of
-    the scripted teams. Without the band rule (the seventh session's version, radius 12) it
-    was 0.96 / 0.89 / 0.90 with the same raider: a radius alone trades patrol against A*. Its rule reads one
-    board and the step count, so a policy that sees ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`).
+    patrol / A* over 3,000 games each (``evaluate(..., seed=5)``); with ``guard_steps = 0`` (the version up to
+    the tenth session, guards chasing) 0.952 / 0.914 / 0.917, its A* losses 0.060 instead of 0.025, most of them a
+    sitter killed on the flag while its guards chased; ``guard-raid`` wins 0.92 / 0.84 / 0.93 over 1,500: the best
+    worst case of the scripted teams. Without the band rule (the seventh session's version, radius 12) it was
+    0.96 / 0.89 / 0.90 with the same raider: a radius alone trades patrol against A*. Its rule reads one board
+    and the step count, so a policy that sees ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`).
     """
 
     name = "watch-raid"
