@@ -28,9 +28,13 @@ rates with Wilson 95 % intervals:
 ``watch-raid``
     :class:`~hrlctf.envs.opponents.WatchThenRaidOpponent`: ``guard-raid`` whose team holds its first 20 steps only
     while an enemy ground unit stands within 16 (Manhattan) of the own flag and, from step 6 on, not within 2 of
-    the border in its own territory (where ``patrol`` walks), its sitter on the flag for 30 steps whatever comes;
+    the border in its own territory (where ``patrol`` walks), its sitter on the flag for 30 steps whatever comes
+    and its guards holding their cells beside it through those 30 steps;
 ``watch-raid, radius 12, no band``
-    the seventh session's rule: any enemy within 12 counts.
+    the seventh session's rule: any enemy within 12 counts (its guards chasing, as then);
+``watch-raid, guards chasing``
+    ``watch-raid`` up to the tenth session (``guard_steps = 0``): its guards chase intruders from the start instead
+    of holding their cells next to the flag through its first 30 steps.
 
 Run: ``python benchmarks/heuristic_ceiling.py [--games 300]``; writes ``results/heuristic_ceiling.json``.
 """
@@ -76,7 +80,9 @@ def strategies() -> dict[str, Any]:
     out["defend, sitter"] = lambda c, t: DefendOpponent(c, t, assign="nearest", sit=True)
     out["guard-raid"] = lambda c, t: make_opponent("guard-raid", c, t)
     out["watch-raid"] = lambda c, t: make_opponent("watch-raid", c, t)
-    out["watch-raid, radius 12, no band"] = lambda c, t: WatchThenRaidOpponent(c, t, watch_radius=12, band_after=10**6)
+    out["watch-raid, guards chasing"] = lambda c, t: WatchThenRaidOpponent(c, t, guard_steps=0)
+    out["watch-raid, radius 12, no band"] = lambda c, t: WatchThenRaidOpponent(c, t, watch_radius=12, band_after=10**6,
+                                                                                guard_steps=0)
     return out
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import imageio.v3 as iio
 import numpy as np
 import pytest
@@ -145,7 +143,9 @@ def test_dead_units_hidden_and_marked_with_events():
     assert not np.array_equal(_cell_px(ranged, 4, 5), _cell_px(plain, 4, 5))  # in range of the blue unit
 
 
-def test_render_speed_20x20():
+def test_render_is_pure_and_repeatable_on_20x20_with_uavs():
+    """Rendering a partially observed 20x20 game with UAVs leaves the state untouched and gives the same frame
+    twice (its speed is measured by ``benchmarks/maps_and_render.py``, not here)."""
     cfg = GameConfig(
         map=MapConfig(height=20, width=20, bank_size=2),
         blue=TeamConfig(n_ground=4, n_air=2),
@@ -153,13 +153,12 @@ def test_render_speed_20x20():
         obs=ObsConfig(full=False),
     )
     state = Engine(cfg).new_state(1, seeds=0)
-    render_frame(state, 0, team=0, cfg=cfg)
-    times = []
-    for _ in range(20):
-        t = time.perf_counter()
-        render_frame(state, 0, team=0, cfg=cfg, cell=24)
-        times.append(time.perf_counter() - t)
-    assert np.median(times) < 0.02  # ~1 ms on a desktop core; generous for slow CI
+    before = {k: np.copy(getattr(state, k)) for k in ("pos", "alive", "obstacles", "territory", "flags")}
+    first = render_frame(state, 0, team=0, cfg=cfg, cell=24)
+    assert first.shape == (STATUS_H + 20 * 24, 2 * 20 * 24 + render.GAP, 3) and first.dtype == np.uint8  # truth | view
+    np.testing.assert_array_equal(render_frame(state, 0, team=0, cfg=cfg, cell=24), first)
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(state, k), v, err_msg=k)
 
 
 def test_map_sheet_shape():
