@@ -2091,8 +2091,8 @@ class DefendThenAttackOpponent(Opponent):
     A*, the three raiders drawing often.)
 
     On the thesis game (``benchmarks/heuristic_ceiling.py``) it wins 0.77 / 0.83 / 0.83 against random / patrol /
-    A* over 300 games (``watch-raid`` does best, 0.95 / 0.93 / 0.94): A* rushes the flag within 20 steps, so a team that
-    attacks at once loses to it, while one that only defends never wins. Reads enemy positions only where the
+    A* over 300 games (``watch-raid`` does best, 0.95 / 0.93 / 0.97): A* rushes the flag within 20 steps, so a team
+    that attacks at once loses to it, while one that only defends never wins. Reads enemy positions only where the
     team sees them (``cfg.obs.full`` False), like its members. The members draw from their own streams
     (``OPPONENT_STREAM + 11`` and ``+ 12``). ``hold_steps`` (default 20): the steps at the start of an episode
     during which the team defends whatever it sees.
