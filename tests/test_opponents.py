@@ -30,7 +30,6 @@ from hrlctf.game.maps import parse_map
 from hrlctf.game.observe import team_visibility
 from hrlctf.game.paths import distance_field
 from hrlctf.game.state import GameState
-from hrlctf.rl.evaluate import play_games
 
 from .conftest import place
 
@@ -674,7 +673,7 @@ def test_defenders_hold_their_guard_cells_until_chase_after():
 
 def test_watch_raid_guards_holding_the_flag_lose_less_to_the_rush():
     """``watch-raid``'s guards hold their cells through its first ``guard_steps`` (default 30) instead of chasing:
-    against A* over 1,200 games it loses 30 (guard_steps 0: 65, measured); the gap must exceed two standard
+    against A* over 1,200 games it loses 23 (guard_steps 0: 75, measured); the gap must exceed two standard
     errors of the difference of the two counts (Poisson)."""
     eng = engine("thesis")
     assert WatchThenRaidOpponent(eng.cfg, 0).guard_steps == 30
@@ -682,8 +681,8 @@ def test_watch_raid_guards_holding_the_flag_lose_less_to_the_rush():
     for steps in (0, 30):
         me = WatchThenRaidOpponent(eng.cfg, 0, guard_steps=steps)
         assert me.defend.chase_after == steps
-        res = play_games(eng.cfg, (me, make_opponent("astar", eng.cfg, 1)), 1200, seed=77, engine=eng)
-        losses[steps] = int((res["winner"] == 1).sum())
+        s = play(eng, me, make_opponent("astar", eng.cfg, 1), 1200, seed=77)
+        losses[steps] = int((s.winner == 1).sum())
     assert losses[0] - losses[30] > 2 * math.sqrt(losses[0] + losses[30]), losses
     with pytest.raises(ValueError, match="guard_steps"):
         WatchThenRaidOpponent(eng.cfg, 0, guard_steps=-1)
