@@ -224,7 +224,7 @@ def test_impossible_requests_fail_before_sampling(
     def no_sampling(*args: object) -> int:
         raise AssertionError("sampled an impossible request")
 
-    monkeypatch.setattr(maps, "_sample_layout", no_sampling)
+    monkeypatch.setattr(maps.generate, "_sample_layout", no_sampling)
     with pytest.raises(MapError, match=match):
         generate_map(cfg, 0, min_spawn=min_spawn)
     with pytest.raises(MapError, match=match):
@@ -240,7 +240,7 @@ def test_failed_sampling_is_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
         calls.append(1)
         return maps._LOW_COVER
 
-    monkeypatch.setattr(maps, "_sample_layout", always_fails)
+    monkeypatch.setattr(maps.generate, "_sample_layout", always_fails)
     with pytest.raises(MapError, match=r"obstacle_density=0.15 .* 20x20 rotate map after 50 tries"):
         generate_map(MapConfig(), 3)
     assert len(calls) == maps.MAX_TRIES

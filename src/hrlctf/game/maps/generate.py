@@ -25,7 +25,6 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-import hrlctf.game.maps as _package  # the sampler is called through the package, where tests replace it
 from hrlctf.game.config import MapConfig
 from hrlctf.game.paths import label_components
 
@@ -231,7 +230,7 @@ class _Plan:
             rng = np.random.default_rng(np.random.SeedSequence(ent))
             u = rng.random(256)
             while True:
-                status = _package._sample_layout(
+                status = _sample_layout(
                     self.terr, self.sym_code, self.target, self.lo, self.hi, self.need_blue,
                     self.max_attempts, u, self.obs, self.tmp, self.fr, self.labels, self.queue,
                     self.sizes, self.mark, self.flag,
