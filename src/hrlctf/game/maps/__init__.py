@@ -78,7 +78,6 @@ from .bank import SYMMETRIES, MapBank, MapError, default_spawn, default_territor
 from .checks import check_map, map_stats
 from .generate import _LOW_COVER as _LOW_COVER  # re-exported: tests read it here
 from .generate import MAX_TRIES, _Plan, generate_bank, generate_map
-from .generate import _sample_layout as _sample_layout  # re-exported for the tests
 from .text import format_map, parse_map, read_map_file
 
 __all__ = [
