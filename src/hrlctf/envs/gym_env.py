@@ -46,13 +46,13 @@ from ..game.maps import MapBank
 from ..game.observe import Observer, update_unit_channels
 from ..game.state import REASONS, GameState, StepResult
 from ..registration import ENV_ID, ENV_VERSION, register_envs
+from .config import TEAMS, resolve_config, team_index
 from .opponents import Opponent, make_opponent
-from .vector import TEAMS, resolve_config, team_index
 
 __all__ = ["CTFEnv", "ENV_VERSION", "ENV_ID", "register_envs"]
 
 
-_SEED_MAX = 2**63 - 1
+SEED_MAX = 2**63 - 1
 
 
 @njit(cache=True)
@@ -90,14 +90,14 @@ def _write_opponent(opp, acts, lo):  # pragma: no cover - numba
     return -1
 
 
-def _check_seed(seed: Any) -> int:
+def check_seed(seed: Any) -> int:
     """``seed`` as an int in 0..2**63-1, or a ValueError."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= _SEED_MAX:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= SEED_MAX:
         raise ValueError(f"seed = {seed!r} is not allowed; expected an integer in 0..2**63-1")
     return int(seed)
 
 
-def _map_ids(options: dict[str, Any] | None, n_maps: int) -> np.ndarray | None:
+def reset_map_ids(options: dict[str, Any] | None, n_maps: int) -> np.ndarray | None:
     """The ``map_ids`` argument of :meth:`Engine.reset` for one game from reset ``options``."""
     if not options:
         return None
@@ -248,9 +248,9 @@ class CTFEnv(gym.Env):
         ``options``: ``{"map_id": k}`` plays map ``k`` of the pool (``-1`` or absent: draw one).
         """
         super().reset(seed=seed)
-        map_ids = _map_ids(options, len(self.engine.pool))
+        map_ids = reset_map_ids(options, len(self.engine.pool))
         if seed is not None or not self._seeded:
-            game_seed = _check_seed(seed) if seed is not None else int(self.np_random.integers(0, _SEED_MAX))
+            game_seed = check_seed(seed) if seed is not None else int(self.np_random.integers(0, SEED_MAX))
             seeds = np.array([game_seed], np.int64)
             self.engine.seed(self._state, seeds)
             self.opponent.seed(seeds)

@@ -31,8 +31,8 @@ from ..game.engine import Engine
 from ..game.maps import MapBank
 from ..game.observe import N_CHANNELS, Observer, team_frames
 from ..game.state import REASONS, GameState, StepResult
-from .gym_env import _SEED_MAX, ENV_VERSION, _check_seed, _map_ids
-from .vector import TEAMS, resolve_config
+from .config import TEAMS, resolve_config
+from .gym_env import ENV_VERSION, SEED_MAX, check_seed, reset_map_ids
 
 __all__ = ["CTFParallelEnv", "parallel_env", "agent_names"]
 
@@ -144,11 +144,11 @@ class CTFParallelEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         """Start a new game; returns ``(observations, infos)`` for every agent."""
         options = {k: v for k, v in (options or {}).items() if k == "map_id"}  # others are ignored
-        map_ids = _map_ids(options, len(self.engine.pool))
+        map_ids = reset_map_ids(options, len(self.engine.pool))
         if seed is not None or not self._seeded:
             if seed is None:
-                seed = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] % _SEED_MAX)
-            self.engine.seed(self.game, np.array([_check_seed(seed)], np.int64))
+                seed = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] % SEED_MAX)
+            self.engine.seed(self.game, np.array([check_seed(seed)], np.int64))
             self._seeded = True
         self.engine.reset(self.game, None, map_ids)
         for o in self.observers:

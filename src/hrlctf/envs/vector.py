@@ -12,51 +12,31 @@ the first of its next episode and the last one of the finished episode is in
 from __future__ import annotations
 
 import dataclasses
-import functools
-import hashlib
-import io
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from ..game.config import ConfigError, GameConfig, MapConfig, apply_overrides, from_dict, preset, to_dict
+from ..game.config import ConfigError, GameConfig, MapConfig, from_dict, to_dict
 from ..game.engine import Engine, MapPool, check_actions, min_spawn_cells
 from ..game.maps import MapBank, load_bank
 from ..game.observe import Observer, to_world_actions
 from ..game.state import REASONS, GameState, UnitLayout, new_state
+from .config import TEAMS, resolve_config, team_index
+from .env_state import (
+    check_array,
+    check_state_header,
+    dict_diff,
+    plain_data,
+    pool_digest,
+    state_from_tensors,
+    state_to_tensors,
+)
 from .opponents import Opponent, make_opponent
 
 __all__ = ["CTFVectorEnv", "resolve_config", "team_index", "TEAMS", "state_to_tensors", "state_from_tensors"]
 
-TEAMS = ("blue", "red")
 _UNIT_FIELDS = ("speed", "period", "strength", "vision", "attack_range")
-
-
-def resolve_config(config: GameConfig | str | None, overrides: tuple[str, ...] | list[str] = (),
-                   preset_name: str | None = None, default: str | None = None) -> GameConfig:
-    """A :class:`GameConfig` from a config, a preset name or a TOML path, with overrides applied.
-
-    ``preset_name`` is the keyword form used by the Gymnasium/PettingZoo constructors (``preset=``);
-    giving both it and ``config`` is an error. ``default`` names the preset used when neither is given.
-    """
-    if config is not None and preset_name is not None:
-        raise ValueError("give either config= or preset=, not both")
-    if config is None:
-        config = preset_name if preset_name is not None else default
-    if config is None:
-        cfg = GameConfig()
-    elif isinstance(config, GameConfig):
-        cfg = config
-    elif isinstance(config, str) and config.endswith(".toml"):
-        from ..game.config import load_toml
-
-        cfg = load_toml(config)
-    elif isinstance(config, str):
-        cfg = preset(config)
-    else:
-        raise ConfigError(f"config = {config!r} is not allowed; expected a GameConfig, a preset name or a .toml path")
-    return apply_overrides(cfg, list(overrides)) if overrides else cfg
 
 
 #: Version of the :meth:`CTFVectorEnv.get_state` format.
@@ -78,156 +58,6 @@ _STATE_KEYS = (
     "scheduled",
     "opponent",
 )
-# marks an array stored as a same-size signed-integer view (a dtype torch cannot hold or save)
-_VIEW_KEY = "__ndarray_view__"
-
-
-def _plain(v: Any) -> Any:
-    """``v`` as plain data: numpy scalars become Python scalars, arrays are copied, tuples become lists."""
-    if isinstance(v, np.ndarray):
-        return v.copy()
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    return v
-
-
-def _pool_digest(pool: MapPool | MapBank) -> str:
-    """SHA-256 over the arrays of a map pool (obstacles, territory, flags, spawn cells: dtype, shape, bytes)."""
-    bank = pool.bank if isinstance(pool, MapPool) else pool
-    h = hashlib.sha256()
-    for a in (bank.obstacles, bank.territory, bank.flags, bank.spawn):
-        a = np.ascontiguousarray(a)
-        h.update(f"{a.dtype.str}{a.shape}".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def check_state_header(state: Any, kind: str, fmt: str, version: int, keys: tuple[str, ...], num_envs: int,
-                       team: int) -> None:
-    """Raise ``ValueError`` naming the first problem unless ``state`` is a complete ``get_state()`` dict of a
-    ``kind`` env (format ``fmt``, ``version``, ``keys``) for ``num_envs`` games controlling ``team``."""
-    if not isinstance(state, dict) or state.get("format") != fmt:
-        raise ValueError(f"not a {kind} state (expected the dict returned by get_state())")
-    if state.get("version") != version:
-        raise ValueError(f"state version {state.get('version')!r} is not supported; expected {version}")
-    missing = [k for k in keys if k not in state]
-    if missing:
-        raise ValueError(f"incomplete env state: no {', '.join(missing)}")
-    if state["num_envs"] != num_envs:
-        raise ValueError(f"num_envs mismatch: the state has {state['num_envs']} games, the env {num_envs}")
-    if state["team"] != team:
-        raise ValueError(f"team mismatch: the state controls team {state['team']!r}, the env {TEAMS[team]}")
-
-
-def _dict_diff(saved: Any, mine: Any, prefix: str = "") -> list[str]:
-    """Dotted keys where two nested config dicts differ, as ``key: state has X, env has Y``."""
-    if isinstance(saved, dict) and isinstance(mine, dict):
-        out = []
-        for k in sorted(set(saved) | set(mine)):
-            name = f"{prefix}.{k}" if prefix else str(k)
-            if k not in saved or k not in mine:
-                out.append(f"{name}: {'missing in the state' if k not in saved else 'missing in the env'}")
-            else:
-                out += _dict_diff(saved[k], mine[k], name)
-        return out
-    return [] if saved == mine else [f"{prefix}: state has {saved!r}, env has {mine!r}"]
-
-
-def _check_array(where: str, saved: Any, current: np.ndarray) -> None:
-    """``ValueError`` unless ``saved`` is an array of ``current``'s shape and dtype."""
-    if not isinstance(saved, np.ndarray):
-        raise ValueError(f"{where}: the state holds a {type(saved).__name__}, expected an array")
-    if saved.shape != current.shape or saved.dtype != current.dtype:
-        raise ValueError(
-            f"{where} mismatch: the state has shape {saved.shape} {saved.dtype}, "
-            f"the env {current.shape} {current.dtype}"
-        )
-
-
-@functools.cache
-def _native_torch_dtypes(torch: Any) -> frozenset[str]:
-    """Names of the numpy dtypes this torch holds and saves/loads (``weights_only``) unchanged."""
-    ok = {"bool", "uint8", "int8", "int16", "int32", "int64", "float16", "float32", "float64"}
-    for name in ("uint16", "uint32", "uint64"):
-        a = np.array([0, 1, np.iinfo(name).max], name)
-        try:
-            buf = io.BytesIO()
-            torch.save({"a": torch.from_numpy(a.copy())}, buf)
-            buf.seek(0)
-            b = torch.load(buf, weights_only=True)["a"].numpy()
-            if b.dtype == a.dtype and np.array_equal(a, b):
-                ok.add(name)
-        except Exception:  # any failure means: store it as a signed view
-            pass
-    return frozenset(ok)
-
-
-def state_to_tensors(state: dict[str, Any]) -> dict[str, Any]:
-    """A copy of an env state (:meth:`CTFVectorEnv.get_state`) with every numpy array as a torch tensor.
-
-    The result can be written with ``torch.save`` and read back with ``torch.load(..., weights_only=True)``;
-    :func:`state_from_tensors` turns it back into the exact arrays (dtypes included). A dtype that this
-    torch cannot hold or save unchanged (unsigned integers on old versions) is stored as a same-size
-    signed-integer view in ``{"__ndarray_view__": tensor, "dtype": name}``. Numpy scalars become Python
-    scalars. Raises ``TypeError`` on anything that is not plain data. Needs torch (imported here only).
-    """
-    import torch
-
-    native = _native_torch_dtypes(torch)
-
-    def conv(v: Any, where: str) -> Any:
-        if isinstance(v, np.ndarray):
-            if v.dtype.kind not in "biuf":
-                raise TypeError(f"{where}: arrays of dtype {v.dtype} cannot be stored")
-            a = np.array(v, dtype=v.dtype.newbyteorder("="), order="C", copy=True)  # keeps 0-d arrays 0-d
-            if a.dtype.name in native:
-                return torch.from_numpy(a)
-            return {_VIEW_KEY: torch.from_numpy(a.view(np.dtype(f"i{a.itemsize}"))), "dtype": a.dtype.name}
-        if isinstance(v, np.generic):
-            return v.item()
-        if isinstance(v, dict):
-            return {k: conv(x, f"{where}.{k}") for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return type(v)(conv(x, f"{where}[{i}]") for i, x in enumerate(v))
-        if v is None or isinstance(v, (bool, int, float, str)):
-            return v
-        raise TypeError(f"{where}: a {type(v).__name__} cannot be stored in an env state")
-
-    return conv(state, "state")
-
-
-def state_from_tensors(state: dict[str, Any]) -> dict[str, Any]:
-    """The inverse of :func:`state_to_tensors`: every torch tensor back to a numpy array of its dtype.
-
-    Tensors are moved to the CPU first, so a state loaded with any ``map_location`` works.
-    """
-    import torch
-
-    def conv(v: Any) -> Any:
-        if isinstance(v, torch.Tensor):
-            return v.detach().cpu().numpy().copy()
-        if isinstance(v, dict):
-            if set(v) == {_VIEW_KEY, "dtype"}:
-                return conv(v[_VIEW_KEY]).view(np.dtype(v["dtype"]))
-            return {k: conv(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return type(v)(conv(x) for x in v)
-        return v
-
-    return conv(state)
-
-
-def team_index(team: int | str) -> int:
-    """0 for ``"blue"``/0, 1 for ``"red"``/1; anything else is a ``ValueError``."""
-    if team in (0, "blue"):
-        return 0
-    if team in (1, "red"):
-        return 1
-    raise ValueError(f"team = {team!r} is not allowed; expected 'blue' (0) or 'red' (1)")
 
 
 class CTFVectorEnv:
@@ -558,7 +388,7 @@ class CTFVectorEnv:
             "base_config": to_dict(self._base_config),
             "config": to_dict(self.config),
             "engine_config": to_dict(self.engine.cfg),
-            "pool_digest": _pool_digest(self.engine.pool),
+            "pool_digest": pool_digest(self.engine.pool),
             "pool_size": len(self.engine.pool),
             "total_steps": int(self.total_steps),
             "needs_reset": bool(self._needs_reset),
@@ -568,12 +398,12 @@ class CTFVectorEnv:
                 if isinstance(getattr(s, f.name), np.ndarray)
             },
             "observer": observer,
-            "pending": _plain(self._pending),
+            "pending": plain_data(self._pending),
             "base_strength": self._base_strength.copy(),
             "team_bias": self._team_bias.copy(),
             "scheduled": [
                 {"games": mask.copy(), "team": int(ch["team"]), "config": to_dict(ch["cfg"]), "unit": ch["unit"],
-                 "stats": _plain(ch["stats"]),
+                 "stats": plain_data(ch["stats"]),
                  "strength_bias": float("nan") if ch["strength_bias"] is None else float(ch["strength_bias"])}
                 for mask, ch in self._scheduled
             ],
@@ -615,7 +445,7 @@ class CTFVectorEnv:
         """Validate ``state`` and decode what :meth:`_commit_state` needs; changes nothing."""
         check_state_header(state, "CTFVectorEnv", _STATE_FORMAT, STATE_VERSION, _STATE_KEYS, self.num_envs,
                            self.team)
-        diff = _dict_diff(state["base_config"], to_dict(self._base_config))
+        diff = dict_diff(state["base_config"], to_dict(self._base_config))
         if diff:
             more = f" (and {len(diff) - 6} more)" if len(diff) > 6 else ""
             raise ValueError(
@@ -640,19 +470,19 @@ class CTFVectorEnv:
         # the map pool: this env's, or one rebuilt from a MapConfig the saved env switched to
         pool = self.engine.pool
         digest = state["pool_digest"]
-        if _pool_digest(pool) != digest:
+        if pool_digest(pool) != digest:
             rebuilt = None
             if cfg.map != self.config.map:
                 try:
                     bank = load_bank(cfg.map, min_spawn=min_spawn_cells(cfg))
                 except Exception:  # cannot be rebuilt here: reported as a pool mismatch below
                     bank = None
-                if bank is not None and _pool_digest(bank) == digest:
+                if bank is not None and pool_digest(bank) == digest:
                     rebuilt = MapPool.from_bank(bank)
             if rebuilt is None:
                 raise ValueError(
                     f"map pool mismatch: the state was saved on a pool of {state['pool_size']} maps (digest "
-                    f"{digest[:12]}), this env plays {len(pool)} maps (digest {_pool_digest(pool)[:12]}); build it "
+                    f"{digest[:12]}), this env plays {len(pool)} maps (digest {pool_digest(pool)[:12]}); build it "
                     "with the same pool= (or set_map_pool the same bank) before set_state"
                 )
             pool = rebuilt
@@ -672,16 +502,16 @@ class CTFVectorEnv:
         for f in dataclasses.fields(target):
             cur = getattr(target, f.name)
             if isinstance(cur, np.ndarray):
-                _check_array(f"game array {f.name!r}", game.get(f.name), cur)
+                check_array(f"game array {f.name!r}", game.get(f.name), cur)
         ob = state["observer"]
         if not isinstance(ob, dict) or not set(ob) <= {"frames", "seen", "prev_pos", "prev_alive", "out"}:
             raise ValueError("observer mismatch: the state's buffers are not frames/seen/prev_pos/prev_alive/out")
         for name in ("frames", "seen", "prev_pos", "prev_alive"):
-            _check_array(f"observer buffer {name!r}", ob.get(name), getattr(target_obs, name))
+            check_array(f"observer buffer {name!r}", ob.get(name), getattr(target_obs, name))
         if (target_obs.out is not target_obs.frames) != ("out" in ob):
             raise ValueError("observer mismatch: obs.mode / obs.self_channel / obs.clock differ")
         if "out" in ob:
-            _check_array("observer buffer 'out'", ob["out"], target_obs.out)
+            check_array("observer buffer 'out'", ob["out"], target_obs.out)
         self.opponent._check_state(state["opponent"])
         return {
             "cfg": cfg,
@@ -708,7 +538,7 @@ class CTFVectorEnv:
         for name, arr in ob.items():  # in place: the observer's out may be its frames buffer
             getattr(self.observer, name)[...] = arr
         self.opponent._apply_state(state["opponent"])
-        self._pending = _plain(state["pending"])
+        self._pending = plain_data(state["pending"])
         self._base_strength[...] = state["base_strength"]
         self._team_bias[...] = state["team_bias"]
         self._scheduled = plan["scheduled"]

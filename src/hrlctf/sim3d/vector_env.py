@@ -27,7 +27,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from ..envs.vector import _dict_diff, check_state_header, resolve_config, team_index
+from ..envs.config import resolve_config, team_index
+from ..envs.env_state import check_state_header, dict_diff
 from ..game.config import GameConfig, to_dict
 from ..game.engine import check_actions, min_spawn_cells
 from ..game.maps import MapBank, load_bank
@@ -301,7 +302,7 @@ class Sim3DVectorEnv:
         check_state_header(state, "Sim3DVectorEnv", STATE_FORMAT_3D, _STATE_VERSION, _STATE_KEYS, self.num_envs,
                            self.team)
         for key, mine in (("config", to_dict(self.config)), ("sim", to_dict(self.sim))):
-            diff = _dict_diff(state[key], mine)
+            diff = dict_diff(state[key], mine)
             if diff:
                 raise ValueError(f"{key} mismatch (build the env with the settings the state was saved from): "
                                  + "; ".join(diff[:6]) + (f" (and {len(diff) - 6} more)" if len(diff) > 6 else ""))
