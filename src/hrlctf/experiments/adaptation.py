@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..game.config import ConfigError, GameConfig, from_dict
-from ..rl.checkpoint import load_checkpoint
+from ..game.config import ConfigError, GameConfig
+from ..rl.checkpoint import has_checkpoint, open_run
 from ..rl.config import TrainConfig
 from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.trainer import Trainer
@@ -131,7 +131,8 @@ def adapt_config(source_cfg: TrainConfig, target: str) -> TrainConfig:
 
 def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, seed: int = 0,
               progress: bool = False, finetune: bool = False) -> Path:
-    """Continue the run in folder ``source`` online in ``target`` for at least ``episodes`` episodes.
+    """Continue the run ``source`` (a run folder, its checkpoint or an exported policy file) online in ``target``
+    for at least ``episodes`` episodes.
 
     The new run folder ``out`` starts from the source's network and optimiser state (the env, counters and
     RNG streams are new, seeded by ``seed``); its ``progress.csv`` is the adaptation curve. An HC's
@@ -145,23 +146,24 @@ def adapt_run(source: str | Path, target: str, out: str | Path, episodes: int, s
     out = Path(out)
     if (out / "done.json").exists():
         return out
-    if (out / "checkpoint.pt").exists():
+    if has_checkpoint(out):
         tr = Trainer.resume(out)
     else:
-        ck = load_checkpoint(Path(source) / "checkpoint.pt")
-        cfg = replace(adapt_config(from_dict(TrainConfig, ck["config"]), target), seed=seed, total_steps=10**13)
+        run = open_run(source, what="the source run")
+        cfg = replace(adapt_config(run.config, target), seed=seed, total_steps=10**13)
         if finetune:
             if not cfg.hc.enabled:
                 raise ConfigError(f"finetune = true needs a hierarchical controller's source run; {str(source)!r} "
                                   "trained flat PPO")
             cfg = replace(cfg, hc=replace(cfg.hc, finetune=True))
-        if cfg.hc.enabled and "library" in ck:  # the HC's sub-policies, from the source checkpoint itself
+        lib = SubPolicyLibrary.from_run(run, required=False)  # an HC's sub-policies, from the source checkpoint
+        if lib is not None:
             out.mkdir(parents=True, exist_ok=True)
-            lib = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {source}")
             cfg = replace(cfg, hc=replace(cfg.hc, library=str(lib.save(out / "library.pt"))))
         tr = Trainer(cfg, out)
-        tr.net.load_state_dict(ck["model"])
-        tr.opt.load_state_dict(ck["optimizer"])
+        run.load_model(tr.net)
+        if "optimizer" in run.data:  # an exported policy file has none: Adam starts afresh
+            tr.opt.load_state_dict(run.data["optimizer"])
     while tr.episodes < episodes:  # one iteration at a time: stop as soon as the episodes are there
         tr.train(progress=progress, max_iterations=1)
     tr.save()

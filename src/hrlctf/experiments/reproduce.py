@@ -34,6 +34,7 @@ import numpy as np
 
 from ..game.config import ConfigError, GameConfig, _check, apply_overrides, dump_toml
 from ..game.config import preset as game_preset
+from ..rl.checkpoint import has_checkpoint
 from ..rl.config import FAST_PPO, SUB_POLICY_GAMES, TrainConfig, train_preset
 from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.networks import NetConfig
@@ -183,7 +184,7 @@ def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: boo
     """Train (or resume) the run in ``out`` to its budget, stopping early at steady state when ``steady``."""
     if (out / "done.json").exists():
         return out
-    tr = Trainer.resume(out) if (out / "checkpoint.pt").exists() else Trainer(tcfg, out)
+    tr = Trainer.resume(out) if has_checkpoint(out) else Trainer(tcfg, out)
     per_iter = tcfg.ppo.num_envs * tcfg.ppo.rollout_steps
     reason = "budget"
     while tr.global_step + per_iter <= tcfg.total_steps:

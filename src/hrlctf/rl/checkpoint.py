@@ -1,30 +1,60 @@
-"""Checkpoint files: written atomically, read with ``torch.load(weights_only=True)`` and validated.
+"""Checkpoint files and the one way to open a run: written atomically, read with ``torch.load(weights_only=True)``.
 
 A checkpoint is a dict of tensors, numbers, strings, lists and dicts only (no pickled objects), so
 loading an untrusted file cannot run code. Writing goes to a temporary file in the same folder,
 flushed and fsynced, then renamed over the target: a crash leaves the old checkpoint intact.
+
+:func:`open_run` opens what training or ``hrlctf export`` wrote, a run folder (its :data:`CHECKPOINT_FILE`), a
+checkpoint file or an exported policy file, as a :class:`Run`: the validated checkpoint, its training config and
+the network it holds. Playing, evaluation, sub-policy libraries, adaptation and 3D fine-tuning all open runs
+through it, so they accept the same paths and fail with the same messages.
+
+Torch is imported where a checkpoint is read or written, so finding run folders (:func:`checkpoint_file`,
+:func:`has_checkpoint`) works without the ``rl`` extra.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:  # pragma: no cover
+    import torch
 
-__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "REQUIRED_KEYS"]
+    from .config import TrainConfig
+    from .networks import ActorCritic
+
+__all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "REQUIRED_KEYS", "CHECKPOINT_FILE",
+           "checkpoint_file", "has_checkpoint", "Run", "open_run"]
 
 REQUIRED_KEYS = ("format", "format_version", "config", "net", "model")
+
+#: The checkpoint file of a run folder.
+CHECKPOINT_FILE = "checkpoint.pt"
 
 
 class CheckpointError(ValueError):
     """A checkpoint is missing, corrupt, truncated, or from another network or format."""
 
 
+def checkpoint_file(path: str | Path) -> Path:
+    """``runs/x`` (a run folder) or a checkpoint / policy file → the file to read."""
+    p = Path(path)
+    return p / CHECKPOINT_FILE if p.is_dir() else p
+
+
+def has_checkpoint(folder: str | Path) -> bool:
+    """Whether the run folder ``folder`` holds a checkpoint (training can resume from it)."""
+    return (Path(folder) / CHECKPOINT_FILE).is_file()
+
+
 def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:
     """Atomically write ``data`` to ``path`` (temporary file + fsync + rename)."""
+    import torch
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
@@ -42,6 +72,8 @@ def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:
 
 def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any]:
     """Read and check a checkpoint written by :func:`save_checkpoint` (never unpickles objects)."""
+    import torch
+
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
@@ -62,3 +94,69 @@ def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any
         raise CheckpointError(f"checkpoint {str(path)!r} has format_version {data['format_version']!r}; "
                               "this hrlctf reads version 1")
     return data
+
+
+@dataclass(frozen=True)
+class Run:
+    """An opened run: what :func:`open_run` read from ``path`` (the checkpoint ``file``)."""
+
+    path: Path
+    file: Path
+    data: dict[str, Any]
+    config: TrainConfig
+
+    @property
+    def obs_shape(self) -> tuple[int, int, int]:
+        """The (frame-stacked) observation shape ``(C, H, W)`` the network takes."""
+        c, h, w = (int(x) for x in self.data["net"]["obs_shape"])
+        return c, h, w
+
+    @property
+    def n_actions(self) -> int:
+        """The network's number of outputs (actions, or an HC's options)."""
+        return int(self.data["net"]["n_actions"])
+
+    @property
+    def library_state(self) -> dict[str, Any] | None:
+        """The sub-policy library embedded in an HC run's checkpoint (None for flat PPO or when absent)."""
+        return self.data.get("library") if self.config.hc.enabled else None
+
+    def load_model(self, net: ActorCritic) -> ActorCritic:
+        """Load the run's weights into ``net`` (a network of the run's config); returns ``net``."""
+        try:
+            net.load_state_dict(self.data["model"])
+        except RuntimeError as e:
+            raise CheckpointError(f"checkpoint {str(self.file)!r} does not fit net.{self.config.net.preset}: "
+                                  f"{e}") from None
+        return net
+
+    def network(self, device: str | torch.device = "cpu") -> ActorCritic:
+        """The run's network with its trained weights, on ``device``."""
+        from .networks import build_network
+
+        return self.load_model(build_network(self.config.net, self.obs_shape, self.n_actions)).to(device)
+
+
+def open_run(path: str | Path, what: str = "run") -> Run:
+    """Open a run folder (its :data:`CHECKPOINT_FILE`), a checkpoint file or an exported policy file.
+
+    Raises :class:`CheckpointError` naming the path and what was expected when it does not exist or is not an
+    hrlctf checkpoint (garbage, truncated, another format or version, an invalid training config). ``what``
+    names the path in the messages (e.g. ``"the 2D run"``).
+    """
+    p = Path(path)
+    file = checkpoint_file(p)
+    if not file.exists():
+        where = f" ({file} does not exist)" if p.is_dir() else ": it does not exist"
+        raise CheckpointError(f"{what} {str(path)!r} has no checkpoint{where}; expected a run folder of hrlctf "
+                              f"train (holding {CHECKPOINT_FILE}), a checkpoint file or a policy file of hrlctf "
+                              "export")
+    from ..game.config import ConfigError, from_dict
+    from .config import TrainConfig
+
+    data = load_checkpoint(file)
+    try:
+        cfg = from_dict(TrainConfig, data["config"])
+    except ConfigError as e:
+        raise CheckpointError(f"checkpoint {str(file)!r} has an invalid config: {e}") from None
+    return Run(p, file, data, cfg)

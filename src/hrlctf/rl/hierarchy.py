@@ -30,7 +30,7 @@ import torch
 from .. import __version__
 from ..game.config import ConfigError, from_dict, to_dict
 from ..registration import ENV_VERSION
-from .checkpoint import CheckpointError, save_checkpoint
+from .checkpoint import CheckpointError, Run, load_checkpoint, open_run, save_checkpoint
 from .networks import ActorCritic, NetConfig, build_network
 from .switching import SwitchRule, uncertainty
 
@@ -70,31 +70,37 @@ class SubPolicyLibrary:
     @classmethod
     def from_runs(cls, runs: dict[str, str | Path]) -> SubPolicyLibrary:
         """Build from training run folders (or checkpoint files), e.g. ``{"attack": "runs/attack", ...}``."""
-        from .checkpoint import load_checkpoint
-        from .config import TrainConfig
-        from .policy import run_checkpoint_path
-
         names, nets, meta, shapes, stacks = [], [], [], set(), set()
         for name, path in runs.items():
-            ck = load_checkpoint(run_checkpoint_path(path))
-            cfg = from_dict(TrainConfig, ck["config"])
+            run = open_run(path)
+            cfg = run.config
             if cfg.hc.enabled:
                 raise CheckpointError(f"run {str(path)!r} trained a hierarchical controller, not a sub-policy")
-            shape = tuple(int(x) for x in ck["net"]["obs_shape"])
-            net = build_network(cfg.net, shape, int(ck["net"]["n_actions"]))
-            net.load_state_dict(ck["model"])
             names.append(name)
-            nets.append(net)
-            shapes.add(shape)
+            nets.append(run.network())
+            shapes.add(run.obs_shape)
             stacks.add(cfg.frame_stack)
             meta.append({"run": str(path), "game": to_dict(cfg.game), "sub_reward": cfg.sub_reward,
                          "sub_reward_weight": cfg.sub_reward_weight, "net": to_dict(cfg.net),
-                         "opponents": list(cfg.opponents), "steps": int(ck["global_step"]),
+                         "opponents": list(cfg.opponents), "steps": int(run.data["global_step"]),
                          "frame_stack": cfg.frame_stack})
         if len(shapes) != 1 or len(stacks) != 1:
             raise CheckpointError(f"the sub-policies see different observations (shapes {sorted(shapes)}, frame "
                                   f"stacks {sorted(stacks)}); train them all on one map size and frame stack")
         return cls(names, nets, meta, shapes.pop(), stacks.pop())
+
+    @classmethod
+    def from_run(cls, run: Run, required: bool = True) -> SubPolicyLibrary | None:
+        """The sub-policy library embedded in the HC run ``run`` (see :func:`~hrlctf.rl.checkpoint.open_run`);
+        None for a flat-PPO run, and for an HC run without one unless ``required`` (then :class:`CheckpointError`)."""
+        if not run.config.hc.enabled:
+            return None
+        state = run.library_state
+        if state is None:
+            if required:
+                raise CheckpointError(f"checkpoint {str(run.file)!r} trains an HC but holds no sub-policy library")
+            return None
+        return cls.from_state_dict(state, f"the sub-policy library in {str(run.file)!r}")
 
     def state_dict(self) -> dict[str, Any]:
         """The library as plain data (for :meth:`save` and for embedding in an HC checkpoint)."""
@@ -137,8 +143,6 @@ class SubPolicyLibrary:
     @classmethod
     def load(cls, path: str | Path) -> SubPolicyLibrary:
         """Read a library file written by :meth:`save`."""
-        from .checkpoint import load_checkpoint
-
         return cls.from_state_dict(load_checkpoint(path, kind=LIBRARY_FORMAT), f"sub-policy library {str(path)!r}")
 
     def check_compatible(self, obs_shape: tuple[int, ...], frame_stack: int) -> None:

@@ -15,21 +15,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..game.config import ConfigError, GameConfig, from_dict
+from ..game.config import ConfigError, GameConfig
 from ..game.observe import Observer, to_world_actions
 from ..game.state import GameState
-from .checkpoint import CheckpointError, load_checkpoint
+from .checkpoint import Run, open_run
+from .checkpoint import checkpoint_file as run_checkpoint_path
 from .config import TrainConfig
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
-from .networks import ActorCritic, build_network
+from .networks import ActorCritic
 
-__all__ = ["PolicyPlayer", "load_player", "run_checkpoint_path"]
-
-
-def run_checkpoint_path(path: str | Path) -> Path:
-    """``runs/x`` (a run folder) or ``runs/x/checkpoint.pt`` → the checkpoint file."""
-    p = Path(path)
-    return p / "checkpoint.pt" if p.is_dir() else p
+__all__ = ["PolicyPlayer", "TrainedPolicy", "load_policy", "load_player", "run_checkpoint_path"]
 
 
 class PolicyPlayer:
@@ -149,25 +144,36 @@ class PolicyPlayer:
         return np.ascontiguousarray(to_world_actions(canon, self.team), dtype=np.int8)
 
 
+class TrainedPolicy:
+    """An opened run's network (and an HC's sub-policy library) on ``device``, ready to make players: every
+    :meth:`player` shares them, so a run is read once however many games, sides or opponents it plays."""
+
+    def __init__(self, run: Run, device: str = "cpu") -> None:
+        self.run = run
+        self.net = run.network(device)
+        self.library = SubPolicyLibrary.from_run(run)
+        if self.library is not None:
+            self.library.to(device)
+
+    @property
+    def train_cfg(self) -> TrainConfig:
+        """The training config of the run."""
+        return self.run.config
+
+    def player(self, game_cfg: GameConfig | None, team: int, deterministic: bool = False) -> PolicyPlayer:
+        """A fresh :class:`PolicyPlayer` for ``team`` of ``game_cfg`` (None: the training game)."""
+        cfg = self.run.config
+        return PolicyPlayer(self.net, cfg, game_cfg if game_cfg is not None else cfg.game, team, deterministic,
+                            name=str(self.run.path), library=self.library)
+
+
+def load_policy(path: str | Path, device: str = "cpu") -> TrainedPolicy:
+    """The trained policy of a run folder, checkpoint file or exported policy file (see
+    :func:`~hrlctf.rl.checkpoint.open_run`)."""
+    return TrainedPolicy(open_run(path), device)
+
+
 def load_player(path: str | Path, game_cfg: GameConfig | None, team: int, deterministic: bool = False,
                 device: str = "cpu") -> PolicyPlayer:
     """A :class:`PolicyPlayer` from a run folder or checkpoint file (``game_cfg`` None: the training game)."""
-    ck = load_checkpoint(run_checkpoint_path(path))
-    try:
-        cfg = from_dict(TrainConfig, ck["config"])
-    except ConfigError as e:
-        raise CheckpointError(f"checkpoint {str(path)!r} has an invalid config: {e}") from None
-    net = build_network(cfg.net, tuple(ck["net"]["obs_shape"]), int(ck["net"]["n_actions"]))
-    try:
-        net.load_state_dict(ck["model"])
-    except RuntimeError as e:
-        raise CheckpointError(f"checkpoint {str(path)!r} does not fit net.{cfg.net.preset}: {e}") from None
-    net.to(device)
-    library = None
-    if cfg.hc.enabled:
-        if "library" not in ck:
-            raise CheckpointError(f"checkpoint {str(path)!r} trains an HC but holds no sub-policy library")
-        library = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {str(path)!r}")
-        library.to(device)
-    return PolicyPlayer(net, cfg, game_cfg if game_cfg is not None else cfg.game, team, deterministic,
-                        name=str(path), library=library)
+    return load_policy(path, device).player(game_cfg, team, deterministic)

@@ -38,10 +38,9 @@ def export_policy(run: str | Path, path: str | Path, **provenance: Any) -> Path:
     ``provenance`` (e.g. ``source="runs/x"``) is stored beside the run's step, episode and iteration counts under
     ``"provenance"``. The optimiser, RNG and env states are dropped, so the file cannot resume training.
     """
-    from .checkpoint import load_checkpoint, save_checkpoint
-    from .policy import run_checkpoint_path
+    from .checkpoint import open_run, save_checkpoint
 
-    ck = load_checkpoint(run_checkpoint_path(run))
+    ck = open_run(run).data
     data = {k: ck[k] for k in _KEEP if k in ck}
     data["provenance"] = {**{k: int(ck[k]) for k in _PROVENANCE if k in ck}, **{k: str(v) for k, v in
                                                                                provenance.items()}}

@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..game.config import GameConfig
 from ..game.engine import Engine
+from ..players import open_policy
 from ..rl.evaluate import format_markdown as _table
 from ..rl.evaluate import play_games, wilson_interval
 from .config import SimConfig
@@ -43,14 +45,19 @@ def rates(winners: np.ndarray, lengths: np.ndarray, team: int = 0) -> dict[str, 
     return row
 
 
-def sim_to_sim(cfg: GameConfig, blue: PolicyMaker, red: PolicyMaker, games: int, seed: int = 0,
-               sim: SimConfig | None = None, progress: Callable[[int, str], None] | None = None
+def sim_to_sim(cfg: GameConfig, blue: PolicyMaker | str | Path, red: PolicyMaker | str | Path, games: int,
+               seed: int = 0, sim: SimConfig | None = None, progress: Callable[[int, str], None] | None = None
                ) -> list[dict[str, Any]]:
     """Play ``games`` games of ``blue(cfg, 0)`` against ``red(cfg, 1)`` in 2D and in 3D (game ``i`` on seed
     ``seed + i`` in both); returns one row per world (``"2d"``, ``"3d"``) with blue's rates, plus per-game
-    ``winners`` and, for 3D, the mean real-time factor and the planner faults."""
+    ``winners`` and, for 3D, the mean real-time factor and the planner faults. ``blue`` and ``red`` may be names
+    of :mod:`hrlctf.players` (a trained policy is read once)."""
     if games < 1:
         raise ValueError(f"games = {games} is not allowed; expected at least 1")
+    if isinstance(blue, (str, Path)):
+        blue = open_policy(blue)
+    if isinstance(red, (str, Path)):
+        red = open_policy(red)
     engine = Engine(cfg, parallel=False)
     t0 = time.perf_counter()
     res2 = play_games(cfg, (blue(cfg, 0), red(cfg, 1)), games, seed=seed, batch=min(games, 100), engine=engine)

@@ -24,11 +24,10 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from ..game.config import ConfigError, dump_toml, from_dict, load_toml, to_dict
-from ..rl.checkpoint import CheckpointError, load_checkpoint
+from ..game.config import ConfigError, dump_toml, load_toml, to_dict
+from ..rl.checkpoint import CheckpointError, Run, has_checkpoint, open_run
 from ..rl.config import TrainConfig
 from ..rl.hierarchy import SubPolicyLibrary
-from ..rl.policy import run_checkpoint_path
 from ..rl.trainer import Trainer
 from .config import SimConfig, sim_config
 from .vector_env import Sim3DVectorEnv
@@ -72,11 +71,12 @@ def _env(cfg: TrainConfig, sim: SimConfig) -> Sim3DVectorEnv:
                           seed=cfg.seed, sim=sim)
 
 
-def _check_observations(env: Sim3DVectorEnv, cfg: TrainConfig, ck: dict, where: str) -> None:
-    """``ConfigError`` unless the checkpoint's network takes the 3D env's (frame-stacked) observations."""
+def _check_observations(env: Sim3DVectorEnv, cfg: TrainConfig, run: Run, where: str) -> None:
+    """``ConfigError`` unless the run's network takes the 3D env's (frame-stacked) observations."""
     a, c, h, w = env.single_observation_space.shape
+    net = run.data["net"]
     want = {"obs_shape": [c * cfg.frame_stack, h, w], "n_agents": a}
-    got = {"obs_shape": [int(x) for x in ck["net"].get("obs_shape", [])], "n_agents": ck["net"].get("n_agents")}
+    got = {"obs_shape": [int(x) for x in net.get("obs_shape", [])], "n_agents": net.get("n_agents")}
     if got != want:
         raise ConfigError(f"the network of {where} takes observations {tuple(got['obs_shape'])} of "
                           f"{got['n_agents']} agents, but the 3D env of its game gives {tuple(want['obs_shape'])} "
@@ -100,9 +100,8 @@ def finetune_trainer(run: str | Path, out: str | Path, steps: int, num_envs: int
     """
     out = Path(out)
     new_sim = sim_config(list(sim_overrides), sim)
-    if (out / "checkpoint.pt").exists():
-        ck = load_checkpoint(out / "checkpoint.pt")
-        cfg = from_dict(TrainConfig, ck["config"])
+    if has_checkpoint(out):
+        cfg = open_run(out).config
         if not (out / SIM_FILE).exists():
             raise CheckpointError(f"{out} has a checkpoint but no {SIM_FILE}: it is not a 3D fine-tuning run")
         saved_sim = load_toml(out / SIM_FILE, base=SimConfig())
@@ -113,23 +112,12 @@ def finetune_trainer(run: str | Path, out: str | Path, steps: int, num_envs: int
             warnings.warn(f"{out} resumes with its saved settings; ignoring the differing {', '.join(differ)}",
                           UserWarning, stacklevel=2)
         return Trainer.resume(out, env=_env(cfg, saved_sim))
-    src = run_checkpoint_path(run)
-    if not src.exists():
-        raise CheckpointError(f"the 2D run {str(run)!r} has no checkpoint ({src} does not exist); train it first "
-                              "(hrlctf train)")
-    ck = load_checkpoint(src)
-    try:
-        source_cfg = from_dict(TrainConfig, ck["config"])
-    except ConfigError as e:
-        raise CheckpointError(f"checkpoint {str(src)!r} has an invalid config: {e}") from None
-    cfg = finetune_config(source_cfg, steps, num_envs, seed, opponents, rollout_steps, checkpoint_every)
-    lib: SubPolicyLibrary | None = None
-    if cfg.hc.enabled:  # the HC's sub-policies, from the source checkpoint itself
-        if "library" not in ck:
-            raise CheckpointError(f"checkpoint {str(src)!r} trains an HC but holds no sub-policy library")
-        lib = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {str(src)!r}")
+    source = open_run(run, what="the 2D run")
+    src, ck = source.file, source.data
+    cfg = finetune_config(source.config, steps, num_envs, seed, opponents, rollout_steps, checkpoint_every)
+    lib = SubPolicyLibrary.from_run(source)  # an HC's sub-policies, from the source checkpoint itself
     env = _env(cfg, new_sim)
-    _check_observations(env, cfg, ck, f"run {str(run)!r}")
+    _check_observations(env, cfg, source, f"run {str(run)!r}")
     out.mkdir(parents=True, exist_ok=True)
     if lib is not None:
         cfg = replace(cfg, hc=replace(cfg.hc, library=str(lib.save(out / "library.pt"))))
@@ -139,10 +127,7 @@ def finetune_trainer(run: str | Path, out: str | Path, steps: int, num_envs: int
             "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
     (out / "finetune.json").write_text(json.dumps(meta, indent=2))
     tr = Trainer(cfg, out, env=env)
-    try:
-        tr.net.load_state_dict(ck["model"])
-    except RuntimeError as e:
-        raise CheckpointError(f"checkpoint {str(src)!r} does not fit net.{cfg.net.preset}: {e}") from None
+    source.load_model(tr.net)
     if "optimizer" in ck:  # Adam's moments carry over; the learning rate is the config's (schedule from 0)
         tr.opt.load_state_dict(ck["optimizer"])
         for g in tr.opt.param_groups:

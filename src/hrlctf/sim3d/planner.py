@@ -1,10 +1,10 @@
 """The planner (thesis §3.4.5, Figure 3.16): mounts 2D policies and drives the robots with waypoints.
 
-At each decision the planner asks both teams' policies (any object with the heuristics'
-``seed / reset / act(state)`` interface: :mod:`hrlctf.envs.opponents` by name, a trained run folder through
-:func:`hrlctf.rl.policy.load_player`) for grid actions on the emulator's game state. The actions are
-resolved into target cells by the 2D engine itself (:meth:`hrlctf.game.engine.Engine.step` on a copy of
-the state: move conflicts, blocked cells, multi-cell runs and slower units exactly as in the 2D game), and
+At each decision the planner asks both teams' policies (players with the heuristics' ``seed / reset /
+act(state)`` interface, mounted by :func:`mount_policy` from a name of :mod:`hrlctf.players` or given as
+objects) for grid actions on the emulator's game state. The actions are resolved into target cells by the 2D
+engine itself (:meth:`hrlctf.game.engine.Engine.step` on a copy of the state: move conflicts, blocked cells,
+multi-cell runs and slower units exactly as in the 2D game), and
 each alive robot is sent a :class:`~hrlctf.sim3d.messages.Waypoint` to the centre of its target cell
 (UAVs at ``sim.uav_altitude``). A waypoint into a cell still held by another unit of the same layer is held
 back until the emulator has localised that unit out of it, so robots do not drive into each other.
@@ -19,44 +19,19 @@ stalled robots and robots that time out are flagged as :class:`~hrlctf.sim3d.mes
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..game.config import ConfigError, GameConfig
+from ..game.config import ConfigError
 from ..game.engine import Engine
 from ..game.state import GameState
+from ..players import as_player as mount_policy
 from .config import SimConfig
 from .messages import Ack, Fault, RobotStatus, Waypoint
 from .world import FieldGrid
 
 __all__ = ["Planner", "mount_policy", "resolve_moves"]
-
-
-def mount_policy(spec: Any, cfg: GameConfig, team: int, deterministic: bool = False) -> Any:
-    """A policy for ``team`` from ``spec``: a heuristic name (or comma-separated mixture) of
-    :mod:`hrlctf.envs.opponents`, a trained run folder / ``checkpoint.pt`` (loaded with
-    :func:`hrlctf.rl.policy.load_player`; needs the ``rl`` extra), or an object with ``seed``, ``reset`` and
-    ``act`` (returned as is). Raises ``ValueError`` naming what is allowed."""
-    if not isinstance(spec, (str, Path)):
-        for attr in ("seed", "reset", "act"):
-            if not callable(getattr(spec, attr, None)):
-                raise ValueError(f"policy {spec!r} has no {attr}() method; expected a heuristic name, a run folder "
-                                 "or an object with seed(), reset() and act(state)")
-        return spec
-    from ..envs.opponents import OPPONENTS, make_opponent
-
-    path = Path(spec)
-    if path.is_dir() and (path / "checkpoint.pt").exists() or path.is_file() and path.suffix == ".pt":
-        from ..rl.policy import load_player
-
-        return load_player(path, cfg, team, deterministic)
-    try:
-        return make_opponent(str(spec), cfg, team)
-    except ValueError as e:
-        raise ValueError(f"unknown policy {str(spec)!r}: {e}; or give a run folder / checkpoint.pt of hrlctf train "
-                         f"(heuristics: {', '.join(OPPONENTS)})") from None
 
 
 def resolve_moves(engine: Engine, state: GameState, actions: np.ndarray) -> np.ndarray:

@@ -1,0 +1,58 @@
+"""The ``eval`` command: a trained policy's win / draw / loss rates against heuristics, with 95 % intervals."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_eval"]
+
+Subparsers = Any  # argparse's private _SubParsersAction
+
+
+def add_eval(sub: Subparsers) -> None:
+    """``hrlctf eval``."""
+    p = sub.add_parser(
+        "eval",
+        help="evaluate a trained policy against heuristics (win/draw/loss with 95%% intervals)",
+        description="Play --games games against each opponent; print and write eval.md / eval.json "
+        "(eval-deterministic.md / .json with --deterministic).",
+        epilog="example: hrlctf eval runs/ppo-1 --opponents random,patrol,astar,defend,roomba --games 500",
+    )
+    p.add_argument("run", help="run folder, checkpoint or policy file, or a shipped policy: hrl, hrl-fixed, ppo")
+    p.add_argument("--opponents", default="random,patrol,astar,defend,roomba", help="comma-separated names")
+    p.add_argument("--games", type=int, default=500, help="games per opponent (default: 500)")
+    p.add_argument("--seed", type=int, default=10_000, help="seed of the first game (default: 10000)")
+    p.add_argument("--deterministic", action="store_true",
+                   help="take the most likely action instead of sampling (writes eval-deterministic.*)")
+    p.add_argument("--out", default=None, help="folder for eval.md / eval.json (default: the run folder)")
+    p.set_defaults(func=cmd_eval)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    """Evaluate the policy ``run`` (read once) against each of ``--opponents``."""
+    from ..players import policy_path
+    from ..rl.checkpoint import checkpoint_file
+    from ..rl.evaluate import evaluate, format_markdown, write_report
+    from ..rl.policy import load_policy
+
+    names = [n.strip() for n in args.opponents.split(",") if n.strip()]
+    if args.games < 1:
+        raise ValueError(f"--games {args.games} is not allowed; expected at least 1")
+    path = policy_path(args.run)  # a shipped policy's name (hrl, ppo, ...) works too
+    shipped = path is not None and not Path(args.run).exists()
+    run = str(path or args.run)
+    policy = load_policy(run)
+    team = 0 if policy.train_cfg.team == "blue" else 1
+
+    def make(c: Any, t: int) -> Any:
+        return policy.player(c, t, args.deterministic)
+
+    rows = evaluate(make, policy.train_cfg.game, names, args.games, team=team, seed=args.seed)
+    title = f"{run} vs heuristics ({args.games} games each{', most likely actions' if args.deterministic else ''})"
+    print(format_markdown(rows, title))
+    out = Path(args.out) if args.out else (Path(f"eval-{Path(run).stem}") if shipped else checkpoint_file(run).parent)
+    for f in write_report(rows, out, title, stem="eval-deterministic" if args.deterministic else "eval"):
+        print(f"wrote {f}")
+    return 0

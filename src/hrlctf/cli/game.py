@@ -1,0 +1,151 @@
+"""The 2D game commands: ``play`` (one match as an animation), ``maps`` (a sheet of the map bank), ``config``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+from typing import Any
+
+from ..game.config import apply_overrides, dump_toml
+from ..game.engine import min_spawn_cells
+from .configs import game_config, game_for
+
+__all__ = ["add_play", "add_maps", "add_config"]
+
+Subparsers = Any  # argparse's private _SubParsersAction
+
+
+def add_play(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
+    """``hrlctf play``."""
+    p = sub.add_parser(
+        "play",
+        parents=[parent],
+        help="play one match of two policies and save it as a GIF",
+        description="Play one match of two policies (heuristic opponents by name) and save it as a GIF.",
+        epilog="example: hrlctf play --blue astar --red patrol --seed 0 --out match.gif",
+    )
+    p.add_argument("--blue", default="astar", help="blue's policy (default: astar)")
+    p.add_argument("--red", default="patrol", help="red's policy (default: patrol)")
+    p.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    p.add_argument("--out", default="match.gif", help="animation file, .gif or .mp4 (default: match.gif)")
+    p.add_argument("--fps", type=float, default=4, help="frames per second (default: 4)")
+    p.add_argument("--max-steps", type=int, default=None, help="override the config's step limit")
+    p.add_argument("--cell", type=int, default=24, help="pixels per grid cell (default: 24)")
+    p.add_argument("--no-obs", action="store_true", help="do not draw blue's observation beside the map")
+    p.set_defaults(func=cmd_play)
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """One match of ``--blue`` against ``--red``, saved as an animation."""
+    from ..envs.match import play_match
+    from ..game.render import save_animation
+    from ..players import open_policy
+
+    policies = (open_policy(args.blue), open_policy(args.red))
+    cfg = game_for(args, policies)
+    if args.max_steps is not None:
+        cfg = cfg.replace(max_steps=args.max_steps)
+    if args.fps <= 0:
+        raise ValueError(f"--fps {args.fps} is not allowed; expected a number > 0")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"--out {args.out!r} is not allowed; expected a .gif or .mp4 file name")
+    blue, red = (p.player(cfg, t) for t, p in enumerate(policies))
+    result = play_match(cfg, blue, red, seed=args.seed, team_view=None if args.no_obs else 0, cell=args.cell)
+    print(result.summary(args.blue, args.red))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        files = save_animation(result.frames, out, fps=args.fps)
+    for w in caught:
+        print(f"note: {w.message}", file=sys.stderr)
+    for f in files:
+        print(f"wrote {f} ({len(result.frames)} frames)")
+    return 0
+
+
+def add_maps(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
+    """``hrlctf maps``."""
+    p = sub.add_parser(
+        "maps",
+        parents=[parent],
+        help="draw the first maps of the map bank and print its statistics",
+        description="Draw a sheet of the first N maps of the config's map bank and print bank statistics.",
+    )
+    p.add_argument("--n", type=int, default=16, help="number of maps to draw (default: 16)")
+    p.add_argument("--out", default="maps.png", help="image file (default: maps.png)")
+    p.add_argument("--seed", type=int, default=None, help="map bank seed (sets map.bank_seed)")
+    p.add_argument("--cols", type=int, default=None, help="maps per row (default: about sqrt(n))")
+    p.add_argument("--cell", type=int, default=8, help="pixels per grid cell (default: 8)")
+    p.set_defaults(func=cmd_maps)
+
+
+def stats_lines(stats: dict[str, Any]) -> list[str]:
+    """The lines ``hrlctf maps`` prints for :func:`hrlctf.game.maps.map_stats`."""
+    s = stats
+    lines = [
+        f"obstacle cover: mean {s['cover_mean']:.3f}, min {s['cover_min']:.3f}, max {s['cover_max']:.3f}",
+        f"free-cell difference between territories: mean {s['free_diff_mean']:.4f}, "
+        f"max {s['free_diff_max']:.4f} (fraction of free territory cells)",
+    ]
+    if "spawn_min" in s:
+        lines.append(f"spawn cells per team: min {s['spawn_min']}, mean {s['spawn_mean']:.1f}")
+    if "flag_distance_mean" in s:
+        lines.append(
+            f"flag-to-flag path length: mean {s['flag_distance_mean']:.1f}, min {s['flag_distance_min']}, "
+            f"max {s['flag_distance_max']}; maps with disconnected flags: {s.get('flags_disconnected', 0)}"
+        )
+    if "spawn_distance_diff_mean" in s:
+        lines.append(
+            "spawn-to-enemy-flag distance difference between teams: "
+            f"mean {s['spawn_distance_diff_mean']:.3f}, max {s['spawn_distance_diff_max']:.3f}"
+        )
+    return lines
+
+
+def cmd_maps(args: argparse.Namespace) -> int:
+    """A sheet of the first ``--n`` maps and the bank's statistics."""
+    from PIL import Image
+
+    from ..game.maps import load_bank, map_stats
+    from ..game.render import map_sheet
+
+    cfg = game_config(args)
+    if args.seed is not None:
+        cfg = apply_overrides(cfg, [f"map.bank_seed={args.seed}"])
+    if args.n < 1:
+        raise ValueError(f"--n {args.n} is not allowed; expected at least 1 map")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".webp"):
+        raise ValueError(f"--out {args.out!r} is not allowed; expected an image file name such as maps.png")
+    bank = load_bank(cfg.map, min_spawn=min_spawn_cells(cfg))
+    sheet = map_sheet(bank, args.n, cols=args.cols, cell=args.cell)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(sheet).save(out)
+    stats = map_stats(bank)
+    shown = min(args.n, len(bank))
+    print(
+        f"{shown} of {len(bank)} maps ({bank.obstacles.shape[1]}x{bank.obstacles.shape[2]}, {bank.symmetry})"
+    )
+    for line in stats_lines(stats):
+        print(line)
+    print(f"wrote {out}")
+    return 0
+
+
+def add_config(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
+    """``hrlctf config``."""
+    p = sub.add_parser(
+        "config",
+        parents=[parent],
+        help="print the resolved game config as TOML",
+        description="Print the resolved game config (preset or file, then --set overrides) as TOML.",
+    )
+    p.set_defaults(func=cmd_config)
+
+
+def cmd_config(args: argparse.Namespace) -> int:
+    """Print the resolved game config."""
+    print(dump_toml(game_config(args)), end="")
+    return 0

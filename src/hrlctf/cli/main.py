@@ -1,0 +1,62 @@
+"""The ``hrlctf`` parser (every command's options, from the command modules) and the entry point :func:`main`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .. import __version__
+from ..game.config import ConfigError
+from . import evaluation, game, sim3d, training
+from .configs import config_parent
+
+__all__ = ["build_parser", "main"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``hrlctf`` command."""
+    parser = argparse.ArgumentParser(
+        prog="hrlctf",
+        description="Batched grid Capture-the-Flag for multi-agent RL.",
+        epilog="Run 'hrlctf COMMAND --help' for the options of a command.",
+    )
+    parser.add_argument("--version", action="version", version=f"hrlctf {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parent = config_parent()
+    game.add_play(sub, parent)
+    game.add_maps(sub, parent)
+    game.add_config(sub, parent)
+    training.add_train(sub)
+    evaluation.add_eval(sub)
+    training.add_library(sub)
+    training.add_sweep(sub)
+    training.add_export(sub)
+    training.add_reproduce(sub)
+    sim3d.add_sim3d(sub, parent)
+    sim3d.add_sim3d_eval(sub, parent)
+    sim3d.add_sim3d_finetune(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``hrlctf`` command with ``argv`` (default: ``sys.argv[1:]``); returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, usage errors (argparse prints them)
+        return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    if getattr(args, "func", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args))
+    except (ConfigError, ValueError) as e:
+        msg = " ".join(str(e).split("\n"))
+        print(f"hrlctf {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"hrlctf {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
