@@ -12,7 +12,7 @@ from hrlctf import players
 from hrlctf.envs.match import play_match
 from hrlctf.envs.opponents import OPPONENTS
 from hrlctf.game.config import apply_overrides, preset
-from hrlctf.players import as_player, known_policies, open_policy, policy_path, resolve_policy
+from hrlctf.players import as_player, known_policies, open_policies, open_policy, policy_path, resolve_policy
 from hrlctf.rl.pretrained import PRETRAINED, pretrained_path
 
 
@@ -81,6 +81,8 @@ def test_a_trained_policy_is_read_once_for_all_its_players(monkeypatch):
     made = [policy(cfg, t) for t in (0, 1, 0)]
     assert opened == [pretrained_path("ppo")] and len({id(p) for p in made}) == 3
     assert as_player(policy, cfg, 1).team == 1 and len(opened) == 1
+    blue, red, other = open_policies("ppo", "ppo", "astar")  # the same name on both sides: read once
+    assert blue is red and other.trained is None and len(opened) == 2
 
 
 @needs_torch

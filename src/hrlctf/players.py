@@ -41,6 +41,7 @@ __all__ = [
     "policy_path",
     "Policy",
     "open_policy",
+    "open_policies",
     "as_player",
 ]
 
@@ -208,6 +209,15 @@ def open_policy(name: str | Path, deterministic: bool = False) -> Policy:
     name = str(name)
     path = policy_path(name)
     return Policy(name, None if path is None else _load(name, path), deterministic)
+
+
+def open_policies(*names: str | Path) -> tuple[Policy, ...]:
+    """:func:`open_policy` of each of ``names``, a name given twice (``--blue runs/x --red runs/x``) read once."""
+    opened: dict[str, Policy] = {}
+    for n in names:
+        if str(n) not in opened:
+            opened[str(n)] = open_policy(n)
+    return tuple(opened[str(n)] for n in names)
 
 
 def as_player(spec: Any, cfg: GameConfig, team: int, deterministic: bool = False) -> PolicySource:

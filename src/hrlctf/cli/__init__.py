@@ -23,28 +23,15 @@ names below are kept here for existing imports.
 from __future__ import annotations
 
 from .. import players
-from ..envs.config import TEAMS as TEAM_NAMES
+from ..envs.config import TEAMS as TEAM_NAMES  # noqa: F401  (kept for existing imports)
 from ..envs.match import MatchResult, play_match
 from ..game.config import GameConfig
-from ..players import PolicyResolver, PolicySource, policy_path
+from ..players import PolicyResolver, PolicySource, policy_path  # noqa: F401  (kept for existing imports)
 from .configs import resolve_cli_config
 from .main import build_parser, main
 
-__all__ = [
-    "main",
-    "build_parser",
-    "PolicySource",
-    "PolicyResolver",
-    "POLICY_SOURCES",
-    "register_policy_source",
-    "known_policies",
-    "resolve_policy",
-    "resolve_cli_config",
-    "play_match",
-    "MatchResult",
-    "TEAM_NAMES",
-    "policy_path",
-]
+__all__ = ["main", "build_parser", "PolicySource", "PolicyResolver", "POLICY_SOURCES", "register_policy_source",
+           "known_policies", "resolve_policy", "resolve_cli_config", "play_match", "MatchResult"]
 
 #: The resolvers of :mod:`hrlctf.players` (the same list, unless replaced here, e.g. by a test).
 POLICY_SOURCES: list[PolicyResolver] = players.POLICY_SOURCES

@@ -41,9 +41,9 @@ def cmd_play(args: argparse.Namespace) -> int:
     """One match of ``--blue`` against ``--red``, saved as an animation."""
     from ..envs.match import play_match
     from ..game.render import save_animation
-    from ..players import open_policy
+    from ..players import open_policies
 
-    policies = (open_policy(args.blue), open_policy(args.red))
+    policies = open_policies(args.blue, args.red)
     cfg = game_for(args, policies)
     if args.max_steps is not None:
         cfg = cfg.replace(max_steps=args.max_steps)

@@ -59,11 +59,11 @@ def _sim3d_common(p: argparse.ArgumentParser) -> None:
 
 def _sim3d_setup(args: argparse.Namespace) -> tuple[GameConfig, Any, tuple[Any, Any]]:
     """The game, the 3D settings and the two policies (each read once) of a 3D command."""
-    from ..players import open_policy
+    from ..players import open_policies
     from ..sim3d.config import sim_config
 
     _need_mujoco()
-    policies = (open_policy(args.blue), open_policy(args.red))
+    policies = open_policies(args.blue, args.red)
     cfg = game_for(args, policies)
     if args.max_steps is not None:
         cfg = cfg.replace(max_steps=args.max_steps)
