@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..game.config import ConfigError, apply_overrides, dump_toml
+from ..rl.checkpoint import has_checkpoint
 from ..rl.config import TrainConfig
 from ..rl.trainer import Trainer
 from .adaptation import win_curve
@@ -70,7 +71,7 @@ def _job(job: dict[str, Any]) -> dict[str, Any]:
         return json.loads(done.read_text())
     cfg: TrainConfig = job["train"]
     t0 = time.time()
-    tr = Trainer.resume(out) if (out / "checkpoint.pt").exists() else Trainer(cfg, out)
+    tr = Trainer.resume(out) if has_checkpoint(out) else Trainer(cfg, out)
     tr.train(progress=False)
     tr.save()
     minutes = (time.time() - t0) / 60
