@@ -8,11 +8,18 @@ step's reward before calling :func:`gae` (bootstrap on truncation, not on termin
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 
-__all__ = ["gae", "segmented_gae", "PPOLoss", "ppo_loss", "explained_variance"]
+if TYPE_CHECKING:
+    from .config import PPOConfig
+
+__all__ = ["gae", "segmented_gae", "PPOLoss", "ppo_loss", "explained_variance", "action_log_probs", "ppo_epochs",
+           "schedule_lr", "mean_stats"]
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor,
@@ -128,3 +135,47 @@ def segmented_gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tens
         adv[t] = torch.where(starts[t], a, torch.zeros_like(a))
         ret[t] = torch.where(starts[t], a + values[t], torch.zeros_like(a))
     return adv, ret
+
+
+def action_log_probs(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(log_softmax(logits), log-prob of actions, entropy)`` of a categorical policy's ``(M, n)`` logits."""
+    logp_all = torch.log_softmax(logits, dim=-1)
+    new_logp = logp_all.gather(1, actions[:, None]).squeeze(1)
+    entropy = -(logp_all.exp() * logp_all).sum(-1)
+    return logp_all, new_logp, entropy
+
+
+def ppo_epochs(valid: np.ndarray, loss_of: Callable[[torch.Tensor], PPOLoss], opt: torch.optim.Optimizer,
+               clip: Callable[[], None], ppo: PPOConfig, rng: np.random.Generator) -> dict[str, list[float]]:
+    """``ppo.epochs`` passes over the sample indices ``valid`` in minibatches shuffled by ``rng``: ``loss_of(mb)``,
+    backward, ``clip()``, an optimiser step; stops early past ``ppo.target_kl``. Returns the loss statistics
+    (``policy``, ``value``, ``entropy``, ``approx_kl``, ``clip_fraction``: one entry per minibatch)."""
+    stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
+    for _ in range(ppo.epochs):
+        order = rng.permutation(valid)
+        for start in range(0, len(order), ppo.minibatch):
+            loss = loss_of(torch.from_numpy(order[start:start + ppo.minibatch]))
+            opt.zero_grad(set_to_none=True)
+            loss.total.backward()
+            clip()
+            opt.step()
+            for k in stats:
+                stats[k].append(getattr(loss, k))
+            if ppo.target_kl and loss.approx_kl > ppo.target_kl:
+                return stats
+    return stats
+
+
+def schedule_lr(opt: torch.optim.Optimizer, base_lr: float, schedule: str, global_step: int,
+                total_steps: int) -> None:
+    """The ``"linear"`` schedule (``ppo.lr_schedule``) sets ``opt``'s rate to ``base_lr`` times the share of the
+    budget left; ``"constant"`` leaves it."""
+    if schedule == "linear":
+        frac = 1.0 - global_step / total_steps
+        for g in opt.param_groups:
+            g["lr"] = base_lr * max(frac, 0.0)
+
+
+def mean_stats(stats: dict[str, list[float]]) -> dict[str, float]:
+    """The mean of each list (NaN for an empty one)."""
+    return {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}

@@ -5,14 +5,18 @@ axis; keeping that stacked observation for every rollout step would hold each fr
 :class:`FrameRollout` keeps each stream's frames once, ``k - 1 + T`` of them for a rollout of ``T`` steps (the
 ``k - 1`` older frames of the first step's stack, then one new frame a step), and per step and stream the ``k``
 frame slots its stack is made of, so it gives back exactly the stacked observations the policy saw.
+
+:class:`RolloutBuffers` holds that and the other per-sample buffers of one PPO rollout.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
-__all__ = ["FrameRollout"]
+__all__ = ["FrameRollout", "RolloutBuffers"]
 
 
 class FrameRollout:
@@ -71,3 +75,32 @@ class FrameRollout:
     def nbytes(self) -> int:
         """Bytes held: the frames plus the slot indices."""
         return self.frames.nelement() * self.frames.element_size() + self.slots.nelement() * self.slots.element_size()
+
+
+@dataclass
+class RolloutBuffers:
+    """The ``(T, B)`` buffers of one rollout of ``T`` steps over ``B`` sample streams (games x agents), filled step
+    by step by the trainer's ``collect`` and read by its ``update``.
+
+    ``obs``: the stacked observations (each frame once); ``act``: the action (an HC's option); ``logp``: its
+    log-probability; ``val``: the critic's value; ``rew``: the reward trained on (sub-reward mix, truncation
+    bootstrap and shaping included); ``done``: whether the stream ended after the step; ``mask``: whether the agent
+    was alive (a sample of the loss); ``start``: an HC decision point (every step for flat PPO).
+    """
+
+    obs: FrameRollout
+    act: torch.Tensor
+    logp: torch.Tensor
+    val: torch.Tensor
+    rew: torch.Tensor
+    done: torch.Tensor
+    mask: torch.Tensor
+    start: torch.Tensor
+
+    @classmethod
+    def allocate(cls, steps: int, streams: int, k: int, obs_shape: tuple[int, int, int]) -> RolloutBuffers:
+        """Zeroed buffers (``start`` all True) for ``k``-frame stacked observations ``obs_shape``."""
+        t, b = steps, streams
+        return cls(FrameRollout(t, b, k, obs_shape), torch.zeros((t, b), dtype=torch.int64), torch.zeros((t, b)),
+                   torch.zeros((t, b)), torch.zeros((t, b)), torch.zeros((t, b)),
+                   torch.zeros((t, b), dtype=torch.bool), torch.ones((t, b), dtype=torch.bool))

@@ -66,6 +66,11 @@ class ShapingConfig:
         """Whether any term is on."""
         return self.attack > 0.0 or self.defend > 0.0
 
+    def dead_take_team(self, team_after_death: bool) -> bool:
+        """Whether a dead agent's potential is its living teammates' mean, in a run whose dead agents' streams go
+        on (``team_after_death``) or not."""
+        return self.dead == "team" or (self.dead == "auto" and team_after_death)
+
 
 class FlagDistances:
     """BFS path lengths from each team's flag over each game's map, cached per map.
