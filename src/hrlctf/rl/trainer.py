@@ -340,7 +340,8 @@ class Trainer:
             v_fin = dead_take_team_mean(v_fin, survivors)
             survivors = np.ones_like(survivors)
         rew[trunc_idx] += gamma * v_fin * survivors
-        if self.tuner is not None:  # the acting sub-policy's own value of the final observation
+        if self.tuner is not None:  # the acting sub-policy's own value of the final observation (with after_death
+            # "team" survivors is all True by now, so a dead agent's sub-policy value stays its own, as it always was)
             options = act.view(-1, a_n)[torch.from_numpy(trunc_idx)].reshape(-1)
             self.tuner.bootstrap(final, options, trunc_idx, v_fin, survivors, gamma)
 
