@@ -40,7 +40,7 @@ from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors, te
 from ..envs.wrappers import FrameStack
 from ..game.config import ConfigError, dump_toml, to_dict
 from .after_death import dead_take_team_values, stream_ends
-from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .checkpoint import CHECKPOINT_FILE, CheckpointError, open_run, save_checkpoint
 from .config import TrainConfig
 from .device import resolve_device, use_bf16
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
@@ -511,11 +511,11 @@ class Trainer:
         return ck
 
     def save(self, path: str | Path | None = None) -> Path:
-        """Write the checkpoint atomically (default ``<out>/checkpoint.pt``)."""
+        """Write the checkpoint atomically (default ``<out>/checkpoint.pt``, :data:`CHECKPOINT_FILE`)."""
         if path is None:
             if self.out is None:
                 raise ValueError("this trainer has no run folder; pass a path")
-            path = self.out / "checkpoint.pt"
+            path = self.out / CHECKPOINT_FILE
         return save_checkpoint(self.state_dict(), path)
 
     def load_state_dict(self, ck: dict[str, Any]) -> None:
@@ -554,16 +554,15 @@ class Trainer:
     def resume(cls, out: str | Path, env: Any | None = None) -> Trainer:
         """Continue the run in folder ``out`` from its checkpoint (its saved config is used). ``env``: the
         pre-built env the run trained on (see the class docstring), rebuilt with the same settings."""
-        from ..game.config import from_dict
-
         out = Path(out)
-        ck = load_checkpoint(out / "checkpoint.pt")
-        cfg = from_dict(TrainConfig, ck["config"])
+        if not out.is_dir():
+            raise CheckpointError(f"cannot resume {str(out)!r}: expected the run folder of hrlctf train (holding "
+                                  f"{CHECKPOINT_FILE})")
+        run = open_run(out)
         # an HC run resumes with the sub-policies embedded in its checkpoint, wherever the library file went
-        lib = SubPolicyLibrary.from_state_dict(ck["library"], f"the sub-policy library in {out}") \
-            if cfg.hc.enabled and "library" in ck else None
-        tr = cls(cfg, out, env=env, _resuming=True, _library=lib)
-        tr.load_state_dict(ck)
+        lib = SubPolicyLibrary.from_run(run, required=False)
+        tr = cls(run.config, out, env=env, _resuming=True, _library=lib)
+        tr.load_state_dict(run.data)
         tr._truncate_csv()
         return tr
 
