@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from ..game.config import ConfigError, GameConfig, _check, apply_overrides, dump_toml
+from ..game.config import ConfigError, GameConfig, apply_overrides, dump_toml, require
 from ..game.config import preset as game_preset
 from ..rl.checkpoint import has_checkpoint
 from ..rl.config import FAST_PPO, SUB_POLICY_GAMES, TrainConfig, train_preset
@@ -93,17 +93,17 @@ class ReproduceConfig:
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first bad field."""
-        _check(self.net in ("compact", "thesis"), "net", "compact or thesis", self.net)
+        require(self.net in ("compact", "thesis"), "net", "compact or thesis", self.net)
         for name in ("sub_steps", "source_steps", "adapt_episodes", "replicates", "source_replicates",
                      "curve_window", "curve_every", "num_envs", "rollout_steps", "frame_stack",
                      "fixed_steps", "workers"):
             v = getattr(self, name)
-            _check(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "an integer >= 1", v)
-        _check(isinstance(self.steady_window, int) and self.steady_window >= 0, "steady_window",
+            require(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "an integer >= 1", v)
+        require(isinstance(self.steady_window, int) and self.steady_window >= 0, "steady_window",
                "an integer >= 0 (0 = 8 x curve_window)", self.steady_window)
-        _check(isinstance(self.source_min_steps, int) and 0 <= self.source_min_steps <= self.source_steps,
+        require(isinstance(self.source_min_steps, int) and 0 <= self.source_min_steps <= self.source_steps,
                "source_min_steps", f"an integer in 0..source_steps = {self.source_steps}", self.source_min_steps)
-        _check(self.source_replicates <= self.replicates, "source_replicates", f"at most replicates = "
+        require(self.source_replicates <= self.replicates, "source_replicates", f"at most replicates = "
                f"{self.replicates}", self.source_replicates)
         bad = [t for t in self.targets if t not in TARGETS]
         if bad or not self.targets:
@@ -113,7 +113,7 @@ class ReproduceConfig:
         if bad or not self.methods:
             raise ConfigError(f"methods = {list(self.methods)} is not allowed; expected a non-empty subset of "
                               f"{', '.join(METHODS)}")
-        _check(self.backend in ("local", "ray"), "backend", "local or ray", self.backend)
+        require(self.backend in ("local", "ray"), "backend", "local or ray", self.backend)
         source_game(self)  # the game preset and its overrides must make a valid game
 
 

@@ -44,7 +44,8 @@ class ConfigError(ValueError):
     """A configuration value is missing, misspelt, of the wrong type or out of range."""
 
 
-def _check(cond: bool, name: str, allowed: str, value: Any) -> None:
+def require(cond: bool, name: str, allowed: str, value: Any) -> None:
+    """Raise :class:`ConfigError` "``name`` = ``value`` is not allowed; expected ``allowed``" unless ``cond``."""
     if not cond:
         raise ConfigError(f"{name} = {value!r} is not allowed; expected {allowed}")
 
@@ -67,11 +68,11 @@ class UnitStats:
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
-        _check(1 <= self.speed <= 8, f"{name}.speed", "an integer in 1..8", self.speed)
-        _check(1 <= self.period <= 16, f"{name}.period", "an integer in 1..16", self.period)
-        _check(0.0 <= self.strength <= 1e6, f"{name}.strength", "a number >= 0", self.strength)
-        _check(0.0 <= self.vision <= 1e4, f"{name}.vision", "a number >= 0", self.vision)
-        _check(0.0 <= self.attack_range <= 1e4, f"{name}.attack_range", "a number >= 0", self.attack_range)
+        require(1 <= self.speed <= 8, f"{name}.speed", "an integer in 1..8", self.speed)
+        require(1 <= self.period <= 16, f"{name}.period", "an integer in 1..16", self.period)
+        require(0.0 <= self.strength <= 1e6, f"{name}.strength", "a number >= 0", self.strength)
+        require(0.0 <= self.vision <= 1e4, f"{name}.vision", "a number >= 0", self.vision)
+        require(0.0 <= self.attack_range <= 1e4, f"{name}.attack_range", "a number >= 0", self.attack_range)
 
 
 def _default_air() -> UnitStats:
@@ -94,14 +95,14 @@ class TeamConfig:
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
-        _check(0 <= self.n_ground <= MAX_UNITS, f"{name}.n_ground", f"an integer in 0..{MAX_UNITS}", self.n_ground)
-        _check(0 <= self.n_air <= MAX_UNITS, f"{name}.n_air", f"an integer in 0..{MAX_UNITS}", self.n_air)
-        _check(self.n_ground + self.n_air >= 1, f"{name}.n_ground + n_air", "at least 1 unit", 0)
-        _check(-1e6 <= self.strength_bias <= 1e6, f"{name}.strength_bias", "a finite number", self.strength_bias)
+        require(0 <= self.n_ground <= MAX_UNITS, f"{name}.n_ground", f"an integer in 0..{MAX_UNITS}", self.n_ground)
+        require(0 <= self.n_air <= MAX_UNITS, f"{name}.n_air", f"an integer in 0..{MAX_UNITS}", self.n_air)
+        require(self.n_ground + self.n_air >= 1, f"{name}.n_ground + n_air", "at least 1 unit", 0)
+        require(-1e6 <= self.strength_bias <= 1e6, f"{name}.strength_bias", "a finite number", self.strength_bias)
         self.ground.validate(f"{name}.ground")
         self.air.validate(f"{name}.air")
         eff = self.ground.strength + self.strength_bias
-        _check(eff >= 0.0, f"{name}.strength_bias", f"a bias with ground.strength + strength_bias >= 0 "
+        require(eff >= 0.0, f"{name}.strength_bias", f"a bias with ground.strength + strength_bias >= 0 "
                f"(here {self.ground.strength} + {self.strength_bias})", self.strength_bias)
 
 
@@ -126,14 +127,14 @@ class MapConfig:
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
-        _check(5 <= self.height <= 256, f"{name}.height", "an integer in 5..256", self.height)
-        _check(5 <= self.width <= 256, f"{name}.width", "an integer in 5..256", self.width)
-        _check(
+        require(5 <= self.height <= 256, f"{name}.height", "an integer in 5..256", self.height)
+        require(5 <= self.width <= 256, f"{name}.width", "an integer in 5..256", self.width)
+        require(
             0.0 <= self.obstacle_density <= 0.6, f"{name}.obstacle_density", "a number in 0..0.6",
             self.obstacle_density,
         )
-        _check(1 <= self.bank_size <= 1_000_000, f"{name}.bank_size", "an integer in 1..1000000", self.bank_size)
-        _check(0 <= self.bank_seed < 2**63, f"{name}.bank_seed", "an integer in 0..2**63-1", self.bank_seed)
+        require(1 <= self.bank_size <= 1_000_000, f"{name}.bank_size", "an integer in 1..1000000", self.bank_size)
+        require(0 <= self.bank_seed < 2**63, f"{name}.bank_seed", "an integer in 0..2**63-1", self.bank_seed)
 
 
 @dataclass(frozen=True)
@@ -158,7 +159,7 @@ class RewardConfig:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            _check(abs(v) <= 1e6, f"{name}.{f.name}", "a finite number with |x| <= 1e6", v)
+            require(abs(v) <= 1e6, f"{name}.{f.name}", "a finite number with |x| <= 1e6", v)
 
 
 @dataclass(frozen=True)
@@ -211,10 +212,10 @@ class GameConfig:
         self.red.validate("red")
         self.rewards.validate("rewards")
         self.obs.validate("obs")
-        _check(0.0 <= self.territory_bias <= 1e6, "territory_bias", "a number >= 0", self.territory_bias)
-        _check(1 <= self.max_steps <= 1_000_000, "max_steps", "an integer in 1..1000000", self.max_steps)
+        require(0.0 <= self.territory_bias <= 1e6, "territory_bias", "a number >= 0", self.territory_bias)
+        require(1 <= self.max_steps <= 1_000_000, "max_steps", "an integer in 1..1000000", self.max_steps)
         total = self.n_units
-        _check(total <= MAX_UNITS, "blue + red units", f"at most {MAX_UNITS} units in all", total)
+        require(total <= MAX_UNITS, "blue + red units", f"at most {MAX_UNITS} units in all", total)
 
     @property
     def n_units(self) -> int:

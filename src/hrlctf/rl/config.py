@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
-from ..game.config import ConfigError, GameConfig, ObsConfig, _check
+from ..game.config import ConfigError, GameConfig, ObsConfig, require
 from ..game.config import preset as game_preset
 from .networks import NetConfig
 from .shaping import ShapingConfig
@@ -53,19 +53,19 @@ class PPOConfig:
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
-        _check(0.0 < self.lr <= 1.0, f"{name}.lr", "a number in (0, 1]", self.lr)
-        _check(0.0 < self.gamma <= 1.0, f"{name}.gamma", "a number in (0, 1]", self.gamma)
-        _check(0.0 <= self.gae_lambda <= 1.0, f"{name}.gae_lambda", "a number in [0, 1]", self.gae_lambda)
-        _check(0.0 < self.clip < 1.0, f"{name}.clip", "a number in (0, 1)", self.clip)
-        _check(0.0 <= self.vf_coef <= 100.0, f"{name}.vf_coef", "a number in [0, 100]", self.vf_coef)
-        _check(0.0 <= self.ent_coef <= 10.0, f"{name}.ent_coef", "a number in [0, 10]", self.ent_coef)
-        _check(1 <= self.epochs <= 100, f"{name}.epochs", "an integer in 1..100", self.epochs)
-        _check(1 <= self.minibatch <= 1 << 20, f"{name}.minibatch", "an integer >= 1", self.minibatch)
-        _check(1 <= self.num_envs <= 1 << 16, f"{name}.num_envs", "an integer in 1..65536", self.num_envs)
-        _check(1 <= self.rollout_steps <= 100_000, f"{name}.rollout_steps", "an integer >= 1", self.rollout_steps)
-        _check(0.0 < self.max_grad_norm <= 1e6, f"{name}.max_grad_norm", "a number > 0", self.max_grad_norm)
-        _check(0.0 <= self.target_kl <= 10.0, f"{name}.target_kl", "a number in [0, 10] (0 = off)", self.target_kl)
-        _check(self.after_death in ("end", "team"), f"{name}.after_death", "'end' or 'team'", self.after_death)
+        require(0.0 < self.lr <= 1.0, f"{name}.lr", "a number in (0, 1]", self.lr)
+        require(0.0 < self.gamma <= 1.0, f"{name}.gamma", "a number in (0, 1]", self.gamma)
+        require(0.0 <= self.gae_lambda <= 1.0, f"{name}.gae_lambda", "a number in [0, 1]", self.gae_lambda)
+        require(0.0 < self.clip < 1.0, f"{name}.clip", "a number in (0, 1)", self.clip)
+        require(0.0 <= self.vf_coef <= 100.0, f"{name}.vf_coef", "a number in [0, 100]", self.vf_coef)
+        require(0.0 <= self.ent_coef <= 10.0, f"{name}.ent_coef", "a number in [0, 10]", self.ent_coef)
+        require(1 <= self.epochs <= 100, f"{name}.epochs", "an integer in 1..100", self.epochs)
+        require(1 <= self.minibatch <= 1 << 20, f"{name}.minibatch", "an integer >= 1", self.minibatch)
+        require(1 <= self.num_envs <= 1 << 16, f"{name}.num_envs", "an integer in 1..65536", self.num_envs)
+        require(1 <= self.rollout_steps <= 100_000, f"{name}.rollout_steps", "an integer >= 1", self.rollout_steps)
+        require(0.0 < self.max_grad_norm <= 1e6, f"{name}.max_grad_norm", "a number > 0", self.max_grad_norm)
+        require(0.0 <= self.target_kl <= 10.0, f"{name}.target_kl", "a number in [0, 10] (0 = off)", self.target_kl)
+        require(self.after_death in ("end", "team"), f"{name}.after_death", "'end' or 'team'", self.after_death)
 
 
 @dataclass(frozen=True)
@@ -91,14 +91,14 @@ class SelfPlayConfig:
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first bad field."""
-        _check(isinstance(self.weight, int | float) and not isinstance(self.weight, bool)
+        require(isinstance(self.weight, int | float) and not isinstance(self.weight, bool)
                and 0.0 <= self.weight <= 1.0, f"{name}.weight", "a number in [0, 1] (0 = off)", self.weight)
-        _check(isinstance(self.snapshot_every, int) and not isinstance(self.snapshot_every, bool)
+        require(isinstance(self.snapshot_every, int) and not isinstance(self.snapshot_every, bool)
                and 1 <= self.snapshot_every <= 10**9, f"{name}.snapshot_every", "an integer >= 1 (iterations)",
                self.snapshot_every)
-        _check(isinstance(self.pool_size, int) and not isinstance(self.pool_size, bool)
+        require(isinstance(self.pool_size, int) and not isinstance(self.pool_size, bool)
                and 1 <= self.pool_size <= 1000, f"{name}.pool_size", "an integer in 1..1000", self.pool_size)
-        _check(isinstance(self.deterministic, bool), f"{name}.deterministic", "true or false", self.deterministic)
+        require(isinstance(self.deterministic, bool), f"{name}.deterministic", "true or false", self.deterministic)
 
 
 def _agent_game() -> GameConfig:
@@ -158,15 +158,15 @@ class TrainConfig:
             raise ConfigError(f"teacher.policy = {self.teacher.policy!r} with hc.library set is not supported: a "
                               "heuristic teacher advises primitive actions, an HC chooses options; set teacher.policy "
                               "= '' or train flat PPO")
-        _check(isinstance(self.sub_reward_weight, int | float) and 0.0 <= self.sub_reward_weight <= 1.0,
+        require(isinstance(self.sub_reward_weight, int | float) and 0.0 <= self.sub_reward_weight <= 1.0,
                "sub_reward_weight", "a number in [0, 1]", self.sub_reward_weight)
         from .subrewards import resolve_sub_reward
 
         resolve_sub_reward(self.sub_reward)
-        _check(1 <= self.frame_stack <= 16, "frame_stack", "an integer in 1..16", self.frame_stack)
-        _check(1 <= self.total_steps <= 10**13, "total_steps", "an integer >= 1", self.total_steps)
-        _check(0 <= self.seed < 2**62, "seed", "an integer in 0..2**62-1", self.seed)
-        _check(1 <= self.checkpoint_every <= 10**9, "checkpoint_every", "an integer >= 1 (iterations)",
+        require(1 <= self.frame_stack <= 16, "frame_stack", "an integer in 1..16", self.frame_stack)
+        require(1 <= self.total_steps <= 10**13, "total_steps", "an integer >= 1", self.total_steps)
+        require(0 <= self.seed < 2**62, "seed", "an integer in 0..2**62-1", self.seed)
+        require(1 <= self.checkpoint_every <= 10**9, "checkpoint_every", "an integer >= 1 (iterations)",
                self.checkpoint_every)
         if not self.opponents:
             raise ConfigError("opponents = [] is not allowed; expected at least one opponent name")

@@ -51,7 +51,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..game.config import ConfigError, _check
+from ..game.config import ConfigError, require
 
 __all__ = ["NetConfig", "NonLocalBlock", "ActorCritic", "build_network", "param_count", "PRESETS"]
 
@@ -82,15 +82,15 @@ class NetConfig:
 
     def validate(self, name: str) -> None:
         """Raise :class:`~hrlctf.game.config.ConfigError` naming ``name.<field>`` for the first bad field."""
-        _check(self.preset in PRESETS, f"{name}.preset", f"one of {', '.join(PRESETS)}", self.preset)
-        _check(_is_int(self.width) and 1 <= self.width <= 1024, f"{name}.width", "an integer in 1..1024", self.width)
-        _check(
+        require(self.preset in PRESETS, f"{name}.preset", f"one of {', '.join(PRESETS)}", self.preset)
+        require(_is_int(self.width) and 1 <= self.width <= 1024, f"{name}.width", "an integer in 1..1024", self.width)
+        require(
             _is_int(self.attn_hidden) and 1 <= self.attn_hidden <= 1024,
             f"{name}.attn_hidden",
             "an integer in 1..1024",
             self.attn_hidden,
         )
-        _check(
+        require(
             _is_int(self.hidden) and 1 <= self.hidden <= 8192, f"{name}.hidden", "an integer in 1..8192", self.hidden
         )
 

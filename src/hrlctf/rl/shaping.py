@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..game.config import _check
+from ..game.config import require
 from ..game.paths import bfs_distances
 from ..game.state import GameState
 
@@ -57,9 +57,9 @@ class ShapingConfig:
         """Raise :class:`~hrlctf.game.config.ConfigError` naming ``name.<field>`` for a bad weight."""
         for f in ("attack", "defend"):
             v = getattr(self, f)
-            _check(isinstance(v, int | float) and not isinstance(v, bool) and 0.0 <= v <= 100.0,
+            require(isinstance(v, int | float) and not isinstance(v, bool) and 0.0 <= v <= 100.0,
                    f"{name}.{f}", "a number in [0, 100] (0 = off)", v)
-        _check(self.dead in ("auto", "zero", "team"), f"{name}.dead", "'auto', 'zero' or 'team'", self.dead)
+        require(self.dead in ("auto", "zero", "team"), f"{name}.dead", "'auto', 'zero' or 'team'", self.dead)
 
     @property
     def enabled(self) -> bool:

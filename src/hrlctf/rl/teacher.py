@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from ..envs.opponents import OPPONENTS, TIES, first_ties_allowed, make_opponent, opponent_name, sitter_teams
-from ..game.config import ConfigError, GameConfig, _check
+from ..game.config import ConfigError, GameConfig, require
 from ..game.observe import to_canonical_actions
 from ..game.state import GameState
 
@@ -89,22 +89,22 @@ class TeacherConfig:
             if canon is None or ":" in self.policy or "," in self.policy:
                 raise ConfigError(f"{name}.policy = {self.policy!r} is not allowed; expected '' (off) or one of "
                                   f"{', '.join(OPPONENTS)}")
-        _check(isinstance(self.coef, int | float) and not isinstance(self.coef, bool) and 0.0 <= self.coef <= 100.0,
+        require(isinstance(self.coef, int | float) and not isinstance(self.coef, bool) and 0.0 <= self.coef <= 100.0,
                f"{name}.coef", "a number in [0, 100]", self.coef)
-        _check(isinstance(self.decay_steps, int) and not isinstance(self.decay_steps, bool)
+        require(isinstance(self.decay_steps, int) and not isinstance(self.decay_steps, bool)
                and 0 <= self.decay_steps <= 10**13, f"{name}.decay_steps",
                "an integer >= 0 (game steps; 0 = no decay)", self.decay_steps)
-        _check(isinstance(self.early_steps, int) and not isinstance(self.early_steps, bool)
+        require(isinstance(self.early_steps, int) and not isinstance(self.early_steps, bool)
                and 0 <= self.early_steps <= 10**6, f"{name}.early_steps",
                "an integer in [0, 1000000] (steps of a game; 0 = off)", self.early_steps)
-        _check(isinstance(self.early_coef, int | float) and not isinstance(self.early_coef, bool)
+        require(isinstance(self.early_coef, int | float) and not isinstance(self.early_coef, bool)
                and 0.0 <= self.early_coef <= 100.0, f"{name}.early_coef", "a number in [0, 100]", self.early_coef)
-        _check(self.ties in TIES, f"{name}.ties", " or ".join(repr(t) for t in TIES), self.ties)
+        require(self.ties in TIES, f"{name}.ties", " or ".join(repr(t) for t in TIES), self.ties)
         if self.ties == "first" and self.policy and not OPPONENTS[opponent_name(self.policy)].random_only_on_ties:
             raise ConfigError(f"{name}.ties = 'first' is not allowed with {name}.policy = {self.policy!r}, which "
                               f"draws random moves, not only tie-breaks; allowed policies: "
                               f"{', '.join(first_ties_allowed())}")
-        _check(isinstance(self.sitter_coef, int | float) and not isinstance(self.sitter_coef, bool)
+        require(isinstance(self.sitter_coef, int | float) and not isinstance(self.sitter_coef, bool)
                and 0.0 <= self.sitter_coef <= 100.0, f"{name}.sitter_coef", "a number in [0, 100]",
                self.sitter_coef)
         if self.sitter_coef > 0 and not (self.policy and OPPONENTS[opponent_name(self.policy)].has_sitter):

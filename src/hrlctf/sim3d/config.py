@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from ..game.config import ConfigError, apply_overrides, check_types
+from ..game.config import ConfigError, apply_overrides, check_types, require
 
 __all__ = ["SimConfig", "sim_config", "GROUND_ROBOT_WIDTH", "MIN_CELL_SIZE"]
 
@@ -22,8 +22,7 @@ MIN_CELL_SIZE = 0.6
 
 
 def _check(cond: bool, name: str, allowed: str, value: Any) -> None:
-    if not cond:
-        raise ConfigError(f"sim.{name} = {value!r} is not allowed; expected {allowed}")
+    require(cond, f"sim.{name}", allowed, value)
 
 
 @dataclass(frozen=True)
