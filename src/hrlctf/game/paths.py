@@ -12,7 +12,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["bfs_distances", "distance_field", "label_components"]
+__all__ = ["bfs_distances", "bfs_run_distances", "distance_field", "label_components"]
+
+# the row / column steps of the actions 0..4 (stay, up, right, down, left)
+_DR = np.array([0, -1, 0, 1, 0], dtype=np.int64)
+_DC = np.array([0, 0, 1, 0, -1], dtype=np.int64)
 
 
 @njit(cache=True)
@@ -56,6 +60,52 @@ def bfs_distances(free: np.ndarray, sr: int, sc: int, dist: np.ndarray, queue: n
             dist[r, c - 1] = d
             queue[tail] = cell - 1
             tail += 1
+
+
+@njit(cache=True)
+def bfs_run_distances(free: np.ndarray, tr: int, tc: int, sp: int, dist: np.ndarray, queue: np.ndarray) -> None:
+    """Fill ``dist`` with the fewest actions to land on ``(tr, tc)`` for a unit that moves ``sp`` cells straight
+    per action and stops before the edge and cells with ``free != 1``, and on entering the target (the enemy
+    flag, as the engine's rule says) (-1: unreachable); nothing is allocated.
+
+    The graph of such runs differs from the 4-neighbour grid when ``sp > 1`` (a run cannot stop
+    on a cell with free space behind it), so this is not :func:`bfs_distances`, which serves
+    ``sp == 1``. BFS backwards from the target: ``Y`` lands on ``X`` in direction ``a`` when the
+    ``k`` cells up to ``X`` are free and ``k == sp`` or the cell past ``X`` is blocked. ``dist``:
+    ``(H, W)`` int32 output; ``queue``: int32 work buffer of at least ``H * W`` entries.
+    """
+    h, w = free.shape
+    for r in range(h):
+        for c in range(w):
+            dist[r, c] = -1
+    if not (tr >= 0 and tr < h and tc >= 0 and tc < w):
+        return
+    dist[tr, tc] = 0
+    if free[tr, tc] != 1:
+        return
+    queue[0] = tr * w + tc
+    head = 0
+    tail = 1
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        xr = cell // w
+        xc = cell - xr * w
+        d = dist[xr, xc] + 1
+        for a in range(1, 5):
+            br = xr + _DR[a]
+            bc = xc + _DC[a]
+            # a run ends on the target (the enemy flag: engine rule) or before a blocked cell
+            stop = (xr == tr and xc == tc) or not (br >= 0 and br < h and bc >= 0 and bc < w and free[br, bc] == 1)
+            for k in range(1, sp + 1):
+                yr = xr - k * _DR[a]
+                yc = xc - k * _DC[a]
+                if not (yr >= 0 and yr < h and yc >= 0 and yc < w) or free[yr, yc] != 1:
+                    break
+                if (k == sp or stop) and dist[yr, yc] < 0:
+                    dist[yr, yc] = d
+                    queue[tail] = yr * w + yc
+                    tail += 1
 
 
 @njit(cache=True)

@@ -1,0 +1,458 @@
+"""``patrol`` and ``roomba``: opponents that keep a heading per unit (per-episode memory)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ...game.rng import randint, uniform
+from ...game.state import GameState
+from .base import _MapOpponent
+from .grid import (
+    _INF,
+    _REV,
+    _approach,
+    _build_occ,
+    _claim,
+    _descend,
+    _go_home,
+    _heading_step,
+    _inb,
+    _min_landing,
+    _seen_enemy_ground,
+    _speed,
+    _static_run_field,
+    _target,
+)
+
+# patrol: cells at L1 distance <= _BAND from the territory border form the patrol band
+_BAND = 2
+_P_TURN = 0.05
+# roomba: go for the flag within this path distance; chase intruders within sqrt(_CHASE_R2);
+# flee in enemy territory from enemies closer than sqrt(_FLEE_R2)
+_FLAG_RANGE = 5
+_CHASE_R2 = 25
+_FLEE_R2 = 9
+
+
+@njit(cache=True)
+def _draw_headings(mask, rng, heading):
+    """A uniform heading 1..4 for every unit slot of the games in ``mask``."""
+    for i in range(heading.shape[0]):
+        if mask[i]:
+            for k in range(heading.shape[1]):
+                heading[i, k] = 1 + randint(rng, i, 4)
+
+
+@njit(cache=True)
+def _border_fields(mask, territory, team, border):
+    """L1 distance (ignoring obstacles) from each cell to the nearest cell not of ``team``'s
+    territory (0 on such cells), by the exact two-pass city-block distance transform."""
+    n, h, w = territory.shape
+    for i in range(n):
+        if not mask[i]:
+            continue
+        for r in range(h):
+            for c in range(w):
+                b = 0 if territory[i, r, c] != team else _INF
+                if r > 0 and border[i, r - 1, c] + 1 < b:
+                    b = border[i, r - 1, c] + 1
+                if c > 0 and border[i, r, c - 1] + 1 < b:
+                    b = border[i, r, c - 1] + 1
+                border[i, r, c] = b
+        for r in range(h - 1, -1, -1):
+            for c in range(w - 1, -1, -1):
+                b = border[i, r, c]
+                if r < h - 1 and border[i, r + 1, c] + 1 < b:
+                    b = border[i, r + 1, c] + 1
+                if c < w - 1 and border[i, r, c + 1] + 1 < b:
+                    b = border[i, r, c + 1] + 1
+                border[i, r, c] = b
+
+
+@njit(cache=True)
+def _patrol_ok(i, r, c, a, sp, air, obstacles, territory, team, occ, border, b_cur):
+    """A free run that stays in own territory and lands in the band (or nearer the border)."""
+    lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, True, occ, False)
+    if tier != 0:
+        return False
+    b = border[i, lr, lc]
+    return b <= _BAND or b < b_cur
+
+
+@njit(cache=True)
+def _patrol_game(
+    i,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    border,
+    heading,
+    rng,
+    out,
+):
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+    fr = flags[i, team, 0]
+    fc = flags[i, team, 1]
+    for k in range(units.shape[0]):
+        u = units[k]
+        out[i, k] = 0
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        air = is_air[u]
+        sp = _speed(i, u, speed)
+        a = 0
+        if territory[i, r, c] != team:
+            # outside own territory (placed there): go home
+            a = _go_home(i, r, c, sp, air, fr, fc, obstacles, territory, team, occ, fields, rng)
+            _claim(i, r, c, a, sp, air, obstacles, occ)
+            out[i, k] = a
+            continue
+        hd = np.int64(heading[i, k])
+        if hd < 1 or hd > 4 or uniform(rng, i) < _P_TURN:
+            hd = 1 + randint(rng, i, 4)
+        b_cur = border[i, r, c]
+        if _patrol_ok(i, r, c, hd, sp, air, obstacles, territory, team, occ, border, b_cur):
+            a = hd
+        else:
+            rev = _REV[hd]
+            n = 0
+            for b in range(1, 5):
+                if (
+                    b != hd
+                    and b != rev
+                    and _patrol_ok(i, r, c, b, sp, air, obstacles, territory, team, occ, border, b_cur)
+                ):
+                    n += 1
+            if n > 0:
+                pick = randint(rng, i, n)
+                q = 0
+                for b in range(1, 5):
+                    if (
+                        b != hd
+                        and b != rev
+                        and _patrol_ok(i, r, c, b, sp, air, obstacles, territory, team, occ, border, b_cur)
+                    ):
+                        if q == pick:
+                            a = b
+                        q += 1
+            elif _patrol_ok(i, r, c, rev, sp, air, obstacles, territory, team, occ, border, b_cur):
+                a = rev
+            else:
+                # nothing keeps to the band: any move inside own territory, nearest the border first
+                a = _descend(
+                    i, r, c, sp, air, border[i], np.int64(_INF) * 2, obstacles, territory, team, True, occ, False, rng
+                )
+        heading[i, k] = a if a != 0 else hd
+        _claim(i, r, c, a, sp, air, obstacles, occ)
+        out[i, k] = a
+
+
+@njit(cache=True)
+def _flee(i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, is_air, vis, full, rng):
+    """Stay or the free run whose landing cell is farthest from the nearest seen enemy ground unit."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    best = np.int64(-1)
+    n_best = 0
+    pick = 0
+    choice = 0
+    for pass_ in range(2):
+        if pass_ == 1:
+            pick = randint(rng, i, n_best) if n_best > 1 else 0
+        q = 0
+        for b in range(5):
+            lr = np.int64(r)
+            lc = np.int64(c)
+            if b != 0:
+                lr, lc, tier = _target(i, r, c, b, sp, False, obstacles, territory, team, False, occ, False)
+                if tier != 0:
+                    continue
+            m = np.int64(_INF)
+            for v in range(nu):
+                if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                    dr = pos[i, v, 0] - lr
+                    dc = pos[i, v, 1] - lc
+                    if dr * dr + dc * dc < m:
+                        m = dr * dr + dc * dc
+            if pass_ == 0:
+                if m > best:
+                    best = m
+                    n_best = 1
+                elif m == best:
+                    n_best += 1
+            elif m == best:
+                if q == pick:
+                    choice = b
+                q += 1
+    return choice
+
+
+@njit(cache=True)
+def _roomba_game(
+    i,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    free,
+    dist,
+    queue,
+    heading,
+    rng,
+    out,
+):
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+    et = 1 - team
+    run_sp = 0  # speed (> 1) whose static run field to the enemy flag is in dist[i]
+    for k in range(units.shape[0]):
+        u = units[k]
+        out[i, k] = 0
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        air = is_air[u]
+        sp = _speed(i, u, speed)
+        a = -1  # undecided
+        if not air:
+            d = np.int64(fields[i, et, r, c])
+            if 0 < d <= _FLAG_RANGE:
+                # near the enemy flag: shortest path (static field; run field for fast units) to it
+                if sp == 1:
+                    field = fields[i, et]
+                else:
+                    if run_sp != sp:
+                        _static_run_field(i, obstacles, flags[i, et, 0], flags[i, et, 1], sp, free, dist, queue)
+                        run_sp = sp
+                    field = dist[i]
+                best = _min_landing(i, r, c, sp, False, field, obstacles, occ)
+                s = np.int64(field[r, c])
+                cur = min(s if s >= 0 else np.int64(_INF), best + 1)
+                a = _descend(i, r, c, sp, False, field, cur, obstacles, territory, team, False, occ, True, rng)
+                if a == 0:
+                    a = -1
+            if a < 0:
+                here = territory[i, r, c]
+                if here == team:
+                    # at home: chase the nearest seen intruder within range
+                    bd = _CHASE_R2 + 1
+                    tr = -1
+                    tc = -1
+                    for v in range(nu):
+                        if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                            continue
+                        vr = pos[i, v, 0]
+                        vc = pos[i, v, 1]
+                        if territory[i, vr, vc] != team:
+                            continue
+                        dd = (vr - r) * (vr - r) + (vc - c) * (vc - c)
+                        if dd < bd:
+                            bd = dd
+                            tr = vr
+                            tc = vc
+                    if tr >= 0:
+                        if bd <= 2:
+                            a = 0  # engaged: hold the home cell
+                        else:
+                            a = _approach(i, r, c, tr, tc, sp, False, obstacles, territory, team, True, occ, rng)
+                            if a == 0:
+                                a = -1
+                elif here == et:
+                    # in enemy territory: flee from seen enemy ground units that come close
+                    near = False
+                    for v in range(nu):
+                        if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                            dr = pos[i, v, 0] - r
+                            dc = pos[i, v, 1] - c
+                            if dr * dr + dc * dc < _FLEE_R2:
+                                near = True
+                    if near:
+                        a = _flee(
+                            i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, is_air, vis, full, rng
+                        )
+        if a < 0:
+            a = _heading_step(i, k, r, c, sp, air, obstacles, territory, team, occ, heading, rng)
+        elif a > 0:
+            heading[i, k] = a
+        _claim(i, r, c, a, sp, air, obstacles, occ)
+        out[i, k] = a
+
+
+@njit(cache=True)
+def _patrol_serial(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    border,
+    heading,
+    rng,
+    out,
+):
+    for i in range(active.shape[0]):
+        if active[i]:
+            _patrol_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                border,
+                heading,
+                rng,
+                out,
+            )
+
+
+@njit(cache=True)
+def _roomba_serial(
+    active,
+    obstacles,
+    territory,
+    flags,
+    pos,
+    alive,
+    speed,
+    unit_team,
+    is_air,
+    units,
+    team,
+    vis,
+    full,
+    occ,
+    fields,
+    free,
+    dist,
+    queue,
+    heading,
+    rng,
+    out,
+):
+    for i in range(active.shape[0]):
+        if active[i]:
+            _roomba_game(
+                i,
+                obstacles,
+                territory,
+                flags,
+                pos,
+                alive,
+                speed,
+                unit_team,
+                is_air,
+                units,
+                team,
+                vis,
+                full,
+                occ,
+                fields,
+                free,
+                dist,
+                queue,
+                heading,
+                rng,
+                out,
+            )
+
+
+class PatrolOpponent(_MapOpponent):
+    """Walks up and down a band along the own side of the territory border.
+
+    Each unit keeps a heading (per-episode memory) and turns (randomly, not reversing when it can)
+    when the next cell is blocked, leaves the own territory or leaves the band of cells within
+    L1 distance 2 of the border (moves toward the band are always allowed, so units first walk to
+    it); with probability 0.05 per step it draws a new heading. It never enters the enemy territory
+    on purpose (a unit placed there walks home).
+    """
+
+    name = "patrol"
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        self._border = np.zeros((n, h, w), np.int32)
+        self._heading = np.zeros((n, self.n_units), np.int8)
+
+    def _on_map(self, state: GameState, changed: np.ndarray) -> None:
+        _border_fields(changed, state.territory, self.team, self._border)
+
+    def _on_episode(self, state: GameState, new: np.ndarray) -> None:
+        _draw_headings(new, self.rng, self._heading)
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        _patrol_serial(active, *self._common(state), self._border, self._heading, self.rng, out)
+
+
+class RoombaOpponent(_MapOpponent):
+    """The old simulation's strongest heuristic, batched.
+
+    Each unit keeps a heading (per-episode memory) and turns to a random free direction when
+    blocked. Overrides, in order: within 5 cells (path distance) of the enemy flag it takes the
+    shortest path to it; at home it chases the nearest seen intruder within 5 cells (holding still
+    once adjacent); in enemy territory it flees from seen enemy ground units closer than 3 cells
+    (to the neighbour, or stay, that maximises the distance to the nearest one). UAVs only roam.
+    """
+
+    name = "roomba"
+
+    def _alloc(self, n: int, h: int, w: int) -> None:
+        self._heading = np.zeros((n, self.n_units), np.int8)
+
+    def _on_episode(self, state: GameState, new: np.ndarray) -> None:
+        _draw_headings(new, self.rng, self._heading)
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        _roomba_serial(active, *self._common(state), self._free, self._dist, self._queue, self._heading, self.rng, out)

@@ -1,0 +1,140 @@
+"""``raid``: to the enemy flag around its defenders."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ...game.config import GameConfig
+from ...game.paths import bfs_distances
+from ...game.state import GameState
+from .base import _MapOpponent
+from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _speed
+
+
+@njit(cache=True)
+def _raid_serial(active, obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full,
+                 occ, fields, margin, home_margin, free, dist, queue, rng, out):
+    """``raid``: per game one BFS field to the enemy flag over the free cells, with every cell within
+    ``margin`` (Chebyshev; ``home_margin`` for cells of the own territory) of a seen enemy ground unit standing
+    in its own territory blocked (the flag cell stays open); each ground unit steps to the neighbour that lowers
+    it most (the first such move in action order). A unit the blocks cut off from the flag steps to the cell
+    (staying included) farthest from those enemies, up to 3, the own territory and then staying preferred on
+    ties (:func:`_keep_away`). UAVs fly straight-line greedy toward the enemy flag."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    reach = max(margin, home_margin)
+    for i in range(active.shape[0]):
+        if not active[i]:
+            continue
+        _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+        for r in range(h):
+            for c in range(w):
+                free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
+        for v in range(nu):
+            if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                continue
+            vr = pos[i, v, 0]
+            vc = pos[i, v, 1]
+            if territory[i, vr, vc] == team:
+                continue
+            for r in range(max(0, vr - reach), min(h, vr + reach + 1)):
+                for c in range(max(0, vc - reach), min(w, vc + reach + 1)):
+                    d = max(abs(r - vr), abs(c - vc))
+                    if d <= (home_margin if territory[i, r, c] == team else margin):
+                        free[i, r, c] = 0
+        tr = flags[i, 1 - team, 0]
+        tc = flags[i, 1 - team, 1]
+        free[i, tr, tc] = 1
+        bfs_distances(free[i], tr, tc, dist[i], queue[i])
+        for k in range(units.shape[0]):
+            u = units[k]
+            out[i, k] = 0
+            if not alive[i, u]:
+                continue
+            r = pos[i, u, 0]
+            c = pos[i, u, 1]
+            if not _inb(r, c, h, w):
+                continue
+            if is_air[u]:
+                a = _greedy(i, r, c, tr, tc, _speed(i, u, speed), True, obstacles, territory, team, False, occ, rng)
+                _claim(i, r, c, a, _speed(i, u, speed), True, obstacles, occ)
+                out[i, k] = a
+                continue
+            here = dist[i, r, c]
+            best = here if here >= 0 else _INF
+            move = 0
+            for a in range(1, 5):
+                nr = r + _DR[a]
+                nc = c + _DC[a]
+                if _inb(nr, nc, h, w) and 0 <= dist[i, nr, nc] < best:
+                    best = dist[i, nr, nc]
+                    move = a
+            if best == _INF:
+                move = _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full)
+            out[i, k] = move
+
+
+@njit(cache=True)
+def _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full):
+    """The move (stay included) of a ground unit at ``(r, c)`` whose landing cell is farthest (Chebyshev,
+    counted up to 3: beyond one enemy step of attack range) from the seen enemy ground units standing in their
+    own territory; ties go to a cell of the own territory, then to staying, then to the first in action order.
+    Only obstacles and the map edge rule a cell out: a unit in the way blocks the move, which is a stay."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    best = -1
+    move = 0
+    for a in range(5):
+        nr = r + _DR[a]
+        nc = c + _DC[a]
+        if not _inb(nr, nc, h, w) or obstacles[i, nr, nc] != 0:
+            continue
+        near = 3
+        for v in range(pos.shape[1]):
+            if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+                continue
+            if territory[i, pos[i, v, 0], pos[i, v, 1]] == team:
+                continue
+            near = min(near, max(abs(nr - pos[i, v, 0]), abs(nc - pos[i, v, 1])))
+        score = 4 * near + (2 if territory[i, nr, nc] == team else 0) + (1 if a == 0 else 0)
+        if score > best:
+            best = score
+            move = a
+    return move
+
+
+class RaidOpponent(_MapOpponent):
+    """Raids the enemy flag around its defenders: each step a BFS field to the enemy flag over the free cells
+    in which every cell within :attr:`margin` (default 2, Chebyshev) of a seen enemy ground unit standing in
+    its own territory is blocked, :attr:`home_margin` (default 2) for the cells of the own territory; each
+    ground unit steps down it. A unit the blocks cut off keeps away from those enemies (the move whose landing
+    cell is farthest from them, up to 3; the own territory, then staying, preferred on ties). In enemy
+    territory a lone intruder next to a defender dies (the territory bias), so the detour is worth its steps;
+    at home a fight across the border is even (each survives 2/3 under bias 2), so the raider waits out of
+    reach for a gap instead; against undefended flags it is A*'s shortest path. UAVs fly straight-line greedy
+    toward the enemy flag. A ground unit of speed ``s > 1`` judges only the first cell of each run.
+
+    The eighth session added ``home_margin`` and the keep-away move. Before, a cut-off unit stood still: a
+    third of the raider's deaths against patrol were such units, most of the rest fights at the border. On the
+    thesis game 0.952 / 0.898 / 0.342 against random / patrol / A* became 0.967 / 0.945 / 0.345 (600 games,
+    ``evaluate(..., seed=5)``; the keep-away move alone: 0.965 / 0.915 / 0.343). The home margin cuts the units
+    lost to patrol by about a quarter (1.21 to 0.89 a game over 600 other seeds, where both won 0.93).
+    """
+
+    random_only_on_ties = True
+    name = "raid"
+
+    def __init__(self, cfg: GameConfig, team: int, parallel: bool | None = None, margin: int = 2,
+                 home_margin: int = 2) -> None:
+        super().__init__(cfg, team, parallel)
+        for key, v in (("margin", margin), ("home_margin", home_margin)):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{key} = {v!r} is not allowed; expected an integer >= 0")
+        self.margin = margin
+        self.home_margin = home_margin
+
+    def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
+        _raid_serial(active, *self._common(state), self.margin, self.home_margin, self._free, self._dist,
+                     self._queue, self._tie_stream(), out)
