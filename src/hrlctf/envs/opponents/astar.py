@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
@@ -20,34 +22,26 @@ from .grid import (
     _min_landing,
     _speed,
     _static_run_field,
+    serial_and_parallel,
 )
 
 
+class AStarBuffers(NamedTuple):
+    """``astar``'s per-game scratch: the dynamic field's free grid and field, the static run field's, the BFS
+    queue."""
+
+    free: np.ndarray
+    dist: np.ndarray
+    free2: np.ndarray
+    dist2: np.ndarray
+    queue: np.ndarray
+
+
 @njit(cache=True)
-def _astar_game(
-    i,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    free,
-    dist,
-    free2,
-    dist2,
-    queue,
-    rng,
-    out,
-):
+def _astar_game(i, board, buf, rng, out):
+    """``astar``'s moves for game ``i`` (:class:`AStarOpponent`)."""
+    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
+    free, dist, free2, dist2, queue = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
@@ -121,110 +115,13 @@ def _astar_game(
         out[i, k] = a
 
 
-@njit(cache=True)
-def _astar_serial(
-    active,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    free,
-    dist,
-    free2,
-    dist2,
-    queue,
-    rng,
-    out,
-):
-    for i in range(active.shape[0]):
-        if active[i]:
-            _astar_game(
-                i,
-                obstacles,
-                territory,
-                flags,
-                pos,
-                alive,
-                speed,
-                unit_team,
-                is_air,
-                units,
-                team,
-                vis,
-                full,
-                occ,
-                fields,
-                free,
-                dist,
-                free2,
-                dist2,
-                queue,
-                rng,
-                out,
-            )
-
-
-@njit(cache=True, parallel=True)
-def _astar_parallel(
-    active,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    free,
-    dist,
-    free2,
-    dist2,
-    queue,
-    rng,
-    out,
-):
+def _astar_drive(active, board, buf, rng, out):
     for i in prange(active.shape[0]):
         if active[i]:
-            _astar_game(
-                i,
-                obstacles,
-                territory,
-                flags,
-                pos,
-                alive,
-                speed,
-                unit_team,
-                is_air,
-                units,
-                team,
-                vis,
-                full,
-                occ,
-                fields,
-                free,
-                dist,
-                free2,
-                dist2,
-                queue,
-                rng,
-                out,
-            )
+            _astar_game(i, board, buf, rng, out)
+
+
+_ASTAR = serial_and_parallel(_astar_drive)
 
 
 class AStarOpponent(_MapOpponent):
@@ -255,6 +152,5 @@ class AStarOpponent(_MapOpponent):
         self._dist2 = np.zeros((n, h, w), np.int32)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        fn = _astar_parallel if self._use_parallel(state.n_games) else _astar_serial
-        fn(active, *self._common(state), self._free, self._dist, self._free2, self._dist2, self._queue,
-           self._tie_stream(), out)
+        buf = AStarBuffers(self._free, self._dist, self._free2, self._dist2, self._queue)
+        self._drive(_ASTAR, state, active, buf, self._tie_stream(), out)

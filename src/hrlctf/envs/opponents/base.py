@@ -17,6 +17,7 @@ from ...game.observe import team_visibility
 from ...game.paths import bfs_distances
 from ...game.rng import OPPONENT_STREAM, randint, seed_states
 from ...game.state import GameState, UnitLayout
+from .grid import Board, Drivers
 
 
 @njit(cache=True)
@@ -347,8 +348,9 @@ class _MapOpponent(Opponent):
 
     needs_maps = True
 
-    def _common(self, state: GameState) -> tuple:
-        return (
+    def _board(self, state: GameState) -> Board:
+        """The kernels' view of ``state`` (:class:`Board`)."""
+        return Board(
             state.obstacles,
             state.territory,
             state.flags,
@@ -364,3 +366,10 @@ class _MapOpponent(Opponent):
             self._occ,
             self._fields,
         )
+
+    def _drive(self, drivers: Drivers, state: GameState, active: np.ndarray, buf: tuple, rng: np.ndarray,
+               out: np.ndarray) -> None:
+        """Run a family's driver over the games in ``active``, on threads where :meth:`_use_parallel` says so
+        (``buf``: the family's own kernel arguments, ``rng``: the stream to draw from)."""
+        fn = drivers.parallel if self._use_parallel(state.n_games) else drivers.serial
+        fn(active, self._board(state), buf, rng, out)

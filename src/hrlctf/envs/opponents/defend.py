@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit, prange
 
@@ -9,7 +11,18 @@ from ...game.config import GameConfig
 from ...game.paths import bfs_distances
 from ...game.state import GameState
 from .base import _MapOpponent
-from .grid import _INF, _build_occ, _claim, _descend, _go_home, _greedy, _inb, _seen_enemy_ground, _speed
+from .grid import (
+    _INF,
+    _build_occ,
+    _claim,
+    _descend,
+    _go_home,
+    _greedy,
+    _inb,
+    _seen_enemy_ground,
+    _speed,
+    serial_and_parallel,
+)
 
 
 @njit(cache=True)
@@ -69,34 +82,26 @@ def _guard_fields(mask, obstacles, territory, flags, team, fields, tfree, dist, 
             bfs_distances(tfree[i], gr, gc, guard[i, g], queue[i])
 
 
+class DefendArgs(NamedTuple):
+    """``defend``'s settings and per-game buffers: the guard fields, whether guard cells go to the nearest
+    defenders and slot 0 sits on the flag, (N,) whether the defenders hold their cells this step instead of
+    chasing, the own-territory free grid, the chase field, a BFS field and queue."""
+
+    guard: np.ndarray
+    nearest: bool
+    sit: bool
+    keep: np.ndarray
+    tfree: np.ndarray
+    chase: np.ndarray
+    dist: np.ndarray
+    queue: np.ndarray
+
+
 @njit(cache=True)
-def _defend_game(
-    i,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    guard,
-    nearest,
-    sit,
-    keep,
-    tfree,
-    chase,
-    dist,
-    queue,
-    rng,
-    out,
-):
+def _defend_game(i, board, buf, rng, out):
+    """``defend``'s moves for game ``i`` (:class:`DefendOpponent`)."""
+    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
+    guard, nearest, sit, keep, tfree, chase, dist, queue = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     nu = pos.shape[1]
@@ -243,122 +248,13 @@ def _defend_game(
         out[i, k] = a
 
 
-@njit(cache=True)
-def _defend_serial(
-    active,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    guard,
-    nearest,
-    sit,
-    keep,
-    tfree,
-    chase,
-    dist,
-    queue,
-    rng,
-    out,
-):
-    for i in range(active.shape[0]):
-        if active[i]:
-            _defend_game(
-                i,
-                obstacles,
-                territory,
-                flags,
-                pos,
-                alive,
-                speed,
-                unit_team,
-                is_air,
-                units,
-                team,
-                vis,
-                full,
-                occ,
-                fields,
-                guard,
-                nearest,
-                sit,
-                keep,
-                tfree,
-                chase,
-                dist,
-                queue,
-                rng,
-                out,
-            )
-
-
-@njit(cache=True, parallel=True)
-def _defend_parallel(
-    active,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    guard,
-    nearest,
-    sit,
-    keep,
-    tfree,
-    chase,
-    dist,
-    queue,
-    rng,
-    out,
-):
+def _defend_drive(active, board, buf, rng, out):
     for i in prange(active.shape[0]):
         if active[i]:
-            _defend_game(
-                i,
-                obstacles,
-                territory,
-                flags,
-                pos,
-                alive,
-                speed,
-                unit_team,
-                is_air,
-                units,
-                team,
-                vis,
-                full,
-                occ,
-                fields,
-                guard,
-                nearest,
-                sit,
-                keep,
-                tfree,
-                chase,
-                dist,
-                queue,
-                rng,
-                out,
-            )
+            _defend_game(i, board, buf, rng, out)
+
+
+_DEFEND = serial_and_parallel(_defend_drive)
 
 
 class DefendOpponent(_MapOpponent):
@@ -447,7 +343,7 @@ class DefendOpponent(_MapOpponent):
         )
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        fn = _defend_parallel if self._use_parallel(state.n_games) else _defend_serial
-        fn(active, *self._common(state), self._guard, self.assign == "nearest", self.sit,
-           np.asarray(state.t) < self.chase_after, self._tfree, self._chase,
-           self._dist, self._queue, self._tie_stream(), out)
+        keep = np.asarray(state.t) < self.chase_after
+        args = DefendArgs(self._guard, self.assign == "nearest", self.sit, keep, self._tfree, self._chase, self._dist,
+                          self._queue)
+        self._drive(_DEFEND, state, active, args, self._tie_stream(), out)

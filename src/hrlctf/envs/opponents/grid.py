@@ -10,6 +10,10 @@ game ``i`` of batched arrays and allocate nothing.
 
 from __future__ import annotations
 
+import types
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -25,6 +29,48 @@ _INF = 1 << 30
 _OWN_G, _OWN_A, _EN_G, _EN_A, _CLAIM_G, _CLAIM_A = 1, 2, 4, 8, 16, 32
 # the enemy flag cell: a ground unit's multi-cell run ends when it enters it (engine rule)
 _EN_FLAG = 64
+
+
+class Board(NamedTuple):
+    """What the kernels of a map opponent read of a batch of ``N`` games with ``U`` units: the state (enemy units
+    only where ``vis`` shows them unless ``full``) and the opponent's shared per-game data."""
+
+    obstacles: np.ndarray  #: (N, H, W) uint8
+    territory: np.ndarray  #: (N, H, W) int8, the team owning each cell
+    flags: np.ndarray  #: (N, 2, 2) flag cells of blue and red
+    pos: np.ndarray  #: (N, U, 2) unit cells
+    alive: np.ndarray  #: (N, U)
+    speed: np.ndarray  #: (N, U) cells per action
+    unit_team: np.ndarray  #: (U,) the team of each unit
+    is_air: np.ndarray  #: (U,) whether each unit is a UAV
+    units: np.ndarray  #: int64 indices of the opponent's units, in layout order
+    team: int  #: the opponent's team
+    vis: np.ndarray  #: (N, H, W) the cells the team sees (unused with ``full``)
+    full: bool  #: whether the team sees every enemy unit
+    occ: np.ndarray  #: (N, H, W) uint8 occupancy scratch grid (:func:`_build_occ`)
+    fields: np.ndarray  #: (N, 2, H, W) int32 static BFS fields from both flags
+
+
+class Drivers(NamedTuple):
+    """The two compiled versions of a driver: a loop over games, one thread, or numba ``prange`` threads."""
+
+    serial: Any
+    parallel: Any
+
+
+def serial_and_parallel(drive: Callable[..., None]) -> Drivers:
+    """Compile ``drive`` (a loop over the games written with ``prange``) serial and parallel.
+
+    The parallel version is compiled from a copy of the function under its own name, so numba caches the two
+    apart. ``drive`` should stand in the module of the kernel it calls: numba's cache is invalidated by
+    changes to the file a cached function is defined in.
+    """
+    twin = types.FunctionType(drive.__code__, drive.__globals__, drive.__name__ + "_parallel", drive.__defaults__,
+                              drive.__closure__)
+    twin.__qualname__ = drive.__qualname__ + "_parallel"
+    twin.__module__ = drive.__module__
+    twin.__doc__ = drive.__doc__
+    return Drivers(njit(cache=True)(drive), njit(cache=True, parallel=True)(twin))
 
 
 @njit(cache=True, inline="always")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ...game.rng import randint, uniform
 from ...game.state import GameState
@@ -23,6 +25,7 @@ from .grid import (
     _speed,
     _static_run_field,
     _target,
+    serial_and_parallel,
 )
 
 # patrol: cells at L1 distance <= _BAND from the territory border form the patrol band
@@ -70,6 +73,22 @@ def _border_fields(mask, territory, team, border):
                 border[i, r, c] = b
 
 
+class PatrolBuffers(NamedTuple):
+    """``patrol``'s per-game data: the L1 distance to the territory border, the unit headings."""
+
+    border: np.ndarray
+    heading: np.ndarray
+
+
+class RoombaBuffers(NamedTuple):
+    """``roomba``'s per-game data: a free grid, a run field and a BFS queue, the unit headings."""
+
+    free: np.ndarray
+    dist: np.ndarray
+    queue: np.ndarray
+    heading: np.ndarray
+
+
 @njit(cache=True)
 def _patrol_ok(i, r, c, a, sp, air, obstacles, territory, team, occ, border, b_cur):
     """A free run that stays in own territory and lands in the band (or nearer the border)."""
@@ -81,27 +100,10 @@ def _patrol_ok(i, r, c, a, sp, air, obstacles, territory, team, occ, border, b_c
 
 
 @njit(cache=True)
-def _patrol_game(
-    i,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    border,
-    heading,
-    rng,
-    out,
-):
+def _patrol_game(i, board, buf, rng, out):
+    """``patrol``'s moves for game ``i`` (:class:`PatrolOpponent`)."""
+    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
+    border, heading = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
@@ -207,29 +209,10 @@ def _flee(i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, i
 
 
 @njit(cache=True)
-def _roomba_game(
-    i,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    free,
-    dist,
-    queue,
-    heading,
-    rng,
-    out,
-):
+def _roomba_game(i, board, buf, rng, out):
+    """``roomba``'s moves for game ``i`` (:class:`RoombaOpponent`)."""
+    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
+    free, dist, queue, heading = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     nu = pos.shape[1]
@@ -312,102 +295,22 @@ def _roomba_game(
         out[i, k] = a
 
 
-@njit(cache=True)
-def _patrol_serial(
-    active,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    border,
-    heading,
-    rng,
-    out,
-):
-    for i in range(active.shape[0]):
+def _patrol_drive(active, board, buf, rng, out):
+    for i in prange(active.shape[0]):
         if active[i]:
-            _patrol_game(
-                i,
-                obstacles,
-                territory,
-                flags,
-                pos,
-                alive,
-                speed,
-                unit_team,
-                is_air,
-                units,
-                team,
-                vis,
-                full,
-                occ,
-                fields,
-                border,
-                heading,
-                rng,
-                out,
-            )
+            _patrol_game(i, board, buf, rng, out)
 
 
-@njit(cache=True)
-def _roomba_serial(
-    active,
-    obstacles,
-    territory,
-    flags,
-    pos,
-    alive,
-    speed,
-    unit_team,
-    is_air,
-    units,
-    team,
-    vis,
-    full,
-    occ,
-    fields,
-    free,
-    dist,
-    queue,
-    heading,
-    rng,
-    out,
-):
-    for i in range(active.shape[0]):
+_PATROL = serial_and_parallel(_patrol_drive)
+
+
+def _roomba_drive(active, board, buf, rng, out):
+    for i in prange(active.shape[0]):
         if active[i]:
-            _roomba_game(
-                i,
-                obstacles,
-                territory,
-                flags,
-                pos,
-                alive,
-                speed,
-                unit_team,
-                is_air,
-                units,
-                team,
-                vis,
-                full,
-                occ,
-                fields,
-                free,
-                dist,
-                queue,
-                heading,
-                rng,
-                out,
-            )
+            _roomba_game(i, board, buf, rng, out)
+
+
+_ROOMBA = serial_and_parallel(_roomba_drive)
 
 
 class PatrolOpponent(_MapOpponent):
@@ -433,7 +336,8 @@ class PatrolOpponent(_MapOpponent):
         _draw_headings(new, self.rng, self._heading)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        _patrol_serial(active, *self._common(state), self._border, self._heading, self.rng, out)
+        # serial at any batch size, as before the kernels had a parallel variant (``_PATROL.parallel``)
+        _PATROL.serial(active, self._board(state), PatrolBuffers(self._border, self._heading), self.rng, out)
 
 
 class RoombaOpponent(_MapOpponent):
@@ -455,4 +359,5 @@ class RoombaOpponent(_MapOpponent):
         _draw_headings(new, self.rng, self._heading)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        _roomba_serial(active, *self._common(state), self._free, self._dist, self._queue, self._heading, self.rng, out)
+        buf = RoombaBuffers(self._free, self._dist, self._queue, self._heading)
+        _ROOMBA.serial(active, self._board(state), buf, self.rng, out)  # serial, as for patrol

@@ -2,78 +2,27 @@
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ...game.config import GameConfig
 from ...game.paths import bfs_distances
 from ...game.state import GameState
 from .base import _MapOpponent
-from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _speed
+from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _speed, serial_and_parallel
 
 
-@njit(cache=True)
-def _raid_serial(active, obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full,
-                 occ, fields, margin, home_margin, free, dist, queue, rng, out):
-    """``raid``: per game one BFS field to the enemy flag over the free cells, with every cell within
-    ``margin`` (Chebyshev; ``home_margin`` for cells of the own territory) of a seen enemy ground unit standing
-    in its own territory blocked (the flag cell stays open); each ground unit steps to the neighbour that lowers
-    it most (the first such move in action order). A unit the blocks cut off from the flag steps to the cell
-    (staying included) farthest from those enemies, up to 3, the own territory and then staying preferred on
-    ties (:func:`_keep_away`). UAVs fly straight-line greedy toward the enemy flag."""
-    h = obstacles.shape[1]
-    w = obstacles.shape[2]
-    nu = pos.shape[1]
-    reach = max(margin, home_margin)
-    for i in range(active.shape[0]):
-        if not active[i]:
-            continue
-        _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
-        for r in range(h):
-            for c in range(w):
-                free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
-        for v in range(nu):
-            if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
-                continue
-            vr = pos[i, v, 0]
-            vc = pos[i, v, 1]
-            if territory[i, vr, vc] == team:
-                continue
-            for r in range(max(0, vr - reach), min(h, vr + reach + 1)):
-                for c in range(max(0, vc - reach), min(w, vc + reach + 1)):
-                    d = max(abs(r - vr), abs(c - vc))
-                    if d <= (home_margin if territory[i, r, c] == team else margin):
-                        free[i, r, c] = 0
-        tr = flags[i, 1 - team, 0]
-        tc = flags[i, 1 - team, 1]
-        free[i, tr, tc] = 1
-        bfs_distances(free[i], tr, tc, dist[i], queue[i])
-        for k in range(units.shape[0]):
-            u = units[k]
-            out[i, k] = 0
-            if not alive[i, u]:
-                continue
-            r = pos[i, u, 0]
-            c = pos[i, u, 1]
-            if not _inb(r, c, h, w):
-                continue
-            if is_air[u]:
-                a = _greedy(i, r, c, tr, tc, _speed(i, u, speed), True, obstacles, territory, team, False, occ, rng)
-                _claim(i, r, c, a, _speed(i, u, speed), True, obstacles, occ)
-                out[i, k] = a
-                continue
-            here = dist[i, r, c]
-            best = here if here >= 0 else _INF
-            move = 0
-            for a in range(1, 5):
-                nr = r + _DR[a]
-                nc = c + _DC[a]
-                if _inb(nr, nc, h, w) and 0 <= dist[i, nr, nc] < best:
-                    best = dist[i, nr, nc]
-                    move = a
-            if best == _INF:
-                move = _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full)
-            out[i, k] = move
+class RaidArgs(NamedTuple):
+    """``raid``'s settings and per-game buffers: the blocked margins around seen defenders (away and at home), a
+    free grid, a BFS field and queue."""
+
+    margin: int
+    home_margin: int
+    free: np.ndarray
+    dist: np.ndarray
+    queue: np.ndarray
 
 
 @njit(cache=True)
@@ -103,6 +52,77 @@ def _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, tea
             best = score
             move = a
     return move
+
+
+@njit(cache=True)
+def _raid_game(i, board, buf, rng, out):
+    """``raid``'s moves for game ``i``: one BFS field to the enemy flag over the free cells, with every cell within
+    ``margin`` (Chebyshev; ``home_margin`` for cells of the own territory) of a seen enemy ground unit standing
+    in its own territory blocked (the flag cell stays open); each ground unit steps to the neighbour that lowers
+    it most (the first such move in action order). A unit the blocks cut off from the flag steps to the cell
+    (staying included) farthest from those enemies, up to 3, the own territory and then staying preferred on
+    ties (:func:`_keep_away`). UAVs fly straight-line greedy toward the enemy flag."""
+    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
+    margin, home_margin, free, dist, queue = buf
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    nu = pos.shape[1]
+    reach = max(margin, home_margin)
+    _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
+    for r in range(h):
+        for c in range(w):
+            free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
+    for v in range(nu):
+        if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+            continue
+        vr = pos[i, v, 0]
+        vc = pos[i, v, 1]
+        if territory[i, vr, vc] == team:
+            continue
+        for r in range(max(0, vr - reach), min(h, vr + reach + 1)):
+            for c in range(max(0, vc - reach), min(w, vc + reach + 1)):
+                d = max(abs(r - vr), abs(c - vc))
+                if d <= (home_margin if territory[i, r, c] == team else margin):
+                    free[i, r, c] = 0
+    tr = flags[i, 1 - team, 0]
+    tc = flags[i, 1 - team, 1]
+    free[i, tr, tc] = 1
+    bfs_distances(free[i], tr, tc, dist[i], queue[i])
+    for k in range(units.shape[0]):
+        u = units[k]
+        out[i, k] = 0
+        if not alive[i, u]:
+            continue
+        r = pos[i, u, 0]
+        c = pos[i, u, 1]
+        if not _inb(r, c, h, w):
+            continue
+        if is_air[u]:
+            a = _greedy(i, r, c, tr, tc, _speed(i, u, speed), True, obstacles, territory, team, False, occ, rng)
+            _claim(i, r, c, a, _speed(i, u, speed), True, obstacles, occ)
+            out[i, k] = a
+            continue
+        here = dist[i, r, c]
+        best = here if here >= 0 else _INF
+        move = 0
+        for a in range(1, 5):
+            nr = r + _DR[a]
+            nc = c + _DC[a]
+            if _inb(nr, nc, h, w) and 0 <= dist[i, nr, nc] < best:
+                best = dist[i, nr, nc]
+                move = a
+        if best == _INF:
+            move = _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full)
+        out[i, k] = move
+
+
+def _raid_drive(active, board, buf, rng, out):
+    for i in prange(active.shape[0]):
+        if active[i]:
+            _raid_game(i, board, buf, rng, out)
+
+
+_RAID = serial_and_parallel(_raid_drive)
 
 
 class RaidOpponent(_MapOpponent):
@@ -136,5 +156,5 @@ class RaidOpponent(_MapOpponent):
         self.home_margin = home_margin
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        _raid_serial(active, *self._common(state), self.margin, self.home_margin, self._free, self._dist,
-                     self._queue, self._tie_stream(), out)
+        buf = RaidArgs(self.margin, self.home_margin, self._free, self._dist, self._queue)
+        self._drive(_RAID, state, active, buf, self._tie_stream(), out)
