@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ...game.paths import bfs_distances, bfs_run_distances
 from ...game.state import GameState
@@ -22,7 +22,7 @@ from .grid import (
     _min_landing,
     _speed,
     _static_run_field,
-    serial_and_parallel,
+    drivers,
 )
 
 
@@ -115,13 +115,7 @@ def _astar_game(i, board, buf, rng, out):
         out[i, k] = a
 
 
-def _astar_drive(active, board, buf, rng, out):
-    for i in prange(active.shape[0]):
-        if active[i]:
-            _astar_game(i, board, buf, rng, out)
-
-
-_ASTAR = serial_and_parallel(_astar_drive)
+_ASTAR = drivers(_astar_game)
 
 
 class AStarOpponent(_MapOpponent):

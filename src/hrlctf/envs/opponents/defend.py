@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ...game.config import GameConfig
 from ...game.paths import bfs_distances
@@ -21,7 +21,7 @@ from .grid import (
     _inb,
     _seen_enemy_ground,
     _speed,
-    serial_and_parallel,
+    drivers,
 )
 
 
@@ -248,13 +248,7 @@ def _defend_game(i, board, buf, rng, out):
         out[i, k] = a
 
 
-def _defend_drive(active, board, buf, rng, out):
-    for i in prange(active.shape[0]):
-        if active[i]:
-            _defend_game(i, board, buf, rng, out)
-
-
-_DEFEND = serial_and_parallel(_defend_drive)
+_DEFEND = drivers(_defend_game)
 
 
 class DefendOpponent(_MapOpponent):

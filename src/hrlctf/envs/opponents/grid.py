@@ -11,11 +11,10 @@ game ``i`` of batched arrays and allocate nothing.
 from __future__ import annotations
 
 import types
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ...game.paths import bfs_run_distances
 from ...game.rng import randint
@@ -58,19 +57,32 @@ class Drivers(NamedTuple):
     parallel: Any
 
 
-def serial_and_parallel(drive: Callable[..., None]) -> Drivers:
-    """Compile ``drive`` (a loop over the games written with ``prange``) serial and parallel.
+_game: Any = None  # the per-game kernel, bound in each compiled copy of _drive by drivers()
 
-    The parallel version is compiled from a copy of the function under its own name, so numba caches the two
-    apart. ``drive`` should stand in the module of the kernel it calls: numba's cache is invalidated by
-    changes to the file a cached function is defined in.
+
+def _drive(active, board, buf, rng, out):
+    for i in prange(active.shape[0]):
+        if active[i]:
+            _game(i, board, buf, rng, out)
+
+
+def drivers(game: Any) -> Drivers:
+    """The serial and the parallel driver of a family's per-game kernel ``game(i, board, buf, rng, out)``
+    (``@njit``): each runs it for the games ``i`` where ``active[i]``, called as ``(active, board, buf, rng, out)``.
+
+    Both are compiled from :func:`_drive` with ``game`` bound, named after it and filed under its source file, so
+    numba caches each family's drivers apart and recompiles them when that file changes.
     """
-    twin = types.FunctionType(drive.__code__, drive.__globals__, drive.__name__ + "_parallel", drive.__defaults__,
-                              drive.__closure__)
-    twin.__qualname__ = drive.__qualname__ + "_parallel"
-    twin.__module__ = drive.__module__
-    twin.__doc__ = drive.__doc__
-    return Drivers(njit(cache=True)(drive), njit(cache=True, parallel=True)(twin))
+    py = game.py_func
+    code = _drive.__code__.replace(co_filename=py.__code__.co_filename)
+    scope = {"prange": prange, "_game": game, "__name__": py.__module__}
+    compiled = []
+    for kind, options in (("serial", {}), ("parallel", {"parallel": True})):
+        fn = types.FunctionType(code, scope, f"{py.__name__}_{kind}")
+        fn.__qualname__ = f"{py.__qualname__}_{kind}"
+        fn.__module__ = py.__module__
+        compiled.append(njit(cache=True, **options)(fn))
+    return Drivers(*compiled)
 
 
 @njit(cache=True, inline="always")

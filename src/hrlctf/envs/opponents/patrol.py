@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ...game.rng import randint, uniform
 from ...game.state import GameState
@@ -25,7 +25,7 @@ from .grid import (
     _speed,
     _static_run_field,
     _target,
-    serial_and_parallel,
+    drivers,
 )
 
 # patrol: cells at L1 distance <= _BAND from the territory border form the patrol band
@@ -295,22 +295,10 @@ def _roomba_game(i, board, buf, rng, out):
         out[i, k] = a
 
 
-def _patrol_drive(active, board, buf, rng, out):
-    for i in prange(active.shape[0]):
-        if active[i]:
-            _patrol_game(i, board, buf, rng, out)
+_PATROL = drivers(_patrol_game)
 
 
-_PATROL = serial_and_parallel(_patrol_drive)
-
-
-def _roomba_drive(active, board, buf, rng, out):
-    for i in prange(active.shape[0]):
-        if active[i]:
-            _roomba_game(i, board, buf, rng, out)
-
-
-_ROOMBA = serial_and_parallel(_roomba_drive)
+_ROOMBA = drivers(_roomba_game)
 
 
 class PatrolOpponent(_MapOpponent):

@@ -5,13 +5,13 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ...game.config import GameConfig
 from ...game.paths import bfs_distances
 from ...game.state import GameState
 from .base import _MapOpponent
-from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _speed, serial_and_parallel
+from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _speed, drivers
 
 
 class RaidArgs(NamedTuple):
@@ -116,13 +116,7 @@ def _raid_game(i, board, buf, rng, out):
         out[i, k] = move
 
 
-def _raid_drive(active, board, buf, rng, out):
-    for i in prange(active.shape[0]):
-        if active[i]:
-            _raid_game(i, board, buf, rng, out)
-
-
-_RAID = serial_and_parallel(_raid_drive)
+_RAID = drivers(_raid_game)
 
 
 class RaidOpponent(_MapOpponent):
