@@ -17,31 +17,30 @@ from .grid import (
     _build_occ,
     _claim,
     _descend,
+    _follow_static,
     _greedy,
     _inb,
     _min_landing,
-    _speed,
-    _static_run_field,
+    _static_route,
+    _unit,
     drivers,
 )
 
 
 class AStarBuffers(NamedTuple):
-    """``astar``'s per-game scratch: the dynamic field's free grid and field, the static run field's, the BFS
-    queue."""
+    """``astar``'s own per-game scratch (the board's ``free`` and ``dist`` hold the dynamic field): the free grid
+    and the field of the static run field."""
 
-    free: np.ndarray
-    dist: np.ndarray
     free2: np.ndarray
     dist2: np.ndarray
-    queue: np.ndarray
 
 
 @njit(cache=True)
 def _astar_game(i, board, buf, rng, out):
     """``astar``'s moves for game ``i`` (:class:`AStarOpponent`)."""
-    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
-    free, dist, free2, dist2, queue = buf
+    (obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields,
+     free, dist, queue) = board
+    free2, dist2 = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
@@ -65,16 +64,10 @@ def _astar_game(i, board, buf, rng, out):
     dyn_ok = False  # dist[i] holds the shared speed-1 dynamic field
     stat_sp = 0  # speed (> 1) whose static run field is in dist2[i]
     for k in range(units.shape[0]):
-        u = units[k]
         out[i, k] = 0
-        if not alive[i, u]:
+        u, r, c, sp, air, ok = _unit(i, k, units, pos, alive, speed, is_air, h, w)
+        if not ok:
             continue
-        r = pos[i, u, 0]
-        c = pos[i, u, 1]
-        if not _inb(r, c, h, w):
-            continue
-        air = is_air[u]
-        sp = _speed(i, u, speed)
         if air:
             a = _greedy(i, r, c, fr, fc, sp, True, obstacles, territory, team, False, occ, rng)
         elif r == fr and c == fc:
@@ -100,17 +93,8 @@ def _astar_game(i, board, buf, rng, out):
                 a = _descend(i, r, c, sp, False, dist[i], cur, obstacles, territory, team, False, occ, True, rng)
             else:
                 # units block every path: follow the static field (into an occupied cell if need be)
-                if sp == 1:
-                    field = fields[i, et]
-                else:
-                    if stat_sp != sp:
-                        _static_run_field(i, obstacles, fr, fc, sp, free2, dist2, queue)
-                        stat_sp = sp
-                    field = dist2[i]
-                best = _min_landing(i, r, c, sp, False, field, obstacles, occ)
-                s = np.int64(field[r, c])
-                cur = min(s if s >= 0 else np.int64(_INF), best + 1)
-                a = _descend(i, r, c, sp, False, field, cur, obstacles, territory, team, False, occ, True, rng)
+                field, stat_sp = _static_route(i, sp, stat_sp, obstacles, fields, et, flags, free2, dist2, queue)
+                a = _follow_static(i, r, c, sp, field, obstacles, territory, team, occ, rng)
         _claim(i, r, c, a, sp, air, obstacles, occ)
         out[i, k] = a
 
@@ -146,5 +130,4 @@ class AStarOpponent(_MapOpponent):
         self._dist2 = np.zeros((n, h, w), np.int32)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        buf = AStarBuffers(self._free, self._dist, self._free2, self._dist2, self._queue)
-        self._drive(_ASTAR, state, active, buf, self._tie_stream(), out)
+        self._drive(_ASTAR, state, active, AStarBuffers(self._free2, self._dist2), self._tie_stream(), out)

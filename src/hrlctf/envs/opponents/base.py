@@ -365,6 +365,9 @@ class _MapOpponent(Opponent):
             self.full,
             self._occ,
             self._fields,
+            self._free,
+            self._dist,
+            self._queue,
         )
 
     def _drive(self, drivers: Drivers, state: GameState, active: np.ndarray, buf: tuple, rng: np.ndarray,

@@ -19,8 +19,10 @@ from .grid import (
     _go_home,
     _greedy,
     _inb,
-    _seen_enemy_ground,
-    _speed,
+    _nearest_intruder,
+    _nearest_seen_d2,
+    _seen_intruder,
+    _unit,
     drivers,
 )
 
@@ -83,9 +85,9 @@ def _guard_fields(mask, obstacles, territory, flags, team, fields, tfree, dist, 
 
 
 class DefendArgs(NamedTuple):
-    """``defend``'s settings and per-game buffers: the guard fields, whether guard cells go to the nearest
+    """``defend``'s settings and per-game data: the guard fields, whether guard cells go to the nearest
     defenders and slot 0 sits on the flag, (N,) whether the defenders hold their cells this step instead of
-    chasing, the own-territory free grid, the chase field, a BFS field and queue."""
+    chasing, the own-territory free grid and the chase field."""
 
     guard: np.ndarray
     nearest: bool
@@ -93,15 +95,14 @@ class DefendArgs(NamedTuple):
     keep: np.ndarray
     tfree: np.ndarray
     chase: np.ndarray
-    dist: np.ndarray
-    queue: np.ndarray
 
 
 @njit(cache=True)
 def _defend_game(i, board, buf, rng, out):
     """``defend``'s moves for game ``i`` (:class:`DefendOpponent`)."""
-    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
-    guard, nearest, sit, keep, tfree, chase, dist, queue = buf
+    (obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields,
+     free, dist, queue) = board
+    guard, nearest, sit, keep, tfree, chase = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     nu = pos.shape[1]
@@ -110,9 +111,8 @@ def _defend_game(i, board, buf, rng, out):
     fc = flags[i, team, 1]
     n_intr = 0
     for v in range(nu):
-        if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
-            if territory[i, pos[i, v, 0], pos[i, v, 1]] == team:
-                n_intr += 1
+        if _seen_intruder(i, v, pos, alive, unit_team, is_air, team, vis, full, territory, h, w):
+            n_intr += 1
     n_def = 0
     for k in range(units.shape[0]):
         if alive[i, units[k]] and not is_air[units[k]]:
@@ -123,13 +123,9 @@ def _defend_game(i, board, buf, rng, out):
                 tfree[i, r, c] = 1 if (obstacles[i, r, c] == 0 and territory[i, r, c] == team) else 0
                 chase[i, r, c] = -1
         for v in range(nu):
-            if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+            if not _seen_intruder(i, v, pos, alive, unit_team, is_air, team, vis, full, territory, h, w):
                 continue
-            vr = pos[i, v, 0]
-            vc = pos[i, v, 1]
-            if territory[i, vr, vc] != team:
-                continue
-            bfs_distances(tfree[i], vr, vc, dist[i], queue[i])
+            bfs_distances(tfree[i], pos[i, v, 0], pos[i, v, 1], dist[i], queue[i])
             for r in range(h):
                 for c in range(w):
                     d = dist[i, r, c]
@@ -163,17 +159,11 @@ def _defend_game(i, board, buf, rng, out):
             taken[best] = True
             slots[best] = s
     for k in range(units.shape[0]):
-        u = units[k]
         out[i, k] = 0
-        air = is_air[u]
+        u, r, c, sp, air, ok = _unit(i, k, units, pos, alive, speed, is_air, h, w)
+        if not ok:
+            continue
         slot = slots[k]
-        if not alive[i, u]:
-            continue
-        r = pos[i, u, 0]
-        c = pos[i, u, 1]
-        if not _inb(r, c, h, w):
-            continue
-        sp = _speed(i, u, speed)
         a = 0
         if territory[i, r, c] != team:
             # outside own territory (not by its own doing): head home
@@ -182,29 +172,12 @@ def _defend_game(i, board, buf, rng, out):
             # UAVs hover over the nearest seen intruder (vision for the team), else over the flag
             tr = np.int64(fr)
             tc = np.int64(fc)
-            bd = _INF
-            for v in range(nu):
-                if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
-                    continue
-                vr = pos[i, v, 0]
-                vc = pos[i, v, 1]
-                if territory[i, vr, vc] != team:
-                    continue
-                d = (vr - r) * (vr - r) + (vc - c) * (vc - c)
-                if d < bd:
-                    bd = d
-                    tr = vr
-                    tc = vc
+            bd, tr, tc = _nearest_intruder(
+                i, r, c, _INF, tr, tc, pos, alive, unit_team, is_air, team, vis, full, territory, h, w
+            )
             a = _greedy(i, r, c, tr, tc, sp, True, obstacles, territory, team, True, occ, rng)
         else:
-            engaged = False
-            for v in range(nu):
-                if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
-                    dr = pos[i, v, 0] - r
-                    dc = pos[i, v, 1] - c
-                    if dr * dr + dc * dc <= 2:
-                        engaged = True
-            if engaged:
+            if _nearest_seen_d2(i, r, c, pos, alive, unit_team, is_air, team, vis, full, h, w) <= 2:  # engaged
                 a = 0
             elif n_intr > 0 and chase[i, r, c] > 0 and not (sit and slot == 0) and not keep[i]:
                 a = _descend(
@@ -338,6 +311,5 @@ class DefendOpponent(_MapOpponent):
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         keep = np.asarray(state.t) < self.chase_after
-        args = DefendArgs(self._guard, self.assign == "nearest", self.sit, keep, self._tfree, self._chase, self._dist,
-                          self._queue)
+        args = DefendArgs(self._guard, self.assign == "nearest", self.sit, keep, self._tfree, self._chase)
         self._drive(_DEFEND, state, active, args, self._tie_stream(), out)

@@ -48,6 +48,9 @@ class Board(NamedTuple):
     full: bool  #: whether the team sees every enemy unit
     occ: np.ndarray  #: (N, H, W) uint8 occupancy scratch grid (:func:`_build_occ`)
     fields: np.ndarray  #: (N, 2, H, W) int32 static BFS fields from both flags
+    free: np.ndarray  #: (N, H, W) uint8 scratch grid of passable cells
+    dist: np.ndarray  #: (N, H, W) int32 scratch distance field
+    queue: np.ndarray  #: (N, H * W) int32 BFS work buffer
 
 
 class Drivers(NamedTuple):
@@ -108,6 +111,22 @@ def _passable(i, r, c, air, obstacles):
     return air or obstacles[i, r, c] == 0
 
 
+@njit(cache=True, inline="always")
+def _cell_of(i, u, pos, alive, h, w):
+    """Unit ``u``'s cell (row, col) in game ``i`` and whether the unit is alive and on the map."""
+    r = pos[i, u, 0]
+    c = pos[i, u, 1]
+    return r, c, alive[i, u] and _inb(r, c, h, w)
+
+
+@njit(cache=True, inline="always")
+def _unit(i, k, units, pos, alive, speed, is_air, h, w):
+    """The team's unit slot ``k`` in game ``i``: ``(unit index, row, col, speed, is UAV, alive and on the map)``."""
+    u = units[k]
+    r, c, ok = _cell_of(i, u, pos, alive, h, w)
+    return u, r, c, _speed(i, u, speed), is_air[u], ok
+
+
 @njit(cache=True)
 def _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags):
     """Mark own units, visible enemy units and the enemy flag in ``occ[i]`` (claims cleared)."""
@@ -117,11 +136,8 @@ def _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags):
         for c in range(w):
             occ[i, r, c] = 0
     for u in range(pos.shape[1]):
-        if not alive[i, u]:
-            continue
-        r = pos[i, u, 0]
-        c = pos[i, u, 1]
-        if not _inb(r, c, h, w):
+        r, c, ok = _cell_of(i, u, pos, alive, h, w)
+        if not ok:
             continue
         own = unit_team[u] == team
         if (not own) and (not full) and vis[i, r, c] == 0:
@@ -223,6 +239,19 @@ def _tie(rng, i, n):
     return randint(rng, i, n)
 
 
+@njit(cache=True, inline="always")
+def _descent_key(i, r, c, a, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units):
+    """How :func:`_descend` ranks action ``a``: the ``field`` value of its landing cell, plus ``_INF`` for a run
+    into a unit; -1 when the action is not allowed or the value is not in [0, cur)."""
+    lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, allow_units)
+    if tier < 0:
+        return np.int64(-1)
+    v = np.int64(field[lr, lc])
+    if v < 0 or v >= cur:
+        return np.int64(-1)
+    return v + tier * _INF
+
+
 @njit(cache=True)
 def _descend(i, r, c, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units, rng):
     """The action whose landing cell has the smallest ``field`` value in [0, cur) (random ties).
@@ -233,13 +262,9 @@ def _descend(i, r, c, sp, air, field, cur, obstacles, territory, team, terr_only
     best = np.int64(_INF) * 4
     n_best = 0
     for a in range(1, 5):
-        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, allow_units)
-        if tier < 0:
+        v = _descent_key(i, r, c, a, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
+        if v < 0:
             continue
-        v = np.int64(field[lr, lc])
-        if v < 0 or v >= cur:
-            continue
-        v += tier * _INF
         if v < best:
             best = v
             n_best = 1
@@ -250,13 +275,8 @@ def _descend(i, r, c, sp, air, field, cur, obstacles, territory, team, terr_only
     pick = _tie(rng, i, n_best) if n_best > 1 else 0
     k = 0
     for a in range(1, 5):
-        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, allow_units)
-        if tier < 0:
-            continue
-        v = np.int64(field[lr, lc])
-        if v < 0 or v >= cur:
-            continue
-        if v + tier * _INF == best:
+        v = _descent_key(i, r, c, a, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
+        if v == best:
             if k == pick:
                 return a
             k += 1
@@ -365,6 +385,45 @@ def _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, 
     return full or vis[i, r, c] != 0
 
 
+@njit(cache=True, inline="always")
+def _seen_intruder(i, v, pos, alive, unit_team, is_air, team, vis, full, territory, h, w):
+    """Whether unit ``v`` is a seen enemy ground unit (:func:`_seen_enemy_ground`) standing in ``team``'s
+    territory."""
+    if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+        return False
+    return territory[i, pos[i, v, 0], pos[i, v, 1]] == team
+
+
+@njit(cache=True)
+def _nearest_intruder(i, r, c, bd, tr, tc, pos, alive, unit_team, is_air, team, vis, full, territory, h, w):
+    """The seen intruder (:func:`_seen_intruder`) nearest ``(r, c)`` by squared distance, if nearer than ``bd``:
+    ``(squared distance, row, col)``, else ``(bd, tr, tc)``; ties go to the lower unit index."""
+    for v in range(pos.shape[1]):
+        if not _seen_intruder(i, v, pos, alive, unit_team, is_air, team, vis, full, territory, h, w):
+            continue
+        vr = pos[i, v, 0]
+        vc = pos[i, v, 1]
+        d = (vr - r) * (vr - r) + (vc - c) * (vc - c)
+        if d < bd:
+            bd = d
+            tr = vr
+            tc = vc
+    return bd, tr, tc
+
+
+@njit(cache=True)
+def _nearest_seen_d2(i, r, c, pos, alive, unit_team, is_air, team, vis, full, h, w):
+    """The smallest squared distance from ``(r, c)`` to a seen enemy ground unit (``_INF`` if there is none)."""
+    m = np.int64(_INF)
+    for v in range(pos.shape[1]):
+        if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
+            dr = pos[i, v, 0] - r
+            dc = pos[i, v, 1] - c
+            if dr * dr + dc * dc < m:
+                m = dr * dr + dc * dc
+    return m
+
+
 @njit(cache=True)
 def _static_run_field(i, obstacles, tr, tc, sp, free, dist, queue):
     """:func:`hrlctf.game.paths.bfs_run_distances` over the obstacle-free cells of game ``i`` into ``dist[i]``
@@ -375,6 +434,28 @@ def _static_run_field(i, obstacles, tr, tc, sp, free, dist, queue):
         for c in range(w):
             free[i, r, c] = 1 if obstacles[i, r, c] == 0 else 0
     bfs_run_distances(free[i], tr, tc, sp, dist[i], queue[i])
+
+
+@njit(cache=True)
+def _static_route(i, sp, have_sp, obstacles, fields, t, flags, free, dist, queue):
+    """The static field toward team ``t``'s flag for a unit of speed ``sp`` and the speed whose run field
+    ``dist[i]`` holds afterwards: ``fields[i, t]`` for ``sp == 1``, else the run field in ``dist[i]``
+    (:func:`_static_run_field`, computed unless ``have_sp == sp`` says it is there already)."""
+    if sp == 1:
+        return fields[i, t], have_sp
+    if have_sp != sp:
+        _static_run_field(i, obstacles, flags[i, t, 0], flags[i, t, 1], sp, free, dist, queue)
+    return dist[i], sp
+
+
+@njit(cache=True)
+def _follow_static(i, r, c, sp, field, obstacles, territory, team, occ, rng):
+    """A ground unit's move down a static ``field`` (:func:`_static_route`): to a landing cell one action nearer
+    the target than its best landing cell, stepping behind a unit that may move on if need be."""
+    best = _min_landing(i, r, c, sp, False, field, obstacles, occ)
+    s = np.int64(field[r, c])
+    cur = min(s if s >= 0 else np.int64(_INF), best + 1)
+    return _descend(i, r, c, sp, False, field, cur, obstacles, territory, team, False, occ, True, rng)
 
 
 @njit(cache=True)

@@ -17,14 +17,14 @@ from .grid import (
     _build_occ,
     _claim,
     _descend,
+    _follow_static,
     _go_home,
     _heading_step,
-    _inb,
-    _min_landing,
-    _seen_enemy_ground,
-    _speed,
-    _static_run_field,
+    _nearest_intruder,
+    _nearest_seen_d2,
+    _static_route,
     _target,
+    _unit,
     drivers,
 )
 
@@ -81,11 +81,8 @@ class PatrolBuffers(NamedTuple):
 
 
 class RoombaBuffers(NamedTuple):
-    """``roomba``'s per-game data: a free grid, a run field and a BFS queue, the unit headings."""
+    """``roomba``'s per-game data: the unit headings."""
 
-    free: np.ndarray
-    dist: np.ndarray
-    queue: np.ndarray
     heading: np.ndarray
 
 
@@ -102,7 +99,8 @@ def _patrol_ok(i, r, c, a, sp, air, obstacles, territory, team, occ, border, b_c
 @njit(cache=True)
 def _patrol_game(i, board, buf, rng, out):
     """``patrol``'s moves for game ``i`` (:class:`PatrolOpponent`)."""
-    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
+    (obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields,
+     free, dist, queue) = board
     border, heading = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
@@ -110,16 +108,10 @@ def _patrol_game(i, board, buf, rng, out):
     fr = flags[i, team, 0]
     fc = flags[i, team, 1]
     for k in range(units.shape[0]):
-        u = units[k]
         out[i, k] = 0
-        if not alive[i, u]:
+        u, r, c, sp, air, ok = _unit(i, k, units, pos, alive, speed, is_air, h, w)
+        if not ok:
             continue
-        r = pos[i, u, 0]
-        c = pos[i, u, 1]
-        if not _inb(r, c, h, w):
-            continue
-        air = is_air[u]
-        sp = _speed(i, u, speed)
         a = 0
         if territory[i, r, c] != team:
             # outside own territory (placed there): go home
@@ -172,7 +164,7 @@ def _flee(i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, i
     """Stay or the free run whose landing cell is farthest from the nearest seen enemy ground unit."""
     h = obstacles.shape[1]
     w = obstacles.shape[2]
-    nu = pos.shape[1]
+    pos.shape[1]
     best = np.int64(-1)
     n_best = 0
     pick = 0
@@ -188,13 +180,7 @@ def _flee(i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, i
                 lr, lc, tier = _target(i, r, c, b, sp, False, obstacles, territory, team, False, occ, False)
                 if tier != 0:
                     continue
-            m = np.int64(_INF)
-            for v in range(nu):
-                if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
-                    dr = pos[i, v, 0] - lr
-                    dc = pos[i, v, 1] - lc
-                    if dr * dr + dc * dc < m:
-                        m = dr * dr + dc * dc
+            m = _nearest_seen_d2(i, lr, lc, pos, alive, unit_team, is_air, team, vis, full, h, w)
             if pass_ == 0:
                 if m > best:
                     best = m
@@ -211,62 +197,36 @@ def _flee(i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, i
 @njit(cache=True)
 def _roomba_game(i, board, buf, rng, out):
     """``roomba``'s moves for game ``i`` (:class:`RoombaOpponent`)."""
-    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
-    free, dist, queue, heading = buf
+    (obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields,
+     free, dist, queue) = board
+    (heading,) = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
-    nu = pos.shape[1]
+    pos.shape[1]
     _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
     et = 1 - team
     run_sp = 0  # speed (> 1) whose static run field to the enemy flag is in dist[i]
     for k in range(units.shape[0]):
-        u = units[k]
         out[i, k] = 0
-        if not alive[i, u]:
+        u, r, c, sp, air, ok = _unit(i, k, units, pos, alive, speed, is_air, h, w)
+        if not ok:
             continue
-        r = pos[i, u, 0]
-        c = pos[i, u, 1]
-        if not _inb(r, c, h, w):
-            continue
-        air = is_air[u]
-        sp = _speed(i, u, speed)
         a = -1  # undecided
         if not air:
             d = np.int64(fields[i, et, r, c])
             if 0 < d <= _FLAG_RANGE:
                 # near the enemy flag: shortest path (static field; run field for fast units) to it
-                if sp == 1:
-                    field = fields[i, et]
-                else:
-                    if run_sp != sp:
-                        _static_run_field(i, obstacles, flags[i, et, 0], flags[i, et, 1], sp, free, dist, queue)
-                        run_sp = sp
-                    field = dist[i]
-                best = _min_landing(i, r, c, sp, False, field, obstacles, occ)
-                s = np.int64(field[r, c])
-                cur = min(s if s >= 0 else np.int64(_INF), best + 1)
-                a = _descend(i, r, c, sp, False, field, cur, obstacles, territory, team, False, occ, True, rng)
+                field, run_sp = _static_route(i, sp, run_sp, obstacles, fields, et, flags, free, dist, queue)
+                a = _follow_static(i, r, c, sp, field, obstacles, territory, team, occ, rng)
                 if a == 0:
                     a = -1
             if a < 0:
                 here = territory[i, r, c]
                 if here == team:
                     # at home: chase the nearest seen intruder within range
-                    bd = _CHASE_R2 + 1
-                    tr = -1
-                    tc = -1
-                    for v in range(nu):
-                        if not _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
-                            continue
-                        vr = pos[i, v, 0]
-                        vc = pos[i, v, 1]
-                        if territory[i, vr, vc] != team:
-                            continue
-                        dd = (vr - r) * (vr - r) + (vc - c) * (vc - c)
-                        if dd < bd:
-                            bd = dd
-                            tr = vr
-                            tc = vc
+                    bd, tr, tc = _nearest_intruder(
+                        i, r, c, _CHASE_R2 + 1, -1, -1, pos, alive, unit_team, is_air, team, vis, full, territory, h, w
+                    )
                     if tr >= 0:
                         if bd <= 2:
                             a = 0  # engaged: hold the home cell
@@ -276,14 +236,7 @@ def _roomba_game(i, board, buf, rng, out):
                                 a = -1
                 elif here == et:
                     # in enemy territory: flee from seen enemy ground units that come close
-                    near = False
-                    for v in range(nu):
-                        if _seen_enemy_ground(i, v, pos, alive, unit_team, is_air, team, vis, full, h, w):
-                            dr = pos[i, v, 0] - r
-                            dc = pos[i, v, 1] - c
-                            if dr * dr + dc * dc < _FLEE_R2:
-                                near = True
-                    if near:
+                    if _nearest_seen_d2(i, r, c, pos, alive, unit_team, is_air, team, vis, full, h, w) < _FLEE_R2:
                         a = _flee(
                             i, r, c, sp, obstacles, territory, team, occ, pos, alive, unit_team, is_air, vis, full, rng
                         )
@@ -347,5 +300,5 @@ class RoombaOpponent(_MapOpponent):
         _draw_headings(new, self.rng, self._heading)
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        buf = RoombaBuffers(self._free, self._dist, self._queue, self._heading)
+        buf = RoombaBuffers(self._heading)
         _ROOMBA.serial(active, self._board(state), buf, self.rng, out)  # serial, as for patrol

@@ -11,18 +11,14 @@ from ...game.config import GameConfig
 from ...game.paths import bfs_distances
 from ...game.state import GameState
 from .base import _MapOpponent
-from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _speed, drivers
+from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _unit, drivers
 
 
 class RaidArgs(NamedTuple):
-    """``raid``'s settings and per-game buffers: the blocked margins around seen defenders (away and at home), a
-    free grid, a BFS field and queue."""
+    """``raid``'s settings: the blocked margins around seen defenders, away and in the own territory."""
 
     margin: int
     home_margin: int
-    free: np.ndarray
-    dist: np.ndarray
-    queue: np.ndarray
 
 
 @njit(cache=True)
@@ -62,8 +58,9 @@ def _raid_game(i, board, buf, rng, out):
     it most (the first such move in action order). A unit the blocks cut off from the flag steps to the cell
     (staying included) farthest from those enemies, up to 3, the own territory and then staying preferred on
     ties (:func:`_keep_away`). UAVs fly straight-line greedy toward the enemy flag."""
-    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board
-    margin, home_margin, free, dist, queue = buf
+    (obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields,
+     free, dist, queue) = board
+    margin, home_margin = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     nu = pos.shape[1]
@@ -89,17 +86,13 @@ def _raid_game(i, board, buf, rng, out):
     free[i, tr, tc] = 1
     bfs_distances(free[i], tr, tc, dist[i], queue[i])
     for k in range(units.shape[0]):
-        u = units[k]
         out[i, k] = 0
-        if not alive[i, u]:
+        u, r, c, sp, air, ok = _unit(i, k, units, pos, alive, speed, is_air, h, w)
+        if not ok:
             continue
-        r = pos[i, u, 0]
-        c = pos[i, u, 1]
-        if not _inb(r, c, h, w):
-            continue
-        if is_air[u]:
-            a = _greedy(i, r, c, tr, tc, _speed(i, u, speed), True, obstacles, territory, team, False, occ, rng)
-            _claim(i, r, c, a, _speed(i, u, speed), True, obstacles, occ)
+        if air:
+            a = _greedy(i, r, c, tr, tc, sp, True, obstacles, territory, team, False, occ, rng)
+            _claim(i, r, c, a, sp, True, obstacles, occ)
             out[i, k] = a
             continue
         here = dist[i, r, c]
@@ -150,5 +143,4 @@ class RaidOpponent(_MapOpponent):
         self.home_margin = home_margin
 
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
-        buf = RaidArgs(self.margin, self.home_margin, self._free, self._dist, self._queue)
-        self._drive(_RAID, state, active, buf, self._tie_stream(), out)
+        self._drive(_RAID, state, active, RaidArgs(self.margin, self.home_margin), self._tie_stream(), out)
