@@ -123,11 +123,8 @@ class RaidOpponent(_MapOpponent):
     reach for a gap instead; against undefended flags it is A*'s shortest path. UAVs fly straight-line greedy
     toward the enemy flag. A ground unit of speed ``s > 1`` judges only the first cell of each run.
 
-    The eighth session added ``home_margin`` and the keep-away move. Before, a cut-off unit stood still: a
-    third of the raider's deaths against patrol were such units, most of the rest fights at the border. On the
-    thesis game 0.952 / 0.898 / 0.342 against random / patrol / A* became 0.967 / 0.945 / 0.345 (600 games,
-    ``evaluate(..., seed=5)``; the keep-away move alone: 0.965 / 0.915 / 0.343). The home margin cuts the units
-    lost to patrol by about a quarter (1.21 to 0.89 a game over 600 other seeds, where both won 0.93).
+    Its win rates, and what ``home_margin`` and the keep-away move changed: ``docs/performance.md``, "Heuristic
+    opponents".
     """
 
     random_only_on_ties = True

@@ -20,16 +20,13 @@ class DefendThenAttackOpponent(Opponent):
     :attr:`hold_steps` steps of an episode, ``astar`` otherwise (every unit switches together, per game).
     :class:`DefendThenRaidOpponent` raids instead of A*. With ``sit`` the defence puts one defender on the own
     flag (the living ground unit nearest it, :meth:`DefendOpponent.sitter`; the guard cells then go to the
-    nearest defenders); once it attacks, every unit attacks. (A sitter that stays home while the others attack
-    measured worse in the sixth session, with the raider of then: 0.88 / 0.78 / 0.93 against random / patrol /
-    A*, the three raiders drawing often.)
+    nearest defenders); once it attacks, every unit attacks.
 
-    On the thesis game (``benchmarks/heuristic_ceiling.py``) it wins 0.77 / 0.83 / 0.83 against random / patrol /
-    A* over 300 games (``watch-raid`` does best, 0.95 / 0.93 / 0.97): A* rushes the flag within 20 steps, so a team
-    that attacks at once loses to it, while one that only defends never wins. Reads enemy positions only where the
-    team sees them (``cfg.obs.full`` False), like its members. The members draw from their own streams
-    (``OPPONENT_STREAM + 11`` and ``+ 12``). ``hold_steps`` (default 20): the steps at the start of an episode
-    during which the team defends whatever it sees.
+    A* rushes the flag within 20 steps, so a team that attacks at once loses to it, while one that only defends
+    never wins: hence the hold. Reads enemy positions only where the team sees them (``cfg.obs.full`` False), like
+    its members. The members draw from their own streams (``OPPONENT_STREAM + 11`` and ``+ 12``). ``hold_steps``
+    (default 20): the steps at the start of an episode during which the team defends whatever it sees. The win
+    rates of this team and the ones built on it: ``docs/performance.md``, "Heuristic opponents".
     """
 
     random_only_on_ties = True
@@ -128,9 +125,8 @@ class DefendThenAttackOpponent(Opponent):
 class DefendThenRaidOpponent(DefendThenAttackOpponent):
     """``defend-astar``'s hold rule, with guard cells assigned to the nearest defenders every step (``defend``
     with ``assign = "nearest"``) and a :class:`RaidOpponent` (around the enemy's defenders, ``margin`` 2)
-    instead of A* once it attacks: 0.92 / 0.89 / 0.80 against random / patrol / A* on the thesis game
-    (``benchmarks/heuristic_ceiling.py``), and a teacher (:mod:`hrlctf.rl.teacher`) whose every decision
-    but the hold rule's step count follows from the board (which ``game.obs.clock`` shows too).
+    instead of A* once it attacks: a teacher (:mod:`hrlctf.rl.teacher`) whose every decision but the hold rule's
+    step count follows from the board (which ``game.obs.clock`` shows too).
     """
 
     name = "defend-raid"
@@ -143,8 +139,8 @@ class DefendThenRaidOpponent(DefendThenAttackOpponent):
 class GuardThenRaidOpponent(DefendThenRaidOpponent):
     """``defend-raid`` whose defence puts a sitter on the own flag (``sit``): while it holds, the defender
     nearest the flag stands on it, so no enemy can capture while it lives, and the others guard and chase;
-    once it attacks, all four raid. Against A*'s rush that is worth 0.93 wins instead of 0.80
-    (``benchmarks/heuristic_ceiling.py``)."""
+    once it attacks, all four raid. It holds off A*'s rush better than ``defend-raid`` (``docs/performance.md``,
+    "Heuristic opponents")."""
 
     name = "guard-raid"
     sit = True
@@ -178,13 +174,9 @@ class WatchThenRaidOpponent(GuardThenRaidOpponent):
     next to the flag (``defend``'s ``chase_after``), so a rush meets the sitter with its guards beside it.
 
     Every defend-first team above pays for its hold against enemies that never come: A* rushes the flag within
-    20 steps, patrol and random stay home. On the thesis game this one wins 0.944 / 0.914 / 0.959 against random /
-    patrol / A* over 3,000 games each (``evaluate(..., seed=5)``); with ``guard_steps = 0`` (the version up to
-    the tenth session, guards chasing) 0.952 / 0.914 / 0.917, its A* losses 0.060 instead of 0.025, most of them a
-    sitter killed on the flag while its guards chased; ``guard-raid`` wins 0.92 / 0.84 / 0.93 over 1,500: the best
-    worst case of the scripted teams. Without the band rule (the seventh session's version, radius 12) it was
-    0.96 / 0.89 / 0.90 with the same raider: a radius alone trades patrol against A*. Its rule reads one board
-    and the step count, so a policy that sees ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`).
+    20 steps, patrol and random stay home; this one holds only when an attack comes. Its rule reads one board
+    and the step count, so a policy that sees ``game.obs.clock`` can follow it (:mod:`hrlctf.rl.teacher`). Its
+    win rates, and what its sitter's guards and the band rule changed: ``docs/performance.md``, "Heuristic opponents".
     """
 
     name = "watch-raid"
