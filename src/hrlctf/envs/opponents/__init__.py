@@ -28,6 +28,16 @@ defenders), ``defend-raid`` (``defend-astar`` with nearest-defender guard cells,
 (``defend-raid`` with a defender on the own flag while it holds), ``watch-raid`` (``guard-raid`` holding only
 while an enemy comes near); the last two name their flag sitter with ``sitters(state)`` (:func:`sitter_teams`);
 a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
+
+The package: :mod:`.grid` (the numba helpers that judge moves, the :class:`~.grid.Board` bundle the kernels
+read, :func:`~.grid.drivers`), :mod:`.base` (:class:`Opponent`, ``stay``, ``random``), one module per family
+(:mod:`.astar`, :mod:`.defend`, :mod:`.patrol` with ``roomba``, :mod:`.raid`, :mod:`.teams` with the
+defend-then-attack teams), and here the sampler and the registry.
+
+Adding a map opponent: a module with its per-game kernel ``_foo_game(i, board, buf, rng, out)`` (``@njit``;
+``buf`` a ``NamedTuple`` of its own settings and buffers), ``_FOO = drivers(_foo_game)`` and a subclass of
+``_MapOpponent`` whose ``_act`` calls ``self._drive(_FOO, state, active, buf, rng, out)``; then import it here
+and add its line to :data:`OPPONENTS`.
 """
 
 from __future__ import annotations
