@@ -29,10 +29,10 @@ defenders), ``defend-raid`` (``defend-astar`` with nearest-defender guard cells,
 while an enemy comes near); the last two name their flag sitter with ``sitters(state)`` (:func:`sitter_teams`);
 a list of names gives a :class:`SamplerOpponent` (one member drawn per game per episode).
 
-The package: :mod:`.grid` (the numba helpers that judge moves, the :class:`~.grid.Board` bundle the kernels
-read, :func:`~.grid.drivers`), :mod:`.base` (:class:`Opponent`, ``stay``, ``random``), one module per family
-(:mod:`.astar`, :mod:`.defend`, :mod:`.patrol` with ``roomba``, :mod:`.raid`, :mod:`.teams` with the
-defend-then-attack teams), and here the sampler and the registry.
+The package: :mod:`.grid` (the numba helpers that judge moves), :mod:`.kernels` (the :class:`~.kernels.Board`
+bundle the kernels read, :func:`~.kernels.drivers`), :mod:`.base` (:class:`Opponent`, ``stay``, ``random``), one
+module per family (:mod:`.astar`, :mod:`.defend`, :mod:`.patrol` with ``roomba``, :mod:`.raid`, :mod:`.teams` with
+the defend-then-attack teams), and here the sampler and the registry.
 
 Adding a map opponent: a module with its per-game kernel ``_foo_game(i, board, buf, rng, out)`` (``@njit``;
 ``buf`` a ``NamedTuple`` of its own settings and buffers), ``_FOO = drivers(_foo_game)`` and a subclass of

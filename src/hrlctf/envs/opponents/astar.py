@@ -23,8 +23,8 @@ from .grid import (
     _min_landing,
     _static_route,
     _unit,
-    drivers,
 )
+from .kernels import drivers
 
 
 class AStarBuffers(NamedTuple):

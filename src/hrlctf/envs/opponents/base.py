@@ -17,7 +17,7 @@ from ...game.observe import team_visibility
 from ...game.paths import bfs_distances
 from ...game.rng import OPPONENT_STREAM, randint, seed_states
 from ...game.state import GameState, UnitLayout
-from .grid import Board, Drivers
+from .kernels import Board, Drivers
 
 
 @njit(cache=True)

@@ -23,8 +23,8 @@ from .grid import (
     _nearest_seen_d2,
     _seen_intruder,
     _unit,
-    drivers,
 )
+from .kernels import drivers
 
 
 @njit(cache=True)

@@ -10,11 +10,8 @@ game ``i`` of batched arrays and allocate nothing.
 
 from __future__ import annotations
 
-import types
-from typing import Any, NamedTuple
-
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ...game.paths import bfs_run_distances
 from ...game.rng import randint
@@ -28,64 +25,6 @@ _INF = 1 << 30
 _OWN_G, _OWN_A, _EN_G, _EN_A, _CLAIM_G, _CLAIM_A = 1, 2, 4, 8, 16, 32
 # the enemy flag cell: a ground unit's multi-cell run ends when it enters it (engine rule)
 _EN_FLAG = 64
-
-
-class Board(NamedTuple):
-    """What the kernels of a map opponent read of a batch of ``N`` games with ``U`` units: the state (enemy units
-    only where ``vis`` shows them unless ``full``) and the opponent's shared per-game data."""
-
-    obstacles: np.ndarray  #: (N, H, W) uint8
-    territory: np.ndarray  #: (N, H, W) int8, the team owning each cell
-    flags: np.ndarray  #: (N, 2, 2) flag cells of blue and red
-    pos: np.ndarray  #: (N, U, 2) unit cells
-    alive: np.ndarray  #: (N, U)
-    speed: np.ndarray  #: (N, U) cells per action
-    unit_team: np.ndarray  #: (U,) the team of each unit
-    is_air: np.ndarray  #: (U,) whether each unit is a UAV
-    units: np.ndarray  #: int64 indices of the opponent's units, in layout order
-    team: int  #: the opponent's team
-    vis: np.ndarray  #: (N, H, W) the cells the team sees (unused with ``full``)
-    full: bool  #: whether the team sees every enemy unit
-    occ: np.ndarray  #: (N, H, W) uint8 occupancy scratch grid (:func:`_build_occ`)
-    fields: np.ndarray  #: (N, 2, H, W) int32 static BFS fields from both flags
-    free: np.ndarray  #: (N, H, W) uint8 scratch grid of passable cells
-    dist: np.ndarray  #: (N, H, W) int32 scratch distance field
-    queue: np.ndarray  #: (N, H * W) int32 BFS work buffer
-
-
-class Drivers(NamedTuple):
-    """The two compiled versions of a driver: a loop over games, one thread, or numba ``prange`` threads."""
-
-    serial: Any
-    parallel: Any
-
-
-_game: Any = None  # the per-game kernel, bound in each compiled copy of _drive by drivers()
-
-
-def _drive(active, board, buf, rng, out):
-    for i in prange(active.shape[0]):
-        if active[i]:
-            _game(i, board, buf, rng, out)
-
-
-def drivers(game: Any) -> Drivers:
-    """The serial and the parallel driver of a family's per-game kernel ``game(i, board, buf, rng, out)``
-    (``@njit``): each runs it for the games ``i`` where ``active[i]``, called as ``(active, board, buf, rng, out)``.
-
-    Both are compiled from :func:`_drive` with ``game`` bound, named after it and filed under its source file, so
-    numba caches each family's drivers apart and recompiles them when that file changes.
-    """
-    py = game.py_func
-    code = _drive.__code__.replace(co_filename=py.__code__.co_filename)
-    scope = {"prange": prange, "_game": game, "__name__": py.__module__}
-    compiled = []
-    for kind, options in (("serial", {}), ("parallel", {"parallel": True})):
-        fn = types.FunctionType(code, scope, f"{py.__name__}_{kind}")
-        fn.__qualname__ = f"{py.__qualname__}_{kind}"
-        fn.__module__ = py.__module__
-        compiled.append(njit(cache=True, **options)(fn))
-    return Drivers(*compiled)
 
 
 @njit(cache=True, inline="always")
@@ -240,6 +179,44 @@ def _tie(rng, i, n):
 
 
 @njit(cache=True, inline="always")
+def _least_key(k1, k2, k3, k4, rng, i):
+    """The action (1..4) with the smallest of the keys ``k1..k4`` that are >= 0 (a negative key rules its action
+    out), one of equal keys drawn with :func:`_tie`; 0 when every key is negative."""
+    keys = (k1, k2, k3, k4)
+    best = np.int64(-1)
+    n_best = 0
+    for v in keys:
+        if v < 0:
+            continue
+        if best < 0 or v < best:
+            best = v
+            n_best = 1
+        elif v == best:
+            n_best += 1
+    if n_best == 0:
+        return 0
+    pick = _tie(rng, i, n_best) if n_best > 1 else 0
+    k = 0
+    for a in range(4):
+        if keys[a] == best:
+            if k == pick:
+                return a + 1
+            k += 1
+    return 0  # pragma: no cover - unreachable
+
+
+@njit(cache=True, inline="always")
+def _approach_key(i, r, c, a, tr, tc, d0, sp, air, obstacles, territory, team, terr_only, occ):
+    """How :func:`_approach` ranks action ``a``: the squared distance from its landing cell to (tr, tc) if it is
+    a free run landing nearer than ``d0``, else -1."""
+    lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, False)
+    if tier != 0:
+        return np.int64(-1)
+    d = np.int64((tr - lr) * (tr - lr) + (tc - lc) * (tc - lc))
+    return d if d < d0 else np.int64(-1)
+
+
+@njit(cache=True, inline="always")
 def _descent_key(i, r, c, a, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units):
     """How :func:`_descend` ranks action ``a``: the ``field`` value of its landing cell, plus ``_INF`` for a run
     into a unit; -1 when the action is not allowed or the value is not in [0, cur)."""
@@ -259,28 +236,11 @@ def _descend(i, r, c, sp, air, field, cur, obstacles, territory, team, terr_only
     Free runs come before runs into a unit (those only with ``allow_units``: the occupant may move
     away); claimed landing cells are never taken. 0 when nothing qualifies.
     """
-    best = np.int64(_INF) * 4
-    n_best = 0
-    for a in range(1, 5):
-        v = _descent_key(i, r, c, a, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
-        if v < 0:
-            continue
-        if v < best:
-            best = v
-            n_best = 1
-        elif v == best:
-            n_best += 1
-    if n_best == 0:
-        return 0
-    pick = _tie(rng, i, n_best) if n_best > 1 else 0
-    k = 0
-    for a in range(1, 5):
-        v = _descent_key(i, r, c, a, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
-        if v == best:
-            if k == pick:
-                return a
-            k += 1
-    return 0  # pragma: no cover - unreachable
+    k1 = _descent_key(i, r, c, 1, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
+    k2 = _descent_key(i, r, c, 2, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
+    k3 = _descent_key(i, r, c, 3, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
+    k4 = _descent_key(i, r, c, 4, sp, air, field, cur, obstacles, territory, team, terr_only, occ, allow_units)
+    return _least_key(k1, k2, k3, k4, rng, i)
 
 
 @njit(cache=True)
@@ -346,31 +306,11 @@ def _approach(i, r, c, tr, tc, sp, air, obstacles, territory, team, terr_only, o
     """The free move whose landing cell most reduces the squared Euclidean distance to (tr, tc)
     (random ties); 0 if none reduces it."""
     d0 = (tr - r) * (tr - r) + (tc - c) * (tc - c)
-    best = d0
-    n_best = 0
-    for a in range(1, 5):
-        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, False)
-        if tier != 0:
-            continue
-        d = (tr - lr) * (tr - lr) + (tc - lc) * (tc - lc)
-        if d < best:
-            best = d
-            n_best = 1
-        elif d == best and d < d0:
-            n_best += 1
-    if n_best == 0:
-        return 0
-    pick = _tie(rng, i, n_best) if n_best > 1 else 0
-    k = 0
-    for a in range(1, 5):
-        lr, lc, tier = _target(i, r, c, a, sp, air, obstacles, territory, team, terr_only, occ, False)
-        if tier != 0:
-            continue
-        if (tr - lr) * (tr - lr) + (tc - lc) * (tc - lc) == best:
-            if k == pick:
-                return a
-            k += 1
-    return 0  # pragma: no cover - unreachable
+    k1 = _approach_key(i, r, c, 1, tr, tc, d0, sp, air, obstacles, territory, team, terr_only, occ)
+    k2 = _approach_key(i, r, c, 2, tr, tc, d0, sp, air, obstacles, territory, team, terr_only, occ)
+    k3 = _approach_key(i, r, c, 3, tr, tc, d0, sp, air, obstacles, territory, team, terr_only, occ)
+    k4 = _approach_key(i, r, c, 4, tr, tc, d0, sp, air, obstacles, territory, team, terr_only, occ)
+    return _least_key(k1, k2, k3, k4, rng, i)
 
 
 @njit(cache=True, inline="always")

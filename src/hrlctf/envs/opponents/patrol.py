@@ -25,8 +25,8 @@ from .grid import (
     _static_route,
     _target,
     _unit,
-    drivers,
 )
+from .kernels import drivers
 
 # patrol: cells at L1 distance <= _BAND from the territory border form the patrol band
 _BAND = 2
@@ -96,6 +96,13 @@ def _patrol_ok(i, r, c, a, sp, air, obstacles, territory, team, occ, border, b_c
     return b <= _BAND or b < b_cur
 
 
+@njit(cache=True, inline="always")
+def _patrol_turn(i, r, c, b, hd, sp, air, obstacles, territory, team, occ, border, b_cur):
+    """Whether direction ``b`` is a turn from heading ``hd`` (neither it nor its reverse) that :func:`_patrol_ok`
+    allows."""
+    return b != hd and b != _REV[hd] and _patrol_ok(i, r, c, b, sp, air, obstacles, territory, team, occ, border, b_cur)
+
+
 @njit(cache=True)
 def _patrol_game(i, board, buf, rng, out):
     """``patrol``'s moves for game ``i`` (:class:`PatrolOpponent`)."""
@@ -129,21 +136,13 @@ def _patrol_game(i, board, buf, rng, out):
             rev = _REV[hd]
             n = 0
             for b in range(1, 5):
-                if (
-                    b != hd
-                    and b != rev
-                    and _patrol_ok(i, r, c, b, sp, air, obstacles, territory, team, occ, border, b_cur)
-                ):
+                if _patrol_turn(i, r, c, b, hd, sp, air, obstacles, territory, team, occ, border, b_cur):
                     n += 1
             if n > 0:
                 pick = randint(rng, i, n)
                 q = 0
                 for b in range(1, 5):
-                    if (
-                        b != hd
-                        and b != rev
-                        and _patrol_ok(i, r, c, b, sp, air, obstacles, territory, team, occ, border, b_cur)
-                    ):
+                    if _patrol_turn(i, r, c, b, hd, sp, air, obstacles, territory, team, occ, border, b_cur):
                         if q == pick:
                             a = b
                         q += 1

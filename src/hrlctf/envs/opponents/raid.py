@@ -11,7 +11,8 @@ from ...game.config import GameConfig
 from ...game.paths import bfs_distances
 from ...game.state import GameState
 from .base import _MapOpponent
-from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _unit, drivers
+from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy_ground, _unit
+from .kernels import drivers
 
 
 class RaidArgs(NamedTuple):
@@ -47,6 +48,26 @@ def _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, tea
         if score > best:
             best = score
             move = a
+    return move
+
+
+@njit(cache=True)
+def _raid_step(i, r, c, dist, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full):
+    """A ground raider's move: to the neighbour that lowers ``dist[i]`` (the blocked field to the enemy flag) most,
+    the first such in action order; :func:`_keep_away` when the blocks cut it off from the flag."""
+    h = obstacles.shape[1]
+    w = obstacles.shape[2]
+    here = dist[i, r, c]
+    best = here if here >= 0 else _INF
+    move = 0
+    for a in range(1, 5):
+        nr = r + _DR[a]
+        nc = c + _DC[a]
+        if _inb(nr, nc, h, w) and 0 <= dist[i, nr, nc] < best:
+            best = dist[i, nr, nc]
+            move = a
+    if best == _INF:
+        move = _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full)
     return move
 
 
@@ -90,23 +111,12 @@ def _raid_game(i, board, buf, rng, out):
         u, r, c, sp, air, ok = _unit(i, k, units, pos, alive, speed, is_air, h, w)
         if not ok:
             continue
-        if air:
-            a = _greedy(i, r, c, tr, tc, sp, True, obstacles, territory, team, False, occ, rng)
-            _claim(i, r, c, a, sp, True, obstacles, occ)
-            out[i, k] = a
+        if not air:
+            out[i, k] = _raid_step(i, r, c, dist, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full)
             continue
-        here = dist[i, r, c]
-        best = here if here >= 0 else _INF
-        move = 0
-        for a in range(1, 5):
-            nr = r + _DR[a]
-            nc = c + _DC[a]
-            if _inb(nr, nc, h, w) and 0 <= dist[i, nr, nc] < best:
-                best = dist[i, nr, nc]
-                move = a
-        if best == _INF:
-            move = _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full)
-        out[i, k] = move
+        a = _greedy(i, r, c, tr, tc, sp, True, obstacles, territory, team, False, occ, rng)
+        _claim(i, r, c, a, sp, True, obstacles, occ)
+        out[i, k] = a
 
 
 _RAID = drivers(_raid_game)
