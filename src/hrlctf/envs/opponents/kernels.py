@@ -3,6 +3,10 @@
 A family's per-game kernel ``game(i, board, buf, rng, out)`` reads the batch through a :class:`Board` and its own
 settings and buffers through ``buf`` (a ``NamedTuple`` of its module); :func:`drivers` compiles the loop over
 the games that calls it, once serial and once on numba ``prange`` threads.
+
+numba's cache checks only the file a cached function is defined in: after editing :mod:`.grid` (or
+:mod:`hrlctf.game.paths`), clear the cache (``NUMBA_CACHE_DIR``, or the ``__pycache__`` folders), or the families'
+kernels keep the helpers they were compiled with.
 """
 
 from __future__ import annotations
