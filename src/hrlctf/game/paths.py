@@ -19,6 +19,32 @@ _DR = np.array([0, -1, 0, 1, 0], dtype=np.int64)
 _DC = np.array([0, 0, 1, 0, -1], dtype=np.int64)
 
 
+@njit(cache=True, inline="always")
+def _visit_neighbours(free, mark, cell, value, queue, tail):
+    """Give the free 4-neighbours of ``cell`` (row-major index) not marked yet (``mark < 0``) the mark ``value``
+    and append them to ``queue`` at ``tail``, in the order up, right, down, left; return the new tail."""
+    h, w = free.shape
+    r = cell // w
+    c = cell - r * w
+    if r > 0 and free[r - 1, c] == 1 and mark[r - 1, c] < 0:
+        mark[r - 1, c] = value
+        queue[tail] = cell - w
+        tail += 1
+    if c + 1 < w and free[r, c + 1] == 1 and mark[r, c + 1] < 0:
+        mark[r, c + 1] = value
+        queue[tail] = cell + 1
+        tail += 1
+    if r + 1 < h and free[r + 1, c] == 1 and mark[r + 1, c] < 0:
+        mark[r + 1, c] = value
+        queue[tail] = cell + w
+        tail += 1
+    if c > 0 and free[r, c - 1] == 1 and mark[r, c - 1] < 0:
+        mark[r, c - 1] = value
+        queue[tail] = cell - 1
+        tail += 1
+    return tail
+
+
 @njit(cache=True)
 def bfs_distances(free: np.ndarray, sr: int, sc: int, dist: np.ndarray, queue: np.ndarray) -> None:
     """Fill ``dist`` with 4-neighbour shortest-path lengths from ``(sr, sc)`` over cells with ``free == 1``.
@@ -41,25 +67,7 @@ def bfs_distances(free: np.ndarray, sr: int, sc: int, dist: np.ndarray, queue: n
     while head < tail:
         cell = queue[head]
         head += 1
-        r = cell // w
-        c = cell - r * w
-        d = dist[r, c] + 1
-        if r > 0 and free[r - 1, c] == 1 and dist[r - 1, c] < 0:
-            dist[r - 1, c] = d
-            queue[tail] = cell - w
-            tail += 1
-        if c + 1 < w and free[r, c + 1] == 1 and dist[r, c + 1] < 0:
-            dist[r, c + 1] = d
-            queue[tail] = cell + 1
-            tail += 1
-        if r + 1 < h and free[r + 1, c] == 1 and dist[r + 1, c] < 0:
-            dist[r + 1, c] = d
-            queue[tail] = cell + w
-            tail += 1
-        if c > 0 and free[r, c - 1] == 1 and dist[r, c - 1] < 0:
-            dist[r, c - 1] = d
-            queue[tail] = cell - 1
-            tail += 1
+        tail = _visit_neighbours(free, dist, cell, dist[cell // w, cell % w] + 1, queue, tail)
 
 
 @njit(cache=True)
@@ -133,24 +141,7 @@ def label_components(free: np.ndarray, labels: np.ndarray, queue: np.ndarray, si
             while head < tail:
                 cell = queue[head]
                 head += 1
-                r = cell // w
-                c = cell - r * w
-                if r > 0 and free[r - 1, c] == 1 and labels[r - 1, c] < 0:
-                    labels[r - 1, c] = n
-                    queue[tail] = cell - w
-                    tail += 1
-                if c + 1 < w and free[r, c + 1] == 1 and labels[r, c + 1] < 0:
-                    labels[r, c + 1] = n
-                    queue[tail] = cell + 1
-                    tail += 1
-                if r + 1 < h and free[r + 1, c] == 1 and labels[r + 1, c] < 0:
-                    labels[r + 1, c] = n
-                    queue[tail] = cell + w
-                    tail += 1
-                if c > 0 and free[r, c - 1] == 1 and labels[r, c - 1] < 0:
-                    labels[r, c - 1] = n
-                    queue[tail] = cell - 1
-                    tail += 1
+                tail = _visit_neighbours(free, labels, cell, n, queue, tail)
             sizes[n] = tail
             n += 1
     return n

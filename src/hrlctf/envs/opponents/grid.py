@@ -71,9 +71,7 @@ def _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags):
     """Mark own units, visible enemy units and the enemy flag in ``occ[i]`` (claims cleared)."""
     h = occ.shape[1]
     w = occ.shape[2]
-    for r in range(h):
-        for c in range(w):
-            occ[i, r, c] = 0
+    occ[i] = 0
     for u in range(pos.shape[1]):
         r, c, ok = _cell_of(i, u, pos, alive, h, w)
         if not ok:
