@@ -46,6 +46,21 @@ def _visit_neighbours(free, mark, cell, value, queue, tail):
 
 
 @njit(cache=True)
+def _flood(free, mark, start, step, queue):
+    """Breadth-first from the row-major cell ``start`` (marked already): every free, unmarked 4-neighbour of a
+    reached cell gets that cell's mark plus ``step``. Returns how many cells it reached, the start included."""
+    w = free.shape[1]
+    queue[0] = start
+    head = 0
+    tail = 1
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        tail = _visit_neighbours(free, mark, cell, mark[cell // w, cell % w] + step, queue, tail)
+    return tail
+
+
+@njit(cache=True)
 def bfs_distances(free: np.ndarray, sr: int, sc: int, dist: np.ndarray, queue: np.ndarray) -> None:
     """Fill ``dist`` with 4-neighbour shortest-path lengths from ``(sr, sc)`` over cells with ``free == 1``.
 
@@ -61,13 +76,7 @@ def bfs_distances(free: np.ndarray, sr: int, sc: int, dist: np.ndarray, queue: n
     if sr < 0 or sr >= h or sc < 0 or sc >= w:
         return
     dist[sr, sc] = 0
-    queue[0] = sr * w + sc
-    head = 0
-    tail = 1
-    while head < tail:
-        cell = queue[head]
-        head += 1
-        tail = _visit_neighbours(free, dist, cell, dist[cell // w, cell % w] + 1, queue, tail)
+    _flood(free, dist, sr * w + sc, 1, queue)
 
 
 @njit(cache=True)
@@ -135,14 +144,7 @@ def label_components(free: np.ndarray, labels: np.ndarray, queue: np.ndarray, si
             if free[r0, c0] != 1 or labels[r0, c0] >= 0:
                 continue
             labels[r0, c0] = n
-            queue[0] = r0 * w + c0
-            head = 0
-            tail = 1
-            while head < tail:
-                cell = queue[head]
-                head += 1
-                tail = _visit_neighbours(free, labels, cell, n, queue, tail)
-            sizes[n] = tail
+            sizes[n] = _flood(free, labels, r0 * w + c0, 0, queue)
             n += 1
     return n
 

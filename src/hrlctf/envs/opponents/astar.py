@@ -27,20 +27,11 @@ from .grid import (
 from .kernels import drivers
 
 
-class AStarBuffers(NamedTuple):
-    """``astar``'s own per-game scratch (the board's ``free`` and ``dist`` hold the dynamic field): the free grid
-    and the field of the static run field."""
-
-    free2: np.ndarray
-    dist2: np.ndarray
-
-
 @njit(cache=True)
 def _astar_game(i, board, buf, rng, out):
     """``astar``'s moves for game ``i`` (:class:`AStarOpponent`)."""
     (obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields,
      free, dist, queue) = board
-    free2, dist2 = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
     _build_occ(i, pos, alive, unit_team, is_air, team, vis, full, occ, flags)
@@ -62,7 +53,7 @@ def _astar_game(i, board, buf, rng, out):
         if _inb(fr, fc, h, w) and obstacles[i, fr, fc] == 0:
             free[i, fr, fc] = 1
     dyn_ok = False  # dist[i] holds the shared speed-1 dynamic field
-    stat_sp = 0  # speed (> 1) whose static run field is in dist2[i]
+    stat_sp = 0  # speed (> 1) whose static run field is in buf.dist2[i]
     for k in range(units.shape[0]):
         out[i, k] = 0
         u, r, c, sp, air, ok = _unit(i, k, units, pos, alive, speed, is_air, h, w)
@@ -93,13 +84,23 @@ def _astar_game(i, board, buf, rng, out):
                 a = _descend(i, r, c, sp, False, dist[i], cur, obstacles, territory, team, False, occ, True, rng)
             else:
                 # units block every path: follow the static field (into an occupied cell if need be)
-                field, stat_sp = _static_route(i, sp, stat_sp, obstacles, fields, et, flags, free2, dist2, queue)
+                field, stat_sp = _static_route(
+                    i, sp, stat_sp, obstacles, fields, et, flags, buf.free2, buf.dist2, queue
+                )
                 a = _follow_static(i, r, c, sp, field, obstacles, territory, team, occ, rng)
         _claim(i, r, c, a, sp, air, obstacles, occ)
         out[i, k] = a
 
 
 _ASTAR = drivers(_astar_game)
+
+
+class AStarBuffers(NamedTuple):
+    """``astar``'s own per-game scratch (the board's ``free`` and ``dist`` hold the dynamic field): the free grid
+    and the field of the static run field."""
+
+    free2: np.ndarray
+    dist2: np.ndarray
 
 
 class AStarOpponent(_MapOpponent):

@@ -84,19 +84,6 @@ def _guard_fields(mask, obstacles, territory, flags, team, fields, tfree, dist, 
             bfs_distances(tfree[i], gr, gc, guard[i, g], queue[i])
 
 
-class DefendArgs(NamedTuple):
-    """``defend``'s settings and per-game data: the guard fields, whether guard cells go to the nearest
-    defenders and slot 0 sits on the flag, (N,) whether the defenders hold their cells this step instead of
-    chasing, the own-territory free grid and the chase field."""
-
-    guard: np.ndarray
-    nearest: bool
-    sit: bool
-    keep: np.ndarray
-    tfree: np.ndarray
-    chase: np.ndarray
-
-
 @njit(cache=True)
 def _defend_game(i, board, buf, rng, out):
     """``defend``'s moves for game ``i`` (:class:`DefendOpponent`)."""
@@ -222,6 +209,19 @@ def _defend_game(i, board, buf, rng, out):
 
 
 _DEFEND = drivers(_defend_game)
+
+
+class DefendArgs(NamedTuple):
+    """``defend``'s settings and per-game data: the guard fields, whether guard cells go to the nearest
+    defenders and slot 0 sits on the flag, (N,) whether the defenders hold their cells this step instead of
+    chasing, the own-territory free grid and the chase field."""
+
+    guard: np.ndarray
+    nearest: bool
+    sit: bool
+    keep: np.ndarray
+    tfree: np.ndarray
+    chase: np.ndarray
 
 
 class DefendOpponent(_MapOpponent):

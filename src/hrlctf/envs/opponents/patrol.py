@@ -73,19 +73,6 @@ def _border_fields(mask, territory, team, border):
                 border[i, r, c] = b
 
 
-class PatrolBuffers(NamedTuple):
-    """``patrol``'s per-game data: the L1 distance to the territory border, the unit headings."""
-
-    border: np.ndarray
-    heading: np.ndarray
-
-
-class RoombaBuffers(NamedTuple):
-    """``roomba``'s per-game data: the unit headings."""
-
-    heading: np.ndarray
-
-
 @njit(cache=True)
 def _patrol_ok(i, r, c, a, sp, air, obstacles, territory, team, occ, border, b_cur):
     """A free run that stays in own territory and lands in the band (or nearer the border)."""
@@ -106,8 +93,7 @@ def _patrol_turn(i, r, c, b, hd, sp, air, obstacles, territory, team, occ, borde
 @njit(cache=True)
 def _patrol_game(i, board, buf, rng, out):
     """``patrol``'s moves for game ``i`` (:class:`PatrolOpponent`)."""
-    (obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields,
-     free, dist, queue) = board
+    obstacles, territory, flags, pos, alive, speed, unit_team, is_air, units, team, vis, full, occ, fields = board[:14]
     border, heading = buf
     h = obstacles.shape[1]
     w = obstacles.shape[2]
@@ -251,6 +237,19 @@ _PATROL = drivers(_patrol_game)
 
 
 _ROOMBA = drivers(_roomba_game)
+
+
+class PatrolBuffers(NamedTuple):
+    """``patrol``'s per-game data: the L1 distance to the territory border, the unit headings."""
+
+    border: np.ndarray
+    heading: np.ndarray
+
+
+class RoombaBuffers(NamedTuple):
+    """``roomba``'s per-game data: the unit headings."""
+
+    heading: np.ndarray
 
 
 class PatrolOpponent(_MapOpponent):

@@ -15,13 +15,6 @@ from .grid import _DC, _DR, _INF, _build_occ, _claim, _greedy, _inb, _seen_enemy
 from .kernels import drivers
 
 
-class RaidArgs(NamedTuple):
-    """``raid``'s settings: the blocked margins around seen defenders, away and in the own territory."""
-
-    margin: int
-    home_margin: int
-
-
 @njit(cache=True)
 def _keep_away(i, r, c, obstacles, territory, pos, alive, unit_team, is_air, team, vis, full):
     """The move (stay included) of a ground unit at ``(r, c)`` whose landing cell is farthest (Chebyshev,
@@ -120,6 +113,13 @@ def _raid_game(i, board, buf, rng, out):
 
 
 _RAID = drivers(_raid_game)
+
+
+class RaidArgs(NamedTuple):
+    """``raid``'s settings: the blocked margins around seen defenders, away and in the own territory."""
+
+    margin: int
+    home_margin: int
 
 
 class RaidOpponent(_MapOpponent):
