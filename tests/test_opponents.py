@@ -19,7 +19,6 @@ from hrlctf.envs.opponents import (
     RaidOpponent,
     SamplerOpponent,
     WatchThenRaidOpponent,
-    _run_bfs,
     first_ties_allowed,
     make_opponent,
     sitter_teams,
@@ -28,7 +27,7 @@ from hrlctf.game.config import GameConfig, MapConfig, ObsConfig, TeamConfig, pre
 from hrlctf.game.engine import Engine
 from hrlctf.game.maps import parse_map
 from hrlctf.game.observe import team_visibility
-from hrlctf.game.paths import distance_field
+from hrlctf.game.paths import bfs_run_distances, distance_field
 from hrlctf.game.state import GameState
 
 from .conftest import place
@@ -316,7 +315,7 @@ def test_run_field_matches_forward_simulation():
         for sp in (1, 2, 3):
             free = (s.obstacles[i] == 0).astype(np.uint8)
             got = np.zeros(free.shape, np.int32)
-            _run_bfs(free, int(s.flags[i, 0, 0]), int(s.flags[i, 0, 1]), sp, got, np.zeros(free.size, np.int32))
+            bfs_run_distances(free, int(s.flags[i, 0, 0]), int(s.flags[i, 0, 1]), sp, got, np.zeros(free.size, np.int32))
             np.testing.assert_array_equal(got, run_distance(free == 1, tuple(s.flags[i, 0]), sp))
 
 

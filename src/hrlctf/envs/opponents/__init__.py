@@ -49,7 +49,6 @@ import numpy as np
 from numba import njit
 
 from ...game.config import GameConfig
-from ...game.paths import bfs_run_distances as _run_bfs  # noqa: F401  (its old home)
 from ...game.rng import OPPONENT_STREAM, uniform
 from ...game.state import GameState
 from .astar import AStarOpponent
