@@ -315,7 +315,8 @@ def test_run_field_matches_forward_simulation():
         for sp in (1, 2, 3):
             free = (s.obstacles[i] == 0).astype(np.uint8)
             got = np.zeros(free.shape, np.int32)
-            bfs_run_distances(free, int(s.flags[i, 0, 0]), int(s.flags[i, 0, 1]), sp, got, np.zeros(free.size, np.int32))
+            fr, fc = int(s.flags[i, 0, 0]), int(s.flags[i, 0, 1])
+            bfs_run_distances(free, fr, fc, sp, got, np.zeros(free.size, np.int32))
             np.testing.assert_array_equal(got, run_distance(free == 1, tuple(s.flags[i, 0]), sp))
 
 
