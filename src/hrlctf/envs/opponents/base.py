@@ -165,10 +165,8 @@ class Opponent:
         if ties not in TIES:
             raise ValueError(f"ties = {ties!r} is not allowed; expected one of {', '.join(TIES)}")
         if ties == "first" and not self.random_only_on_ties:
-            from . import first_ties_allowed  # the registry imports this module
-
             raise ValueError(f"ties = 'first' is not allowed for {self.name}: it draws random moves, not only "
-                             f"tie-breaks; allowed for {', '.join(first_ties_allowed())}")
+                             f"tie-breaks; allowed for {', '.join(_tie_free_names())}")
         self.ties = ties
         return self
 
@@ -322,6 +320,18 @@ class Opponent:
     def _act(self, state: GameState, active: np.ndarray, out: np.ndarray) -> None:
         """Write the actions of the games in ``active`` into ``out`` (other rows are left alone)."""
         raise NotImplementedError
+
+
+def _tie_free_names() -> list[str]:
+    """The names of every opponent class defined so far that draws random numbers only to break ties (the
+    registry's :func:`~hrlctf.envs.opponents.first_ties_allowed`, without importing the registry)."""
+    names, todo = [], list(Opponent.__subclasses__())
+    while todo:
+        cls = todo.pop(0)
+        todo.extend(cls.__subclasses__())
+        if cls.random_only_on_ties and not cls.name.startswith("_") and cls.name not in names:
+            names.append(cls.name)
+    return names
 
 
 class StayOpponent(Opponent):
