@@ -30,7 +30,7 @@ from hrlctf.game.observe import team_visibility
 from hrlctf.game.paths import bfs_run_distances, distance_field
 from hrlctf.game.state import GameState
 
-from .conftest import place
+from ..conftest import place
 
 NAMES = list(OPPONENTS)
 MIXED = "random,stay,patrol,astar,defend,roomba"

@@ -9,7 +9,7 @@ from hrlctf.game.config import RewardConfig
 from hrlctf.game.engine import finish_step, interact
 from hrlctf.game.state import BLUE, DRAW, StepResult
 
-from .conftest import place, scenario
+from ..conftest import place, scenario
 
 
 def _both_ways(eng, state):

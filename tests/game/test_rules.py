@@ -13,7 +13,7 @@ from hrlctf.game.config import GameConfig, MapConfig, TeamConfig, UnitStats, pre
 from hrlctf.game.engine import Engine, interact
 from hrlctf.game.state import BLUE, DRAW, RED
 
-from .conftest import place, scenario
+from ..conftest import place, scenario
 
 STAY, UP, RIGHT, DOWN, LEFT = range(5)
 
@@ -389,7 +389,7 @@ def test_state_built_from_outside_can_be_interacted_and_observed():
 def parse_map_for(cfg):
     from hrlctf.game.maps import parse_map
 
-    from .conftest import OPEN_9x9
+    from ..conftest import OPEN_9x9
 
     return parse_map(OPEN_9x9, "open")
 

@@ -23,7 +23,7 @@ from hrlctf.game.observe import (
     to_world_actions,
 )
 
-from .conftest import place, scenario
+from ..conftest import place, scenario
 
 
 def _cfg(**kw) -> GameConfig:

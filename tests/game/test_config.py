@@ -21,7 +21,7 @@ from hrlctf.game.config import (
     to_dict,
 )
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
