@@ -25,8 +25,7 @@ or spaces change in a way that makes results incomparable with an earlier versio
 Speed: one step is a few numba calls on preallocated buffers: the engine's step kernel
 (:func:`hrlctf.game.kernels.step_serial`) is called directly with pre-bound arguments, the
 opponent's ``_act`` hook writes into a reused buffer, and under full observability the team frame
-is updated incrementally. The unwrapped env runs a random-action loop on the ``thesis`` preset at
-roughly 70-80k steps/s on one CPU core (opponents ``stay`` / ``random``). ``_use_kernel = False``
+is updated incrementally (its rate: ``benchmarks/env_throughput.py``). ``_use_kernel = False``
 switches to the reference path (``Engine.step``, ``Observer.observe``, ``Opponent.act``), which the
 tests compare with the fast one.
 """

@@ -231,12 +231,8 @@ def _thesis_kickstart() -> TrainConfig:
     the ``watch-raid`` heuristic: the distillation weight starts at 3 and falls linearly over 3M game steps (so
     it is still about 2 after an hour, 0.96M steps, on 2 CPU cores), except on the samples of a game's first
     30 steps (``early_steps``), which keep the weight 6 (``early_coef``): the hold against A*'s rush is where
-    the teacher is best and the learner worst. After 58 minutes on 2 CPU cores its most likely actions win
-    0.918 / 0.904 / 0.916 against random / patrol / A* with seed 0 and 0.910 / 0.924 / 0.924 with seed 1, the
-    learning bar met in both (docs/performance.md, round 8: the teacher's guards hold the flag's neighbours
-    through its first 30 steps); with the teacher of round 6, whose guards chased, 0.93 / 0.94 / 0.91 and
-    0.93 / 0.90 / 0.89. Taught by ``guard-raid`` until the eighth session, and by ``defend-astar``, without the
-    clock, until the sixth."""
+    the teacher is best and the learner worst. What it reaches, and how the preset got here, is in
+    docs/performance.md (Learning)."""
     base = _thesis_tuned()
     game = base.game.replace(obs=replace(base.game.obs, clock=True))
     teacher = TeacherConfig(policy="watch-raid", coef=3.0, decay_steps=3_000_000, early_steps=30, early_coef=6.0)

@@ -16,8 +16,8 @@ Two presets (:class:`NetConfig`), both "conv encoder -> non-local block -> conv 
     conv 64 -> 64 k2 s2, ReLU                                          8x8 -> 4x4
     flatten -> dense hidden, ReLU -> actor (n_actions), critic (1)
 
-``compact`` -- the same design at a lower resolution, 5.5x the thesis preset's training samples/s on a
-2-core CPU (6.5x compiled; ``benchmarks/network_throughput.py``)::
+``compact`` -- the same design at a lower resolution, for faster training on a CPU (its speed beside the
+thesis preset's: ``benchmarks/network_throughput.py``, docs/performance.md)::
 
     conv C_in -> width k3 s3 (non-overlapping 3x3 patches), ReLU      39x39 -> 13x13
     conv width -> width k3 s2 pad 1, ReLU                             13x13 -> 7x7

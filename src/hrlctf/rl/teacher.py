@@ -21,8 +21,8 @@ while it is free to leave it elsewhere. The loss term is then the mean over the 
 With ``sitter_coef`` > 0 (for a teacher that puts one defender on its own flag: ``guard-raid``, ``watch-raid``)
 the samples of the unit the teacher would send to sit on the flag get that weight instead, in the steps it has
 a sitter. That is one sample in four of a game's opening, and the one the learner has to pick out from where
-its team stands (the unit nearest the flag by path) while its teammates raid or guard. (On the thesis game it
-put a unit on the flag more often but did not win more against A*: docs/performance.md, round 7.)
+its team stands (the unit nearest the flag by path) while its teammates raid or guard (measured in
+docs/performance.md, Learning).
 
 Configuration: :class:`TeacherConfig` (``TrainConfig.teacher``); off by default. Only flat PPO runs take a
 teacher: an HC's outputs are options, which a heuristic does not choose.
