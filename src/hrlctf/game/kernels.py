@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from .jit import serial_and_parallel
 from .rng import randint, uniform
 
 DR = np.array([0, -1, 0, 1, 0], dtype=np.int64)
@@ -298,33 +299,14 @@ def _clear_game(i, died, killers, agent_reward, team_reward, captured_by, termin
     truncated[i] = False
 
 
-# The two drivers below share their body line for line (numba cannot inline a function that itself
-# inlines others, and an out-of-line per-game call with ~36 array arguments costs ~30 % of a step).
-@njit(cache=True, error_model="numpy")
-def step_serial(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
+# The per-game steps are inlined into the loop below (numba cannot inline a function that itself inlines others,
+# and an out-of-line per-game call with ~36 array arguments costs ~30 % of a step).
+def _step_games(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                 t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
                 n_ground_blue, n_ground_red, weights, status, tk, pk, stopped,
                 team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
-    """One step of every game, one game after the other. Finished games get zero rewards."""
-    for i in range(pos.shape[0]):
-        if done[i]:
-            _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
-            continue
-        _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
-                   rng, status, tk, pk, stopped)
-        n_dead = _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
-        _capture_game(i, flags, pos, alive, team, is_air, captured_by)
-        _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
-                  t, done, winner, reason, terminated, truncated, n_dead)
-        _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead)
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
-                  t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
-                  n_ground_blue, n_ground_red, weights, status, tk, pk, stopped,
-                  team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
-    """One step of every game, games spread over numba's threads (same body as :func:`step_serial`)."""
+    """One step of every game (:data:`step_serial`: one game after the other; :data:`step_parallel`: games
+    spread over numba's threads). Finished games get zero rewards."""
     for i in prange(pos.shape[0]):
         if done[i]:
             _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
@@ -336,6 +318,9 @@ def step_parallel(obstacles, territory, flags, pos, alive, team, is_air, speed, 
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
                   t, done, winner, reason, terminated, truncated, n_dead)
         _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead)
+
+
+step_serial, step_parallel = serial_and_parallel(_step_games, name="step", error_model="numpy")
 
 
 @njit(cache=True, error_model="numpy")

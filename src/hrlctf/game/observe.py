@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit, prange
 
+from .jit import serial_and_parallel
 from .state import GameState
 
 if TYPE_CHECKING:
@@ -160,22 +161,15 @@ def _frame_game(i, obstacles, territory, flags, pos, alive, unit_team, is_air, v
             out[i, _unit_channel(unit_team[u], is_air[u], team), rr, cc] = 1
 
 
-@njit(cache=True, parallel=True)
-def _frames_kernel(mask, obstacles, territory, flags, pos, alive, unit_team, is_air, vision, team, full, fog,
-                   vis, seen, out):
+def _frames(mask, obstacles, territory, flags, pos, alive, unit_team, is_air, vision, team, full, fog, vis, seen,
+            out):
     for i in prange(pos.shape[0]):
         if mask[i]:
             _frame_game(i, obstacles, territory, flags, pos, alive, unit_team, is_air, vision, team, full, fog,
                         vis, seen, out)
 
 
-@njit(cache=True)
-def _frames_kernel_serial(mask, obstacles, territory, flags, pos, alive, unit_team, is_air, vision, team, full,
-                          fog, vis, seen, out):
-    for i in range(pos.shape[0]):
-        if mask[i]:
-            _frame_game(i, obstacles, territory, flags, pos, alive, unit_team, is_air, vision, team, full, fog,
-                        vis, seen, out)
+_frames_kernel_serial, _frames_kernel = serial_and_parallel(_frames, name="frames")
 
 
 @njit(cache=True)

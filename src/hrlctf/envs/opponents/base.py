@@ -13,11 +13,12 @@ from numba import njit
 
 from ...game.config import GameConfig
 from ...game.engine import PARALLEL_THRESHOLD
+from ...game.jit import SerialParallel
 from ...game.observe import team_visibility
 from ...game.paths import bfs_distances
 from ...game.rng import OPPONENT_STREAM, randint, seed_states
 from ...game.state import GameState, UnitLayout
-from .kernels import Board, Drivers
+from .kernels import Board
 
 
 @njit(cache=True)
@@ -380,7 +381,7 @@ class _MapOpponent(Opponent):
             self._queue,
         )
 
-    def _drive(self, drivers: Drivers, state: GameState, active: np.ndarray, buf: tuple, rng: np.ndarray,
+    def _drive(self, drivers: SerialParallel, state: GameState, active: np.ndarray, buf: tuple, rng: np.ndarray,
                out: np.ndarray) -> None:
         """Run a family's driver over the games in ``active``, on threads where :meth:`_use_parallel` says so
         (``buf``: the family's own kernel arguments, ``rng``: the stream to draw from)."""

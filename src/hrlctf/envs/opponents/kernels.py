@@ -11,11 +11,12 @@ kernels keep the helpers they were compiled with.
 
 from __future__ import annotations
 
-import types
 from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
+
+from ...game.jit import SerialParallel, serial_and_parallel
 
 
 class Board(NamedTuple):
@@ -41,13 +42,6 @@ class Board(NamedTuple):
     queue: np.ndarray  #: (N, H * W) int32 BFS work buffer
 
 
-class Drivers(NamedTuple):
-    """The two compiled versions of a driver: a loop over games, one thread, or numba ``prange`` threads."""
-
-    serial: Any
-    parallel: Any
-
-
 _game: Any = None  # the per-game kernel, bound in each compiled copy of _drive by drivers()
 
 
@@ -57,7 +51,7 @@ def _drive(active, board, buf, rng, out):
             _game(i, board, buf, rng, out)
 
 
-def drivers(game: Any) -> Drivers:
+def drivers(game: Any) -> SerialParallel:
     """The serial and the parallel driver of a family's per-game kernel ``game(i, board, buf, rng, out)``
     (``@njit``): each runs it for the games ``i`` where ``active[i]``, called as ``(active, board, buf, rng, out)``.
 
@@ -65,12 +59,6 @@ def drivers(game: Any) -> Drivers:
     numba caches each family's drivers apart and recompiles them when that file changes.
     """
     py = game.py_func
-    code = _drive.__code__.replace(co_filename=py.__code__.co_filename)
     scope = {"prange": prange, "_game": game, "__name__": py.__module__}
-    compiled = []
-    for kind, options in (("serial", {}), ("parallel", {"parallel": True})):
-        fn = types.FunctionType(code, scope, f"{py.__name__}_{kind}")
-        fn.__qualname__ = f"{py.__qualname__}_{kind}"
-        fn.__module__ = py.__module__
-        compiled.append(njit(cache=True, **options)(fn))
-    return Drivers(*compiled)
+    return serial_and_parallel(_drive, name=py.__name__, module=py.__module__, filename=py.__code__.co_filename,
+                               scope=scope)
