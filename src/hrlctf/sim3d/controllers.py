@@ -119,6 +119,13 @@ class _Base:
             self._est += self.sim.gps_filter * (gps - self._est)
         return self._est
 
+    def _tick(self) -> tuple[float, float]:
+        """Start a control period: the simulated time now and the seconds since the previous period."""
+        t = self.world.time
+        dt = t - self._last_t
+        self._last_t = t
+        return t, dt
+
     def _track_progress(self, measure: np.ndarray, t: float) -> None:
         active = self.enabled & ~self.reached & ~np.isnan(self.target[:, 0])
         better = active & (measure < self._best - 0.03)
@@ -164,9 +171,7 @@ class GroundController(_Base):
         w = self.world
         if not len(self):
             return
-        t = w.time
-        dt = t - self._last_t
-        self._last_t = t
+        t, dt = self._tick()
         wheels = w.wheel_speeds()
         speed = 0.5 * wheels.sum(1) * w.wheel_radius  # forward speed from the encoders
         self.odometry += np.abs(speed) * max(dt, 0.0)
@@ -232,9 +237,7 @@ class QuadController(_Base):
         w = self.world
         if not len(self):
             return
-        t = w.time
-        dt = t - self._last_t
-        self._last_t = t
+        t, dt = self._tick()
         vel = w.velocities()[self.units]
         p = self._estimate(w.gps_xy()[self.units], vel, dt)
         self.odometry += np.linalg.norm(vel, axis=1) * max(dt, 0.0)
