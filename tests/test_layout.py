@@ -116,7 +116,9 @@ def test_source_files_are_small(name):
 
 
 def _is_kernel(fn: ast.FunctionDef) -> bool:
-    return any("jit" in ast.unparse(d) for d in fn.decorator_list)
+    """A numba kernel: decorated with ``njit``, or a ``prange`` loop compiled by ``game.jit.serial_and_parallel``."""
+    return any("jit" in ast.unparse(d) for d in fn.decorator_list) or any(
+        isinstance(n, ast.Call) and ast.unparse(n.func) == "prange" for n in ast.walk(fn))
 
 
 def test_signatures_are_short_outside_numba_kernels():
