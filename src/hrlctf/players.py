@@ -108,7 +108,8 @@ def _need_torch(name: str) -> None:
     try:
         import torch  # noqa: F401
     except ImportError:
-        raise ValueError(f"policy {name!r} is a trained network, which needs PyTorch: pip install -e '.[rl]'") from None
+        raise ValueError(f"policy {name!r} is a trained network, which needs the rl extra (PyTorch): "
+                         'pip install -e ".[rl]"') from None
 
 
 def _load(name: str, path: Path) -> TrainedPolicy:

@@ -24,10 +24,11 @@ def add_play(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
         parents=[parent],
         help="play one match of two policies and save it as a GIF",
         description="Play one match of two policies (heuristic opponents by name) and save it as a GIF.",
-        epilog="example: hrlctf play --blue astar --red patrol --seed 0 --out match.gif",
+        epilog=players_help() + "\n\nexample: hrlctf play --blue astar --red patrol --seed 0 --out match.gif",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--blue", default="astar", help="blue's policy (default: astar)")
-    p.add_argument("--red", default="patrol", help="red's policy (default: patrol)")
+    p.add_argument("--blue", default="astar", help="blue's policy, a player name (see below; default: astar)")
+    p.add_argument("--red", default="patrol", help="red's policy, a player name (see below; default: patrol)")
     p.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
     p.add_argument("--out", default="match.gif", help="animation file, .gif or .mp4 (default: match.gif)")
     p.add_argument("--fps", type=float, default=4, help="frames per second (default: 4)")
@@ -35,6 +36,20 @@ def add_play(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
     p.add_argument("--cell", type=int, default=24, help="pixels per grid cell (default: 24)")
     p.add_argument("--no-obs", action="store_true", help="do not draw blue's observation beside the map")
     p.set_defaults(func=cmd_play)
+
+
+def players_help() -> str:
+    """The player names ``play --help`` lists: heuristics, shipped policies, run folders and policy files."""
+    from ..envs.opponents import OPPONENTS
+    from ..rl.pretrained import PRETRAINED
+
+    shipped = "\n".join(f"  {name:<10} {desc} (needs the rl extra)" for name, (_, desc) in PRETRAINED.items())
+    return ("player names (--blue, --red):\n"
+            f"  heuristics: {', '.join(OPPONENTS)}\n"
+            "  a mixture of heuristics, one drawn per game: random,patrol:2 (weights after ':')\n"
+            f"  shipped trained policies:\n{shipped}\n"
+            "  a run folder of hrlctf train (runs/ppo-1), one of its checkpoints (runs/ppo-1/checkpoints/step-*.pt)\n"
+            "  or a policy file of hrlctf export (policy.pt)")
 
 
 def cmd_play(args: argparse.Namespace) -> int:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from .. import __version__
 from ..game.config import ConfigError
 from . import evaluation, game, sim3d, training
 from .configs import config_parent
+from .extras import missing_extra
 
 __all__ = ["build_parser", "main"]
 
@@ -48,8 +50,17 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    missing = missing_extra(args.command, args)
+    if missing is not None:  # before the command creates anything
+        print(f"hrlctf {args.command}: error: {missing}", file=sys.stderr)
+        return 2
     try:
-        return int(args.func(args))
+        code = int(args.func(args))
+        sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
+        return code
+    except BrokenPipeError:  # hrlctf play ... | head -1: the reader has gone; stop quietly
+        _silence_stdout()
+        return 0
     except (ConfigError, ValueError) as e:
         msg = " ".join(str(e).split("\n"))
         print(f"hrlctf {args.command}: error: {msg}", file=sys.stderr)
@@ -60,3 +71,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so the interpreter's final flush into a closed pipe raises nothing."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a real file (e.g. captured by a test)
+        pass

@@ -9,6 +9,12 @@ from typing import Any
 from ..game.config import dump_toml
 from .configs import parse_steps, train_config
 
+#: :data:`hrlctf.rl.trainer.KEEP_CHECKPOINTS` (kept here so the parser needs no torch).
+KEEP_CHECKPOINTS = 5
+
+#: The target games of ``reproduce`` (:data:`hrlctf.experiments.adaptation.TARGETS`, named here without torch).
+REPRODUCE_TARGETS = ("weak-fast", "fast", "strong-fast", "weak", "strong", "weak-slow", "slow", "strong-slow")
+
 __all__ = ["add_train", "add_library", "add_sweep", "add_export", "add_reproduce"]
 
 Subparsers = Any  # argparse's private _SubParsersAction
@@ -28,11 +34,28 @@ def add_train(sub: Subparsers) -> None:
     p.add_argument("--config", default=None, help="a training config TOML file (may start with preset = ...)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. ppo.lr=1e-4 or game.max_steps=100 (repeatable)")
-    p.add_argument("--steps", default=None, help="total game steps, e.g. 5e6 (sets total_steps)")
+    p.add_argument("--steps", default=None, help="total game steps, e.g. 5e6 (sets total_steps; rounded up to whole "
+                                                 "iterations of num_envs x rollout_steps)")
+    p.add_argument("--seed", type=int, default=None, help="the run's seed (sets seed; default: the config's, 0)")
+    p.add_argument("--keep", type=int, default=KEEP_CHECKPOINTS, metavar="N",
+                   help="keep the newest N periodic checkpoints (every checkpoint_every iterations) in "
+                        f"<out>/checkpoints/step-<N>.pt to evaluate the run at several points; 0: none "
+                        f"(default: {KEEP_CHECKPOINTS})")
     p.add_argument("--out", default="runs/ppo-1", help="run folder (default: runs/ppo-1)")
-    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint "
+                                                         "(--steps N extends a finished one to N steps)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
+
+
+def _budget(tr: Any) -> str:
+    """The steps ``tr.train()`` will reach, and how the budget was rounded up to whole iterations."""
+    per_iter = tr.cfg.ppo.num_envs * tr.cfg.ppo.rollout_steps
+    planned, asked = tr.planned_steps, tr.cfg.total_steps
+    if planned == asked:
+        return f"{asked:,} steps"
+    return (f"{planned:,} steps ({asked:,} rounded up to {planned // per_iter:,} whole iterations of {per_iter:,} "
+            f"= num_envs {tr.cfg.ppo.num_envs} x rollout_steps {tr.cfg.ppo.rollout_steps})")
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -41,23 +64,35 @@ def cmd_train(args: argparse.Namespace) -> int:
     from ..rl.trainer import Trainer
 
     out = Path(args.out)
+    if args.keep < 0:
+        raise ValueError(f"--keep {args.keep} is not allowed; expected an integer >= 0 (0: keep no history)")
     if args.resume:
-        if args.set or args.config or args.preset:
-            raise ValueError("--resume continues with the run's saved config; drop --preset/--config/--set")
+        if args.set or args.config or args.preset or args.seed is not None:
+            raise ValueError("--resume continues with the run's saved config; drop --preset/--config/--set/--seed")
         tr = Trainer.resume(out)
         if args.steps is not None:
             from dataclasses import replace
 
-            tr.cfg = replace(tr.cfg, total_steps=parse_steps(args.steps, "5e6"))
+            steps = parse_steps(args.steps, "5e6")
+            if steps <= tr.global_step:
+                raise ValueError(f"--steps {args.steps} is not allowed: {out} is already at step {tr.global_step:,}; "
+                                 f"expected more steps than that to extend it")
+            tr.cfg = replace(tr.cfg, total_steps=steps)
             (out / "config.toml").write_text(dump_toml(tr.cfg))  # the run's saved config stays the truth
-        print(f"resuming {out} at step {tr.global_step:,} (iteration {tr.iteration})")
+        elif tr.global_step >= tr.cfg.total_steps:
+            print(f"{out} already finished at step {tr.global_step:,}; pass --steps to extend")
+            return 0
+        print(f"resuming {out} at step {tr.global_step:,} (iteration {tr.iteration}), to {_budget(tr)}")
     else:
         if has_checkpoint(out):
             raise ValueError(f"{out} already holds a run; use --resume to continue it or another --out")
+        if args.seed is not None:
+            args.set = [*args.set, f"seed={args.seed}"]
         cfg = train_config(args)
         tr = Trainer(cfg, out)
-        print(f"training into {out}: {cfg.total_steps:,} steps, net {cfg.net.preset}, "
+        print(f"training into {out}: {_budget(tr)}, net {cfg.net.preset}, "
               f"opponents {', '.join(cfg.opponents)}, device {tr.device}{' (bf16)' if tr.bf16 else ''}")
+    tr.keep = args.keep
     rows = tr.train(progress=not args.no_progress)
     if rows:
         last = rows[-1]
@@ -180,9 +215,13 @@ def add_reproduce(sub: Subparsers) -> None:
                     "Finished runs are skipped, so rerunning the command resumes an interrupted reproduction.",
         epilog="example: hrlctf reproduce --scale quick --out runs/reproduce",
     )
-    p.add_argument("--scale", default="quick", help="tiny (minutes, tests), quick (2-core CPU), paper (thesis budgets)")
+    p.add_argument("--scale", default="quick", help="tiny (a few minutes; the tests' scale), quick (the default: about "
+                                                    "35-45 minutes on a 2-core CPU, 12x12 field), paper (the thesis's "
+                                                    "budgets and network: a GPU or cluster job)")
     p.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
-    p.add_argument("--targets", default=None, help="comma-separated subset of the 8 targets (default: all)")
+    p.add_argument("--targets", default=None, help="comma-separated subset of the 8 targets (default: all): "
+                                                   f"{', '.join(REPRODUCE_TARGETS)} (the red team weaker / stronger "
+                                                   "and slower / faster than in the source game)")
     p.add_argument("--methods", default=None,
                    help="comma-separated subset of confidence,fixed,ppo,confidence-ft (default: confidence,fixed,ppo; "
                         "confidence-ft: the confidence HC adapted with its sub-policies fine-tuned)")

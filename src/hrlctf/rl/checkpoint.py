@@ -9,6 +9,11 @@ checkpoint file or an exported policy file, as a :class:`Run`: the validated che
 the network it holds. Playing, evaluation, sub-policy libraries, adaptation and 3D fine-tuning all open runs
 through it, so they accept the same paths and fail with the same messages.
 
+A run also keeps a history: :func:`keep_history` puts a copy of each periodic checkpoint at
+``<run>/checkpoints/step-<global step, 12 digits>.pt`` (:func:`history_file`) and deletes all but the newest
+``keep``, so a run can be evaluated at several points of its training; each is a checkpoint file that
+:func:`open_run` (and every command taking a player name) opens. :func:`history` lists them, oldest first.
+
 Torch is imported where a checkpoint is read or written, so finding run folders (:func:`checkpoint_file`,
 :func:`has_checkpoint`) works without the ``rl`` extra.
 """
@@ -16,7 +21,9 @@ Torch is imported where a checkpoint is read or written, so finding run folders 
 from __future__ import annotations
 
 import os
+import pickle
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -28,12 +35,16 @@ if TYPE_CHECKING:  # pragma: no cover
     from .networks import ActorCritic
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "REQUIRED_KEYS", "CHECKPOINT_FILE",
-           "checkpoint_file", "has_checkpoint", "Run", "open_run"]
+           "checkpoint_file", "has_checkpoint", "Run", "open_run", "HISTORY_DIR", "history_file", "history",
+           "keep_history"]
 
 REQUIRED_KEYS = ("format", "format_version", "config", "net", "model")
 
 #: The checkpoint file of a run folder.
 CHECKPOINT_FILE = "checkpoint.pt"
+
+#: The folder of a run's checkpoint history (:func:`keep_history`).
+HISTORY_DIR = "checkpoints"
 
 
 class CheckpointError(ValueError):
@@ -70,6 +81,50 @@ def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:
     return path
 
 
+def history_file(folder: str | Path, step: int) -> Path:
+    """The history checkpoint of run folder ``folder`` at global step ``step``."""
+    return Path(folder) / HISTORY_DIR / f"step-{int(step):012d}.pt"
+
+
+def history(folder: str | Path) -> list[Path]:
+    """The history checkpoints of run folder ``folder``, oldest first (empty when it keeps none)."""
+    return sorted((Path(folder) / HISTORY_DIR).glob("step-*.pt"))
+
+
+def keep_history(folder: str | Path, step: int, keep: int) -> Path | None:
+    """Copy the run's current checkpoint to :func:`history_file` at ``step`` (atomically: a hard link, or a copy,
+    renamed into place) and delete all but the newest ``keep``; ``keep = 0`` keeps none. Returns the new file."""
+    if keep < 0:
+        raise ValueError(f"keep {keep} is not allowed; expected an integer >= 0 (0: keep no history)")
+    folder = Path(folder)
+    new = None
+    if keep > 0:
+        new = history_file(folder, step)
+        new.parent.mkdir(parents=True, exist_ok=True)
+        tmp = new.with_name(new.name + ".tmp")
+        tmp.unlink(missing_ok=True)
+        try:
+            os.link(folder / CHECKPOINT_FILE, tmp)  # checkpoint.pt is replaced, never rewritten, so a link is a copy
+        except OSError:
+            import shutil
+
+            shutil.copyfile(folder / CHECKPOINT_FILE, tmp)
+        os.replace(tmp, new)
+    old = history(folder)
+    for f in old[:max(len(old) - keep, 0)]:
+        f.unlink(missing_ok=True)
+    return new
+
+
+def _load_error(e: Exception) -> str:
+    """What went wrong reading a checkpoint, without torch's advice to load it unsafely (``weights_only=False``)."""
+    text = str(e).splitlines()[0] if str(e) else ""
+    if isinstance(e, pickle.UnpicklingError) or "weights_only" in text:
+        return ("it holds bytes or pickled objects that are not a checkpoint of tensors and numbers "
+                "(hrlctf checkpoints hold no pickled objects)")
+    return f"{type(e).__name__}: {text}"
+
+
 def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any]:
     """Read and check a checkpoint written by :func:`save_checkpoint` (never unpickles objects)."""
     import torch
@@ -78,10 +133,12 @@ def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any
     if not path.exists():
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's notes on pickle protocols are not the user's business
+            warnings.simplefilter("ignore")
+            data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, garbage bytes, disallowed pickle globals, ...
         raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or truncated, or not an hrlctf checkpoint: "
-                              f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}") from None
+                              f"{_load_error(e)}") from None
     if not isinstance(data, dict):
         raise CheckpointError(f"checkpoint {str(path)!r} holds a {type(data).__name__}, not a checkpoint dict")
     required = REQUIRED_KEYS if kind == "hrlctf-ppo" else REQUIRED_KEYS[:2]  # other kinds check their own keys

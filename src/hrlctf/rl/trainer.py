@@ -15,7 +15,9 @@ term), :class:`~hrlctf.rl.subpolicy_tuning.SubPolicyTuner` (``hc.finetune``: the
 (:mod:`hrlctf.rl.shaping`) and the sub-reward mix (:mod:`hrlctf.rl.subrewards`) are steps of :meth:`Trainer._reward`.
 
 Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and torch versions),
-``progress.csv``, ``tb/`` (TensorBoard), ``checkpoint.pt`` (atomic; everything needed to resume exactly).
+``progress.csv``, ``tb/`` (TensorBoard), ``checkpoint.pt`` (atomic; everything needed to resume exactly),
+``checkpoints/step-<N>.pt`` (the newest :attr:`Trainer.keep` periodic checkpoints, to evaluate the run at several
+points). ``total_steps`` is rounded up to whole iterations (:attr:`Trainer.planned_steps`).
 
 The rollout buffer stores each observation frame once (:class:`~hrlctf.rl.rollout.FrameRollout`: ``k - 1 + T``
 frames per stream and per step the slots of its ``k`` stacked frames) and rebuilds the stacked observations for
@@ -40,7 +42,7 @@ from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors, te
 from ..envs.wrappers import FrameStack
 from ..game.config import ConfigError, dump_toml, to_dict
 from .after_death import dead_take_team_values, stream_ends
-from .checkpoint import CHECKPOINT_FILE, CheckpointError, open_run, save_checkpoint
+from .checkpoint import CHECKPOINT_FILE, CheckpointError, keep_history, open_run, save_checkpoint
 from .config import TrainConfig
 from .device import resolve_device, use_bf16
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
@@ -66,7 +68,8 @@ from .subpolicy_tuning import FT_FIELDS, SubPolicyTuner
 from .subrewards import StepInfo, resolve_sub_reward
 from .teacher import Teacher
 
-__all__ = ["Trainer", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS", "FT_FIELDS", "EST_FIELDS"]
+__all__ = ["Trainer", "KEEP_CHECKPOINTS", "resolve_device", "use_bf16", "CSV_FIELDS", "HC_FIELDS", "FT_FIELDS",
+           "EST_FIELDS"]
 
 CSV_FIELDS = (
     "iteration", "global_step", "episodes", "win_rate", "draw_rate", "loss_rate", "episode_length",
@@ -74,6 +77,9 @@ CSV_FIELDS = (
     "explained_variance", "lr", "steps_per_s", "agent_samples_per_s", "time_env_s", "time_policy_s",
     "time_update_s",
 )
+
+#: History checkpoints a run keeps by default (:attr:`Trainer.keep`).
+KEEP_CHECKPOINTS = 5
 
 
 def _buffer(name: str) -> property:
@@ -150,6 +156,8 @@ class Trainer:
         self.iteration = 0
         self.global_step = 0
         self.episodes = 0
+        #: Periodic checkpoints kept in ``<out>/checkpoints/`` (0: none), see :func:`keep_history`.
+        self.keep = KEEP_CHECKPOINTS
         self.rollout = RolloutBuffers.allocate(p.rollout_steps, p.num_envs * self.n_agents, cfg.frame_stack,
                                                self.obs_shape)
         self._build_components()
@@ -451,15 +459,22 @@ class Trainer:
         self.progress.write(row)
         return row
 
-    def train(self, progress: bool = True, max_iterations: int | None = None) -> list[dict[str, float]]:
-        """Iterate until ``total_steps`` (or ``max_iterations`` more iterations), checkpointing every
-        ``checkpoint_every`` iterations and at the end. Shows a rich progress bar when ``progress``."""
+    @property
+    def planned_steps(self) -> int:
+        """The step :meth:`train` ends at: ``total_steps`` rounded up to whole iterations (at least the steps
+        asked; an iteration is ``num_envs x rollout_steps`` steps), or the current step when already past it."""
         per_iter = self.cfg.ppo.num_envs * self.cfg.ppo.rollout_steps
+        return max(self.global_step, -(-self.cfg.total_steps // per_iter) * per_iter)
+
+    def train(self, progress: bool = True, max_iterations: int | None = None) -> list[dict[str, float]]:
+        """Iterate until ``total_steps`` is reached (:attr:`planned_steps`; or ``max_iterations`` more iterations),
+        checkpointing every ``checkpoint_every`` iterations (keeping the newest :attr:`keep` of those in the run's
+        history, :func:`~hrlctf.rl.checkpoint.keep_history`) and at the end. A rich progress bar when ``progress``."""
         rows = []
-        bar = ProgressBar(self.cfg.total_steps, self.global_step) if progress else None
+        bar = ProgressBar(self.planned_steps, self.global_step) if progress else None
         try:
             done = 0
-            while self.global_step + per_iter <= self.cfg.total_steps or self.global_step == 0:
+            while self.global_step < self.cfg.total_steps:
                 if max_iterations is not None and done >= max_iterations:
                     break
                 row = self.iterate()
@@ -467,6 +482,7 @@ class Trainer:
                 done += 1
                 if self.out is not None and self.iteration % self.cfg.checkpoint_every == 0:
                     self.save()
+                    keep_history(self.out, self.global_step, self.keep)
                 if bar is not None:
                     bar.update(row)
         finally:
