@@ -65,7 +65,7 @@ def test_without_torch_every_training_command_names_the_rl_extra(tmp_path):
         lines = row["err"].strip().splitlines()
         assert len(lines) == 1 and "Traceback" not in row["err"], row
         assert lines[0].startswith(f"hrlctf {row['argv'][0]}: error: "), row
-        if row["argv"][0] != "sim3d" or has_module("mujoco"):
+        if row["argv"][0] != "sim3d" or has_module("mujoco"):  # sim3d checks MuJoCo first
             assert 'pip install -e ".[rl]"' in lines[0] and "rl extra" in lines[0], row
 
 
@@ -85,8 +85,8 @@ def test_ray_backend_without_the_cluster_extra_fails_before_creating_its_folder(
 def test_3d_commands_without_mujoco_name_the_sim3d_extra(tmp_path):
     rows = run_blocked(tmp_path, "mujoco", ["sim3d", "--out", "m.mp4"], ["sim3d-eval", "--games", "1"],
                        ["sim3d-finetune", "hrl", "--steps", "10", "--out", "ft"])
-    for row in rows:
-        assert row["code"] == 2 and 'pip install -e ".[sim3d]"' in row["err"], row
+    for row in rows:  # the 3D commands' own check (exit 1, see hrlctf.cli.sim3d)
+        assert row["code"] == 1 and "hrlctf[sim3d]" in row["err"], row
         assert len(row["err"].strip().splitlines()) == 1
 
 

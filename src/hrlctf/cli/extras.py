@@ -38,10 +38,10 @@ COMMAND_EXTRAS: dict[str, Sequence[str] | Callable[[argparse.Namespace], Sequenc
     "library": ("rl",),
     "sweep": _ray_too,
     "reproduce": _ray_too,
-    "sim3d": ("sim3d",),
-    "sim3d-eval": ("sim3d",),
-    "sim3d-finetune": ("rl", "sim3d"),
+    "sim3d-finetune": ("rl",),
 }
+# MuJoCo (the sim3d extra) is checked by the 3D commands themselves, first thing (hrlctf.cli.sim3d: one line naming
+# the extra, exit 1), since they also report a MuJoCo that fails to load and a missing GL backend.
 
 
 def install_hint(extra: str) -> str:

@@ -1,5 +1,7 @@
 """The 3D commands: ``sim3d`` (one match on MuJoCo robots, filmed), ``sim3d-eval`` (2D vs 3D win rates),
-``sim3d-finetune`` (PPO of a 2D run continued on the robots). A missing MuJoCo or GL backend is one line, exit 1."""
+``sim3d-finetune`` (PPO of a 2D run continued on the robots). A missing MuJoCo (naming the sim3d extra) or GL
+backend is one line, exit 1, checked before a command creates anything; the rl extra of ``sim3d-finetune`` is
+checked before that (:mod:`hrlctf.cli.extras`, exit 2)."""
 
 from __future__ import annotations
 
