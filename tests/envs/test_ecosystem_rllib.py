@@ -1,0 +1,54 @@
+"""RLlib recipe: PPO on the PettingZoo env (one policy shared by every unit) for a few hundred steps."""
+
+from __future__ import annotations
+
+import builtins
+
+import pytest
+
+from hrlctf.envs import parallel_env
+from hrlctf.envs.ecosystem import rllib_env
+
+
+def test_rllib_env_without_rllib_gives_a_one_line_hint(monkeypatch):
+    real = builtins.__import__
+
+    def no_rllib(name, *args, **kwargs):
+        if name.startswith("ray.rllib"):
+            raise ImportError(name)
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_rllib)
+    with pytest.raises(ImportError, match=r'pip install -e "\.\[ecosystem\]"') as e:
+        rllib_env({"preset": "tiny"})
+    assert "\n" not in str(e.value)
+
+
+def test_rllib_ppo_trains_on_the_parallel_env():
+    pytest.importorskip("ray.rllib", reason="ray[rllib] is not installed (it pins gymnasium==1.2.2)",
+                        exc_type=ImportError)
+    import ray
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+    from ray.tune.registry import register_env
+
+    register_env("hrlctf-tiny", rllib_env)
+    env = rllib_env({"preset": "tiny"})
+    assert set(env.get_agent_ids()) == set(parallel_env(preset="tiny").possible_agents)
+    ray.init(num_cpus=1, include_dashboard=False, ignore_reinit_error=True)
+    try:
+        config = (
+            PPOConfig()
+            .environment("hrlctf-tiny", env_config={"preset": "tiny"})
+            .env_runners(num_env_runners=0)
+            .multi_agent(policies={"shared"}, policy_mapping_fn=lambda agent_id, *args, **kwargs: "shared")
+            .rl_module(model_config=DefaultModelConfig(conv_filters=[[8, [3, 3], 1], [8, [7, 7], 1]]))
+            .training(train_batch_size_per_learner=256, minibatch_size=64, num_epochs=1)
+            .debugging(seed=0)
+        )
+        algo = config.build_algo()
+        result = algo.train()
+        algo.stop()
+    finally:
+        ray.shutdown()
+    assert result["num_env_steps_sampled_lifetime"] >= 256
