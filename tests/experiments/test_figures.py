@@ -173,3 +173,72 @@ def test_plot_sweep_refuses_bad_input(tmp_path: Path) -> None:
     with pytest.raises(KeyError, match="gamma"):
         fg.plot_sweep(sweep_results(grid), ("lr", "gamma"), grid, tmp_path / "s.png", 0.6)
     assert not (tmp_path / "s.png").exists()
+
+
+def _quick_scale(rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """A quick-scale shape: ~7,000 source episodes, 384 adaptation episodes."""
+    xs = np.arange(1, 141) * 50.0
+    ys = np.clip(0.85 + rng.normal(0, 0.02, xs.size), 0, 1)
+    x = np.arange(1, 25) * 16.0
+    y = np.clip(0.8 - 0.45 * np.exp(-np.arange(x.size) / 5), 0, 1)
+    return xs, ys, x, y
+
+
+def _post_change_share(ax: Any) -> float:
+    lo, hi = ax.get_xlim()
+    return (hi - max(lo, 0.0)) / (hi - lo)
+
+
+def test_metrics_figure_is_readable_at_quick_scale() -> None:
+    xs, ys, x, y = _quick_scale(np.random.default_rng(2))
+    m = adaptation_metrics(x, y, source=float(ys[-5:].mean()))
+    fig = fg.metrics_figure(xs, ys, x, y, m)
+    try:
+        fig.canvas.draw()
+        ax = fig.axes[0]
+        assert _post_change_share(ax) >= 0.45  # the adaptation is not a thin strip beside the source
+        box = ax.get_window_extent()
+        (legend,) = fig.legends
+        assert not legend.get_window_extent().overlaps(box)  # the legend covers no curve
+        delta = next(t for t in ax.texts if t.get_text().startswith("δ"))
+        tb = delta.get_window_extent()
+        assert box.x0 <= tb.x0 and tb.x1 <= box.x1 and box.y0 <= tb.y0 and tb.y1 <= box.y1
+    finally:
+        fig.clf()
+
+
+def test_text_color_contrasts_with_the_cell() -> None:
+    assert fg.text_color((0.4, 0.0, 0.05, 1.0)) == "white"  # dark red
+    assert fg.text_color((0.02, 0.19, 0.38, 1.0)) == "white"  # dark blue
+    assert fg.text_color((0.97, 0.97, 0.97, 1.0)) == "black"
+    assert fg.text_color((0.96, 0.65, 0.51, 1.0)) == "black"  # light red
+
+
+def test_heatmap_numbers_are_white_on_dark_cells() -> None:
+    rows = [{"speed": sp, "strength": st, "confidence": {"delta": 0.1}, "fixed": {"delta": 0.1 + d}}
+            for (sp, st), d in zip([(a, b) for a in SPEEDS for b in STRENGTHS], np.linspace(-0.3, 0.3, 9),
+                                   strict=True)]
+    fig = fg.delta_heatmaps_figure(rows, ["confidence", "fixed"])
+    try:
+        ax = fig.axes[0]
+        im = ax.images[0]
+        colors = {t.get_text(): t.get_color() for t in ax.texts}
+        assert colors["-0.300"] == "white" and colors["+0.300"] == "white" and colors["+0.000"] == "black"
+        for t in ax.texts:
+            cell = im.cmap(im.norm(float(t.get_text())))
+            assert t.get_color() == fg.text_color(cell)
+    finally:
+        fig.clf()
+
+
+def test_usage_figure_gives_the_post_change_part_half_the_width(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    xs, _, x, _ = _quick_scale(rng)
+    share = rng.dirichlet(np.ones(2), size=xs.size)
+    src = write_progress(tmp_path / "s.csv", xs, {"use_a": share[:, 0], "use_b": share[:, 1]})
+    tgt = write_progress(tmp_path / "t.csv", x, {"use_a": share[: x.size, 0], "use_b": share[: x.size, 1]})
+    fig = fg.usage_figure(src, tgt)
+    try:
+        assert _post_change_share(fig.axes[0]) >= 0.45
+    finally:
+        fig.clf()

@@ -14,7 +14,8 @@ import numpy as np
 
 from .metrics import AdaptationMetrics
 
-__all__ = ["plot_metrics", "plot_delta_heatmaps", "plot_transient", "plot_usage", "plot_sweep"]
+__all__ = ["plot_metrics", "metrics_figure", "plot_delta_heatmaps", "delta_heatmaps_figure", "text_color",
+           "plot_transient", "plot_usage", "usage_figure", "plot_sweep"]
 
 _STRENGTH = ("weaker", "same", "stronger")
 _SPEED = ("slower", "same", "faster")
@@ -31,34 +32,69 @@ def _plt() -> Any:
     return plt
 
 
-def plot_metrics(x_src: np.ndarray, y_src: np.ndarray, x: np.ndarray, y: np.ndarray, m: AdaptationMetrics,
-                 path: str | Path, title: str = "") -> Path:
-    """Figure 4.4: the source curve, the change, the target curve, and delta, tau, sigma marked on them."""
+def _recent(x_src: np.ndarray, span: float) -> np.ndarray:
+    """Mask of the source points in the last ``span`` episodes before the change (at least two points)."""
+    keep = x_src >= x_src[-1] - span
+    if keep.sum() < 2:
+        keep[-min(2, x_src.size):] = True
+    return keep
+
+
+def metrics_figure(x_src: np.ndarray, y_src: np.ndarray, x: np.ndarray, y: np.ndarray, m: AdaptationMetrics,
+                   title: str = "") -> Any:
+    """Figure 4.4 as a matplotlib ``Figure``: the end of the source curve (as many episodes as the target
+    has, so the adaptation fills half the width), the change, the target curve, and delta, tau, sigma marked on
+    them; the legend sits below the axes, the delta label left of the change line."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 4))
     shift = float(x_src[-1])
-    ax.plot(x_src - shift, y_src, color="0.5", label="source")
+    span = float(x[-1]) if x.size else 1.0
+    keep = _recent(np.asarray(x_src, np.float64), span)
+    ax.plot(x_src[keep] - shift, y_src[keep], color="0.5", label=f"source (last {span:.0f} episodes)")
     ax.plot(x, y, color="C0", label="target (online)")
     ax.axvline(0, color="k", lw=0.8)
     ax.axhline(m.source, color="0.5", ls=":", lw=0.8)
     ax.axhline(m.sigma, color="C2", ls="--", lw=1, label=f"σ = {m.sigma:.3f}")
     ax.annotate("", xy=(0, m.after_change), xytext=(0, m.source), arrowprops={"arrowstyle": "<->", "color": "C3"})
-    ax.text(0.01 * (x[-1] - x_src[0] + shift), (m.source + m.after_change) / 2, f" δ = {m.delta:.3f}", color="C3")
+    mid = min(max((m.source + m.after_change) / 2, 0.06), 0.94)
+    ax.annotate(f"δ = {m.delta:.3f}", xy=(0, mid), xytext=(-5, 0), textcoords="offset points", ha="right",
+                va="center", color="C3", fontsize=9)
     if m.tau is not None:
         ax.axvline(m.tau, color="C1", ls="--", lw=1, label=f"τ = {m.tau:.0f} episodes")
+    ax.set_xlim(-span, span)
     ax.set_xlabel("episodes since the change")
     ax.set_ylabel("win rate")
     ax.set_ylim(0, 1)
     ax.set_title(title)
-    ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    return fig
+
+
+def plot_metrics(x_src: np.ndarray, y_src: np.ndarray, x: np.ndarray, y: np.ndarray, m: AdaptationMetrics,
+                 path: str | Path, title: str = "") -> Path:
+    """Figure 4.4 (:func:`metrics_figure`) written as a PNG to ``path``."""
+    return _save(metrics_figure(x_src, y_src, x, y, m, title), path)
+
+
+def _save(fig: Any, path: str | Path) -> Path:
     fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _plt().close(fig)
     return Path(path)
 
 
-def plot_delta_heatmaps(rows: Sequence[dict[str, Any]], methods: Sequence[str], path: str | Path) -> Path | None:
-    """Figure 4.5: ``delta(other) - delta(confidence)`` over strength x speed (positive: confidence dropped less)."""
+def text_color(rgba: Sequence[float]) -> str:
+    """``"black"`` or ``"white"``, whichever contrasts more with the colour ``rgba`` (WCAG relative luminance)."""
+    lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in rgba[:3]]
+    lum = 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+    return "black" if (lum + 0.05) / 0.05 >= 1.05 / (lum + 0.05) else "white"
+
+
+def delta_heatmaps_figure(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> Any | None:
+    """Figure 4.5 as a ``Figure``: ``delta(other) - delta(confidence)`` over strength x speed (positive:
+    confidence dropped less), each number in black or white by contrast with its cell; ``None`` without a
+    confidence method and another."""
     if "confidence" not in methods or len(methods) < 2:
         return None
     others = [m for m in methods if m != "confidence"]
@@ -74,7 +110,8 @@ def plot_delta_heatmaps(rows: Sequence[dict[str, Any]], methods: Sequence[str], 
         for i in range(3):
             for j in range(3):
                 if np.isfinite(grid[i, j]):
-                    ax.text(j, i, f"{grid[i, j]:+.3f}", ha="center", va="center", fontsize=8)
+                    ax.text(j, i, f"{grid[i, j]:+.3f}", ha="center", va="center", fontsize=8,
+                            color=text_color(im.cmap(im.norm(grid[i, j]))))
         ax.set_xticks(range(3), [s.capitalize() for s in _STRENGTH])
         ax.set_yticks(range(3), [s.capitalize() for s in _SPEED])
         ax.set_xlabel("enemy strength")
@@ -82,9 +119,13 @@ def plot_delta_heatmaps(rows: Sequence[dict[str, Any]], methods: Sequence[str], 
         ax.set_title(f"δ({_TITLE[other]}) − δ(confidence HC)", fontsize=9)
         fig.colorbar(im, ax=ax, shrink=0.8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return fig
+
+
+def plot_delta_heatmaps(rows: Sequence[dict[str, Any]], methods: Sequence[str], path: str | Path) -> Path | None:
+    """Figure 4.5 (:func:`delta_heatmaps_figure`) written as a PNG to ``path``, or ``None`` (nothing written)."""
+    fig = delta_heatmaps_figure(rows, methods)
+    return None if fig is None else _save(fig, path)
 
 
 def plot_transient(curves: dict[str, dict[str, list[tuple[np.ndarray, np.ndarray]]]], path: str | Path) -> Path:
@@ -117,9 +158,17 @@ def _usage(progress: Path, prefix: str = "use_") -> tuple[np.ndarray, dict[str, 
 
 def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, title: str = "",
                ppo: tuple[Path, Path] | None = None) -> Path | None:
-    """Figure 4.7: the share of agent-steps each sub-policy acted for an HC, before and after the change (top),
-    and, when ``ppo = (source progress, target progress)`` of a flat run is given, flat PPO's estimated usage,
-    the share of each sub-reward its play earned (bottom; the trainer's ``est_`` columns)."""
+    """Figure 4.7 (:func:`usage_figure`) written as a PNG to ``path``, or ``None`` (nothing written)."""
+    fig = usage_figure(source_progress, target_progress, title, ppo)
+    return None if fig is None else _save(fig, path)
+
+
+def usage_figure(source_progress: Path, target_progress: Path, title: str = "",
+                 ppo: tuple[Path, Path] | None = None) -> Any | None:
+    """Figure 4.7 as a ``Figure`` (``None`` without the HC's ``use_`` columns): the share of agent-steps each sub-policy
+    acted for an HC, before and after the change (top), and, when ``ppo = (source progress, target progress)`` of a flat run is given, flat PPO's estimated usage,
+    the share of each sub-reward its play earned (bottom; the trainer's ``est_`` columns). The source is cut to
+    its last episodes, as many as the target has, so the post-change part fills half the width."""
     panels = [("use_", source_progress, target_progress, title or "HC sub-policy usage", "share of agent-steps")]
     if ppo is not None:
         panels.append(("est_", ppo[0], ppo[1], "Flat PPO: estimated usage (share of sub-rewards earned)",
@@ -135,21 +184,22 @@ def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, t
         data.append((xs, us, xt, ut, ptitle, ylabel))
     plt = _plt()
     fig, axes = plt.subplots(len(data), 1, figsize=(7, 3.6 * len(data)), squeeze=False, sharex=True)
+    span = max((float(d[2][-1]) for d in data if d[2].size), default=1.0)
     for ax, (xs, us, xt, ut, ptitle, ylabel) in zip(axes[:, 0], data, strict=True):
         shift = xs[-1] if xs.size else 0.0
+        keep = _recent(xs, span) if xs.size else np.zeros(0, np.bool_)
         for c, name in enumerate(us):
-            ax.plot(np.r_[xs - shift, xt], np.r_[us[name], ut.get(name, np.full(xt.size, np.nan))],
+            ax.plot(np.r_[xs[keep] - shift, xt], np.r_[us[name][keep], ut.get(name, np.full(xt.size, np.nan))],
                     color=f"C{c}", label=name)
         ax.axvline(0, color="k", lw=0.8)
+        ax.set_xlim(-span, span)
         ax.set_ylabel(ylabel)
         ax.set_ylim(0, 1)
         ax.set_title(ptitle, fontsize=10)
         ax.legend(fontsize=8)
-    axes[-1, 0].set_xlabel("episodes since the change")
+    axes[-1, 0].set_xlabel(f"episodes since the change (the source's last {span:.0f} shown)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return fig
 
 
 def plot_sweep(results: Sequence[dict[str, Any]], keys: Sequence[str], grid: dict[str, list[str]],
