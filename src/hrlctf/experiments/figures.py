@@ -165,10 +165,11 @@ def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, t
 
 def usage_figure(source_progress: Path, target_progress: Path, title: str = "",
                  ppo: tuple[Path, Path] | None = None) -> Any | None:
-    """Figure 4.7 as a ``Figure`` (``None`` without the HC's ``use_`` columns): the share of agent-steps each sub-policy
-    acted for an HC, before and after the change (top), and, when ``ppo = (source progress, target progress)`` of a flat run is given, flat PPO's estimated usage,
-    the share of each sub-reward its play earned (bottom; the trainer's ``est_`` columns). The source is cut to
-    its last episodes, as many as the target has, so the post-change part fills half the width."""
+    """Figure 4.7 as a ``Figure`` (``None`` without the HC's ``use_`` columns): the share of agent-steps
+    each sub-policy acted for an HC, before and after the change (top), and, when ``ppo = (source progress,
+    target progress)`` of a flat run is given, flat PPO's estimated usage, the share of each sub-reward its play
+    earned (bottom; the trainer's ``est_`` columns). The source is cut to its last episodes, as many as the
+    target has, so the post-change part fills half the width."""
     panels = [("use_", source_progress, target_progress, title or "HC sub-policy usage", "share of agent-steps")]
     if ppo is not None:
         panels.append(("est_", ppo[0], ppo[1], "Flat PPO: estimated usage (share of sub-rewards earned)",
