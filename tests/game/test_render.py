@@ -212,3 +212,39 @@ def test_save_animation_mp4_with_ffmpeg(tmp_path):
     files = save_animation(_frames(4), tmp_path / "e.gif")
     assert files == [tmp_path / "e.gif", tmp_path / "e.mp4"]
     assert files[1].stat().st_size > 0
+
+
+def _ring_px(img: np.ndarray, r: int, c: int, cell: int) -> np.ndarray:
+    """A pixel on the option ring of cell (r, c): the middle of its left edge, just inside the cell."""
+    return img[STATUS_H + r * cell + cell // 2, c * cell + 1].astype(int)
+
+
+def test_options_draw_a_coloured_ring_and_letter_per_unit():
+    from hrlctf.game.render import OPTION_COLORS
+
+    cfg, _, state = _game(n_blue=2)
+    _place(state, [(1, 1), (4, 4), (7, 7)])
+    cell = 24
+    plain = render_frame(state, 0, team=None, cfg=cfg, cell=cell)
+    img = render_frame(state, 0, team=None, cfg=cfg, cell=cell, options={0: (0, "attack"), 1: (2, "defend")})
+    for (r, c), k in (((1, 1), 0), ((4, 4), 2)):
+        assert np.abs(_ring_px(img, r, c, cell) - OPTION_COLORS[k]).max() <= 40
+        block = img[STATUS_H + r * cell : STATUS_H + (r + 1) * cell, c * cell : (c + 1) * cell]
+        centre = block[cell // 4 : 3 * cell // 4, cell // 4 : 3 * cell // 4].min(axis=2)
+        assert (centre > 180).sum() >= 5  # the white letter on the (blue) unit
+    # a unit without an option (red's) and the rest of the map are drawn as before
+    red = np.s_[STATUS_H + 7 * cell : STATUS_H + 8 * cell, 7 * cell : 8 * cell]
+    assert np.array_equal(img[red], plain[red])
+    assert np.array_equal(img[:STATUS_H], plain[:STATUS_H])
+    # dead units get no ring; small cells get the ring without a letter
+    state.alive[0, 1] = False
+    img = render_frame(state, 0, team=None, cfg=cfg, cell=cell, options={1: (2, "defend")})
+    assert np.array_equal(img, render_frame(state, 0, team=None, cfg=cfg, cell=cell))
+    small = render_frame(state, 0, team=None, cfg=cfg, cell=8, options={0: (1, "x")})
+    assert not np.array_equal(small, render_frame(state, 0, team=None, cfg=cfg, cell=8))
+
+
+def test_options_refuse_an_unknown_unit():
+    cfg, _, state = _game()
+    with pytest.raises(ValueError, match="options: unit 5"):
+        render_frame(state, 0, team=None, cfg=cfg, options={5: (0, "attack")})

@@ -56,12 +56,25 @@ def policy_seed(seed: int, team: int) -> np.ndarray:
     return np.array([int(s)], np.int64)
 
 
+def _options(policies: tuple[Any, Any], sides: tuple[slice, slice]) -> dict[int, tuple[int, str]] | None:
+    """``{world unit index: (option index, name)}`` of the players that report their current options."""
+    out: dict[int, tuple[int, str]] = {}
+    for p, side in zip(policies, sides, strict=True):
+        current = getattr(p, "current_options", None)
+        opts = current() if callable(current) else None
+        if opts:
+            out.update({side.start + i: o for i, o in enumerate(opts)})
+    return out or None
+
+
 def play_match(cfg: GameConfig, blue: Any, red: Any, seed: int = 0, render: bool = True, team_view: int | None = 0,
                cell: int = 24) -> MatchResult:
     """Play one game of ``blue`` against ``red`` on an :class:`~hrlctf.game.engine.Engine` (N = 1).
 
     With ``render``, every state (the initial one and one per step) is drawn with
-    :func:`~hrlctf.game.render.render_frame` (``team_view``'s observation beside the map).
+    :func:`~hrlctf.game.render.render_frame` (``team_view``'s observation beside the map). A player with
+    ``current_options()`` (a hierarchical controller, :class:`~hrlctf.rl.policy.PolicyPlayer`) has the
+    sub-policy each of its units ran in the step drawn as a coloured ring and letter on the unit.
     """
     if seed < 0:
         raise ValueError(f"seed = {seed} is not allowed; expected an integer >= 0")
@@ -90,7 +103,7 @@ def play_match(cfg: GameConfig, blue: Any, red: Any, seed: int = 0, render: bool
         kills[0] += int(res.died[0, sides[1]].sum())
         kills[1] += int(res.died[0, sides[0]].sum())
         if render:
-            frames.append(render_frame(state, 0, team_view, cfg, cell, events=res))
+            frames.append(render_frame(state, 0, team_view, cfg, cell, events=res, options=_options(policies, sides)))
     ground = state.alive[0] & ~lay.is_air
     return MatchResult(
         winner=int(state.winner[0]),

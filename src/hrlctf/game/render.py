@@ -18,7 +18,7 @@ import math
 import shutil
 import subprocess
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -41,6 +41,7 @@ __all__ = [
     "TERRITORY_COLORS",
     "STATUS_H",
     "GAP",
+    "OPTION_COLORS",
 ]
 
 #: Territory tints: blue, red, neutral.
@@ -57,6 +58,9 @@ OUTLINE = np.array([15, 15, 20], np.uint8)
 FLAG_RING = np.array([242, 188, 24], np.uint8)
 HIDDEN_FACTOR = 0.42  # brightness of cells a team does not see
 GAP = 4  # pixels between the map and the observation panel
+#: Ring colours of a hierarchical controller's options (sub-policy k: ``OPTION_COLORS[k % 6]``).
+OPTION_COLORS = np.array([[0, 170, 90], [255, 140, 0], [150, 60, 200], [0, 180, 200], [230, 50, 160],
+                          [150, 110, 40]], np.uint8)
 _TEAM_NAMES = ("blue", "red")
 
 
@@ -90,6 +94,8 @@ def _sprites(cell: int) -> dict[str, np.ndarray]:
         ),
     )
     ring_w = max(2.0 / cell, 0.09)
+    o_w = max(2.5 / cell, 0.1)
+    option = _coverage(cell, lambda x, y: (x * x + y * y <= 0.5**2) & (x * x + y * y >= (0.5 - o_w) ** 2))
     ring = _coverage(cell, lambda x, y: np.maximum(np.abs(x), np.abs(y)) >= 0.5 - ring_w)
     pole = _coverage(
         cell, lambda x, y: (np.abs(x + 0.2) <= max(0.9 / cell, 0.04)) & (y >= -0.36) & (y <= 0.36)
@@ -113,6 +119,7 @@ def _sprites(cell: int) -> dict[str, np.ndarray]:
         "pole": pole,
         "pennant": pennant,
         "cross": cross,
+        "option": option,
     }
 
 
@@ -121,6 +128,7 @@ _LAYERS = {
     "air": (("diamond_outline", None), ("diamond", "color")),
     "flag": (("ring", "ring"), ("pole", None), ("pennant", "color")),
     "cross": (("cross", "color"),),
+    "option": (("option", "color"),),
 }
 
 
@@ -236,7 +244,8 @@ def _map_cells(obstacles: np.ndarray, territory: np.ndarray) -> np.ndarray:
 
 
 def _world_panel(
-    dst: np.ndarray, state: GameState, g: int, cell: int, events: StepResult | None, show_range: bool
+    dst: np.ndarray, state: GameState, g: int, cell: int, events: StepResult | None, show_range: bool,
+    options: Mapping[int, tuple[int, str]] | None = None,
 ) -> None:
     h, w = state.shape
     cells = _map_cells(state.obstacles[g], state.territory[g])
@@ -262,6 +271,26 @@ def _world_panel(
     for kind, air in (("ground", False), ("air", True)):
         for u in np.flatnonzero(alive & (layout.is_air == air)):
             _paste(dst, pos[u, 0], pos[u, 1], cell, kind, TEAM_COLORS[layout.team[u]])
+    if options:
+        _draw_options(dst, pos, alive, cell, options)
+
+
+def _draw_options(dst: np.ndarray, pos: np.ndarray, alive: np.ndarray, cell: int,
+                  options: Mapping[int, tuple[int, str]]) -> None:
+    """A ring in the option's colour around each alive unit of ``options`` (unit -> (option index, name)) and,
+    where the cell fits a letter, the name's first letter (white) on the unit."""
+    n = alive.shape[0]
+    for u, (k, name) in options.items():
+        if not 0 <= u < n:
+            raise ValueError(f"options: unit {u!r} is not allowed; expected a unit index in 0..{n - 1}")
+        if not alive[u]:
+            continue
+        r, c = int(pos[u, 0]), int(pos[u, 1])
+        _paste(dst, r, c, cell, "option", OPTION_COLORS[int(k) % len(OPTION_COLORS)])
+        if cell >= 14 and name:
+            ch = name[0].upper()
+            x = c * cell + (cell - int(round(_glyph(ch)[1]))) // 2
+            _draw_text(dst, x, r * cell + (cell - _TEXT_H) // 2, ch, (255, 255, 255))
 
 
 def _observation_into(dst: np.ndarray, frame: np.ndarray, team: int, cell: int) -> None:
@@ -335,6 +364,7 @@ def render_frame(
     cell: int = 24,
     events: StepResult | None = None,
     show_range: bool = False,
+    options: Mapping[int, tuple[int, str]] | None = None,
 ) -> np.ndarray:
     """An RGB picture (H_px, W_px, 3) uint8 of game ``game`` of ``state``.
 
@@ -348,7 +378,9 @@ def render_frame(
     observability and the step limit shown in the status bar (full observability if None).
     ``cell``: pixels per grid cell. ``events``: the :class:`StepResult` of the step that led to
     ``state``; units that died in it are marked with a faint cross. ``show_range``: tint the
-    cells within attack range of each alive ground unit.
+    cells within attack range of each alive ground unit. ``options``: a hierarchical controller's
+    current sub-policy per unit, ``{unit index: (option index, name)}``: each such alive unit gets a
+    ring in :data:`OPTION_COLORS` ``[option index]`` and the name's first letter.
 
     A status bar on top shows the step, alive units per team and the result once decided.
     """
@@ -365,7 +397,7 @@ def render_frame(
     width = mw if team is None else 2 * mw + GAP
     out = np.empty((STATUS_H + mh, width, 3), np.uint8)
     out[:STATUS_H] = BACKGROUND
-    _world_panel(out[STATUS_H:, :mw], state, game, cell, events, show_range)
+    _world_panel(out[STATUS_H:, :mw], state, game, cell, events, show_range, options)
     _draw_text(out, 4, 2, _status_text(state, game, cfg))
     if team is not None:
         full = cfg.obs.full if cfg is not None else True

@@ -247,6 +247,13 @@ class HierarchicalActor:
         self.last_uncertainty = uncertainty(probs.numpy())
         return self.options.clone(), logp_all.gather(1, self.options[:, None]).squeeze(1), start
 
+    def current(self, game: int = 0) -> list[tuple[int, str]]:
+        """The option each agent of game ``game`` runs now: ``(index, sub-policy name)`` per agent."""
+        if not 0 <= game < self.n_games:
+            raise ValueError(f"game = {game!r} is not allowed; expected 0..{self.n_games - 1}")
+        ks = self.options[game * self.n_agents : (game + 1) * self.n_agents].tolist()
+        return [(int(k), self.library.names[k]) for k in ks]
+
     def get_state(self) -> dict[str, Any]:
         """The options and the rule's state, as tensors (for checkpoints)."""
         return {"options": self.options.clone(),

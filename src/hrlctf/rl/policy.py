@@ -73,6 +73,11 @@ class PolicyPlayer:
         if mask is not None:
             self._episode[np.asarray(mask, np.bool_)] = -1
 
+    def current_options(self, game: int = 0) -> list[tuple[int, str]] | None:
+        """An HC's current sub-policy per unit of its team in game ``game`` (team unit order), as
+        ``(option index, name)``; None for a flat policy or before the player's first :meth:`act`."""
+        return None if self.hier is None else self.hier.current(game)
+
     def get_state(self) -> dict[str, Any]:
         """What the player carries from step to step, as numpy arrays and ints (checkpointable with
         ``weights_only``): the sampling generator, and once it has played, the frame ring and its head, the
