@@ -4,10 +4,27 @@ from __future__ import annotations
 
 import builtins
 
+import numpy as np
 import pytest
 
 from hrlctf.envs import parallel_env
-from hrlctf.envs.ecosystem import rllib_env
+from hrlctf.envs.ecosystem import PlanesAsImages, rllib_env
+
+
+def test_planes_as_images_are_channels_last_float():
+    base = parallel_env(preset="tiny")
+    env = PlanesAsImages(parallel_env(preset="tiny"))
+    a = base.possible_agents[0]
+    c, h, w = base.observation_space(a).shape
+    assert env.observation_space(a).shape == (h, w, c) and env.observation_space(a).dtype == np.float32
+    want, _ = base.reset(seed=4)
+    got, _ = env.reset(seed=4)
+    assert np.array_equal(got[a], np.moveaxis(want[a], 0, -1).astype(np.float32))
+    moves = {x: 1 for x in base.possible_agents}
+    want, *_ = base.step(moves)
+    got, *_ = env.step(moves)
+    assert all(np.array_equal(got[x], np.moveaxis(want[x], 0, -1)) for x in want)
+    assert got[a] in env.observation_space(a)
 
 
 def test_rllib_env_without_rllib_gives_a_one_line_hint(monkeypatch):
@@ -34,7 +51,7 @@ def test_rllib_ppo_trains_on_the_parallel_env():
 
     register_env("hrlctf-tiny", rllib_env)
     env = rllib_env({"preset": "tiny"})
-    assert set(env.get_agent_ids()) == set(parallel_env(preset="tiny").possible_agents)
+    assert set(env.possible_agents) == set(parallel_env(preset="tiny").possible_agents)
     ray.init(num_cpus=1, include_dashboard=False, ignore_reinit_error=True)
     try:
         config = (

@@ -9,7 +9,8 @@ fixed set of agents, so:
 * :func:`sb3_vec_env` chains ``black_death_v3`` (dead units observe zeros and their actions are
   ignored), :func:`channels_last`, ``frame_stack_v1`` and SuperSuit's vector-env conversion into
   an SB3 ``VecEnv`` in which every unit of both teams is one env of a shared policy;
-* :func:`rllib_env` wraps the env for RLlib (``ray.rllib``'s ``ParallelPettingZooEnv``).
+* :func:`rllib_env` wraps the env for RLlib (``ray.rllib``'s ``ParallelPettingZooEnv`` over
+  :class:`PlanesAsImages`: channels-last float32, what RLlib's CNN encoders take).
 
 Needs ``supersuit`` (and ``stable-baselines3`` for :func:`sb3_vec_env`), or ``ray[rllib]``:
 ``pip install -e ".[ecosystem]"``.
@@ -22,10 +23,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from .parallel import CTFParallelEnv
 
-__all__ = ["channels_last", "sb3_vec_env", "rllib_env"]
+__all__ = ["channels_last", "sb3_vec_env", "rllib_env", "PlanesAsImages"]
 
 _HINT = 'pip install -e ".[ecosystem]"'
 
@@ -100,8 +102,37 @@ def _seeded_sb3_wrapper() -> type:
     return SeededSB3VecEnv
 
 
+class PlanesAsImages(BaseParallelWrapper):
+    """A PettingZoo parallel env whose ``(C, H, W)`` uint8 planes are observed as ``(H, W, C)`` float32 images
+    (the layout and dtype of RLlib's convolutional encoders)."""
+
+    def __init__(self, env: Any):
+        super().__init__(env)
+        self._spaces: dict[str, gym.spaces.Box] = {}
+        for a in env.possible_agents:
+            s = env.observation_space(a)
+            if len(s.shape) != 3:
+                raise ValueError(f"observation shape = {s.shape!r} is not allowed; expected (C, H, W)")
+            self._spaces[a] = gym.spaces.Box(0.0, 1.0, (s.shape[1], s.shape[2], s.shape[0]), np.float32)
+
+    def observation_space(self, agent: str) -> gym.spaces.Box:
+        return self._spaces[agent]
+
+    @staticmethod
+    def _images(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {a: np.moveaxis(o, 0, -1).astype(np.float32) for a, o in obs.items()}
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        obs, infos = self.env.reset(seed=seed, options=options)
+        return self._images(obs), infos
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        obs, rewards, terms, truncs, infos = self.env.step(actions)
+        return self._images(obs), rewards, terms, truncs, infos
+
+
 def rllib_env(config: dict[str, Any] | None = None) -> Any:
-    """An RLlib multi-agent env: ``ParallelPettingZooEnv(CTFParallelEnv(**config))``.
+    """An RLlib multi-agent env: ``ParallelPettingZooEnv(PlanesAsImages(CTFParallelEnv(**config)))``.
 
     Register it with ``ray.tune.registry.register_env("hrlctf", rllib_env)``.
     """
@@ -109,4 +140,4 @@ def rllib_env(config: dict[str, Any] | None = None) -> Any:
         from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
     except ImportError:
         raise ImportError(f"this recipe needs RLlib (ray[rllib]): {_HINT}") from None
-    return ParallelPettingZooEnv(CTFParallelEnv(**dict(config or {})))
+    return ParallelPettingZooEnv(PlanesAsImages(CTFParallelEnv(**dict(config or {}))))
