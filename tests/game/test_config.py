@@ -86,7 +86,13 @@ def test_overrides_and_toml_presets(tmp_path):
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.name)
 def test_shipped_example_configs_load(path):
-    assert isinstance(load_toml(path), GameConfig)
+    """``train-*.toml`` are training configs; every other shipped config is a game config. Both kinds load as a
+    training config (``hrlctf train --config`` takes a game config too)."""
+    from hrlctf.rl.config import TrainConfig, load_train_config
+
+    if not path.name.startswith("train-"):
+        assert isinstance(load_toml(path), GameConfig)
+    assert isinstance(load_train_config(file=path), TrainConfig)
 
 
 @settings(max_examples=40, deadline=None)

@@ -67,14 +67,16 @@ def game_config(args: argparse.Namespace) -> GameConfig:
 
 def train_config(args: argparse.Namespace) -> Any:
     """The :class:`~hrlctf.rl.config.TrainConfig` of a training command's ``--preset`` / ``--config`` / ``--set``
-    and ``--steps`` (``total_steps``)."""
-    from ..rl.config import TrainConfig, train_preset
+    and ``--steps`` (``total_steps``). ``--config`` takes a training config (``[game] preset = "scouts"`` picks
+    its game) or a game config (the default training config playing that game); ``--set game.preset=NAME``
+    swaps the game (:func:`hrlctf.rl.config.load_train_config`)."""
+    from ..rl.config import load_train_config
 
     _one_source(args.preset, args.config)
     overrides = list(args.set)
     if args.steps is not None:
         overrides.append(f"total_steps={parse_steps(args.steps, '5e6')}")
-    return load_config(args.preset or None, args.config, overrides, base=TrainConfig(), presets=train_preset)
+    return load_train_config(args.preset or None, args.config, overrides)
 
 
 def game_for(args: argparse.Namespace, policies: Iterable[Policy]) -> GameConfig:

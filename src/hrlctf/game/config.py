@@ -31,6 +31,7 @@ __all__ = [
     "to_dict",
     "load_toml",
     "read_toml",
+    "merge_tables",
     "dump_toml",
     "apply_overrides",
     "MAX_UNITS",
@@ -380,11 +381,12 @@ def dump_toml(obj: Any) -> str:
     return "\n".join(lines).lstrip() + "\n"
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with the keys of ``over`` laid over it, nested tables merged key by key (neither is changed)."""
     out = dict(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
+            out[k] = merge_tables(out[k], v)
         else:
             out[k] = v
     return out
@@ -414,7 +416,7 @@ def load_toml(path: str | Path, base: Any = None, presets: typing.Callable[[str]
     if "preset" in data:
         base = (presets or preset)(data.pop("preset"))
     base_dict = to_dict(base if base is not None else cls())
-    return from_dict(cls, _merge(base_dict, data))
+    return from_dict(cls, merge_tables(base_dict, data))
 
 
 def _parse_value(text: str) -> Any:

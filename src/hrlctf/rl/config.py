@@ -2,22 +2,49 @@
 
 ``TrainConfig`` holds the game (a full :class:`~hrlctf.game.config.GameConfig`), the network, PPO's
 hyperparameters and the run settings; it reads from TOML (``preset = "thesis"`` first picks a training
-preset) and takes ``key=value`` overrides such as ``ppo.lr=1e-4`` or ``game.max_steps=100``.
+preset, ``[game] preset = "scouts"`` a game preset) and takes ``key=value`` overrides such as ``ppo.lr=1e-4``,
+``game.max_steps=100`` or ``game.preset=scouts``. A file holding only a game config (``hrlctf play --config``'s
+kind) reads as the default training config playing that game (:func:`train_config_from_table`).
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from pathlib import Path
+from typing import Any, Literal
 
-from ..game.config import ConfigError, GameConfig, ObsConfig, require
+from ..game.config import (
+    PRESETS,
+    ConfigError,
+    GameConfig,
+    ObsConfig,
+    apply_overrides,
+    from_dict,
+    merge_tables,
+    read_toml,
+    require,
+    to_dict,
+)
 from ..game.config import preset as game_preset
 from .networks import NetConfig
 from .shaping import ShapingConfig
 from .switching import HCConfig
 from .teacher import TeacherConfig
 
-__all__ = ["PPOConfig", "SelfPlayConfig", "TrainConfig", "TRAIN_PRESETS", "train_preset"]
+__all__ = [
+    "PPOConfig",
+    "SelfPlayConfig",
+    "TrainConfig",
+    "TRAIN_PRESETS",
+    "train_preset",
+    "GAME_KEYS",
+    "training_game",
+    "train_config_from_table",
+    "load_train_config",
+    "apply_train_overrides",
+]
 
 
 @dataclass(frozen=True)
@@ -278,3 +305,75 @@ def train_preset(name: str) -> TrainConfig:
     if name not in TRAIN_PRESETS:
         raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(TRAIN_PRESETS)}")
     return TRAIN_PRESETS[name]()
+
+
+#: The top-level keys of a game config; a TOML table holding only these (and perhaps ``preset``) is a game config.
+GAME_KEYS = frozenset(f.name for f in dataclasses.fields(GameConfig))
+
+
+def training_game(name: str) -> GameConfig:
+    """The game preset ``name`` as training plays it: observed per agent (``obs.mode = "agent"``, the trainer's
+    convention; a ``[game.obs]`` table can still change it)."""
+    if not isinstance(name, str) or name not in PRESETS:
+        raise ConfigError(f"game.preset = {name!r} is not allowed; expected one of {', '.join(PRESETS)}")
+    g = game_preset(name)
+    return g.replace(obs=replace(g.obs, mode="agent"))
+
+
+def train_config_from_table(data: dict[str, Any], source: str = "the config") -> TrainConfig:
+    """The :class:`TrainConfig` of a TOML table.
+
+    A top-level ``preset`` names a training preset; ``[game] preset = "NAME"`` replaces its game with the game
+    preset ``NAME`` (:func:`training_game`) before the table's other ``game`` keys apply. A table whose keys are
+    all game keys (:data:`GAME_KEYS`, e.g. ``[obs]``, ``[blue.ground]``), or whose ``preset`` is a game preset
+    but no training preset (``scouts``, ``default``), is a game config: it reads as ``[game]`` of the default
+    training config. Mixing game keys and training keys at the top level is a :class:`ConfigError`.
+    """
+    data = dict(data)
+    name = data.get("preset")
+    game_keys = sorted(k for k in data if k in GAME_KEYS)
+    game_only = isinstance(name, str) and name in PRESETS and name not in TRAIN_PRESETS
+    if game_keys or game_only:
+        other = sorted(k for k in data if k not in GAME_KEYS and k != "preset")
+        if other:
+            raise ConfigError(
+                f"{source} mixes game keys ({', '.join(game_keys)}) with training keys ({', '.join(other)}); a "
+                "training config holds the game under [game], e.g. [game] preset = \"scouts\" and [game.obs]"
+            )
+        if name is not None and (not isinstance(name, str) or name not in PRESETS):
+            raise ConfigError(f"preset = {name!r} is not allowed in a game config (keys {', '.join(game_keys)}); "
+                              f"expected one of {', '.join(PRESETS)}")
+        data = {"game": data}
+    cfg = train_preset(data.pop("preset")) if "preset" in data else TrainConfig()
+    game = data.get("game")
+    if isinstance(game, dict) and "preset" in game:
+        game = dict(game)
+        cfg = replace(cfg, game=training_game(game.pop("preset")))
+        data["game"] = game
+    return from_dict(TrainConfig, merge_tables(to_dict(cfg), data))
+
+
+def apply_train_overrides(cfg: TrainConfig, overrides: Iterable[str]) -> TrainConfig:
+    """``key=value`` overrides of a training config in order; ``game.preset=NAME`` replaces the whole game
+    (:func:`training_game`), so later ``game.*`` overrides apply on top of it."""
+    pending: list[str] = []
+    for item in overrides:
+        key, _, value = item.partition("=")
+        if key.strip() == "game.preset":
+            cfg = apply_overrides(cfg, pending) if pending else cfg
+            pending = []
+            cfg = replace(cfg, game=training_game(value.strip().strip("\"'")))
+        else:
+            pending.append(item)
+    return apply_overrides(cfg, pending) if pending else cfg
+
+
+def load_train_config(preset_name: str | None = None, file: str | Path | None = None,
+                      overrides: Iterable[str] = ()) -> TrainConfig:
+    """The training config of the TOML ``file`` (:func:`train_config_from_table`) or else of the training preset
+    ``preset_name`` (None: ``thesis``), then the ``overrides`` (:func:`apply_train_overrides`)."""
+    if file is not None:
+        cfg = train_config_from_table(read_toml(file), source=f"config file {str(file)!r}")
+    else:
+        cfg = train_preset("thesis" if preset_name is None else preset_name)
+    return apply_train_overrides(cfg, overrides)
