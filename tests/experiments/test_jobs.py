@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,11 @@ def make_jobs(root: Path, n: int) -> list[dict[str, Any]]:
     return [{"root": str(root), "out": str(root / "runs" / f"seed{s}"), "seed": s} for s in range(n)]
 
 
+def finished(log: list[str]) -> list[str]:
+    """The runs that the plain log's lines ``[k/n runs] NAME: finished in ... | ETA ...`` name, in order."""
+    return [m.group(1) for line in log if (m := re.fullmatch(r"\[\d+/\d+ runs\] (.+): finished in .+", line))]
+
+
 def strip(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if k not in ("pid", "threads")} for r in results]
 
@@ -51,8 +57,8 @@ def test_workers_give_the_same_results_as_one_process(tmp_path: Path) -> None:
     assert os.getpid() not in pids and 1 <= len(pids) <= 2  # ran in at most two worker processes
     assert all(r["threads"] == 1 for r in pooled)  # one torch thread per worker
     for log in (log1, log2):  # every finished run is logged once, by its folder relative to its root
-        names = sorted(line.split(" (")[0].strip() for line in log)
-        assert names == sorted(str(Path("runs") / f"seed{s}") for s in range(5))
+        assert sorted(finished(log)) == sorted(str(Path("runs") / f"seed{s}") for s in range(5))
+        assert [line.split()[0] for line in log if ": finished in " in line] == [f"[{k}/5" for k in range(1, 6)]
 
 
 def test_one_job_or_one_worker_runs_here(tmp_path: Path) -> None:
@@ -65,8 +71,10 @@ def test_log_names_the_runs() -> None:
     log: list[str] = []
     jobs = [{"out": "/r/a/b", "root": "/r", "seed": 0}, {"out": "plain/out", "seed": 1}, {"seed": 2}]
     assert run_jobs(failing_job, jobs, log=log.append) == [0, 1, 2]
-    assert [line.split(" (")[0] for line in log] == ["  a/b", "  plain/out", "  ?"]
-    assert all(line.endswith(" s)") for line in log)
+    assert finished(log) == ["a/b", "plain/out", "?"]
+    done = [line for line in log if ": finished in " in line]  # each with the count and the ETA
+    assert [line.split()[0] for line in done] == ["[1/3", "[2/3", "[3/3"]
+    assert all(re.search(r": finished in \d+s \| ETA (\d+s|\?)$", line) for line in done)
 
 
 def test_an_error_in_process_names_the_job_and_stops(tmp_path: Path) -> None:
@@ -75,7 +83,8 @@ def test_an_error_in_process_names_the_job_and_stops(tmp_path: Path) -> None:
     log: list[str] = []
     with pytest.raises(ValueError, match=r"run .*seed1 failed: lr = -1 is not allowed"):
         run_jobs(failing_job, jobs, log=log.append)
-    assert [line.split(" (")[0].strip() for line in log] == [str(Path("runs") / "seed0")]  # later jobs never ran
+    assert finished(log) == [str(Path("runs") / "seed0")]  # later jobs never ran
+    assert not any("seed2" in line or "seed3" in line for line in log)
 
 
 def test_an_error_in_a_worker_surfaces_in_the_caller(tmp_path: Path) -> None:

@@ -33,6 +33,7 @@ def add_eval(sub: Subparsers) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     """Evaluate the policy ``run`` (read once) against each of ``--opponents``."""
     from ..players import policy_path
+    from ..progress import GameBoard
     from ..rl.checkpoint import checkpoint_file
     from ..rl.evaluate import evaluate, format_markdown, write_report
     from ..rl.policy import load_policy
@@ -49,7 +50,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     def make(c: Any, t: int) -> Any:
         return policy.player(c, t, args.deterministic)
 
-    rows = evaluate(make, policy.train_cfg.game, names, args.games, team=team, seed=args.seed)
+    board = GameBoard(names, args.games)  # a live display on a terminal, a line per batch otherwise
+    try:
+        rows = evaluate(make, policy.train_cfg.game, names, args.games, team=team, seed=args.seed,
+                        progress=board.update)
+    finally:
+        board.close()
     title = f"{run} vs heuristics ({args.games} games each{', most likely actions' if args.deterministic else ''})"
     print(format_markdown(rows, title))
     out = Path(args.out) if args.out else (Path(f"eval-{Path(run).stem}") if shipped else checkpoint_file(run).parent)

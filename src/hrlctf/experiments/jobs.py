@@ -5,18 +5,29 @@ a picklable dict and executed by a module-level function, so the same list runs 
 
 - ``local`` with ``workers = 1``: in this process, in order;
 - ``local`` with ``workers > 1``: a :class:`concurrent.futures.ProcessPoolExecutor` (spawned processes, one
-  torch thread each; on this 2-core machine two workers give 1.2-1.4x the throughput of one process);
+  torch thread each; see docs/performance.md for what two workers give on two cores);
 - ``ray``: one Ray task per run on ``ray.init(address=...)`` (a local Ray instance when the address is empty).
+
+Progress is the same on every backend (:class:`~hrlctf.progress.RunBoard`): this process reads each run
+folder's ``progress.csv`` (one row per training iteration) every ``poll_s`` seconds, so a run in a worker
+process or a Ray task shows its steps (or episodes), steps/s and win rate, and reports finishes as they happen.
+A job whose folder holds ``done.json`` has finished before: it says ``skipped (finished)`` and its function runs
+here (it only reads the result back).
 """
 
 from __future__ import annotations
 
-import time
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run_jobs"]
+from ..progress import ProgressOptions, RunBoard
+
+__all__ = ["run_jobs", "job_name", "last_row"]
+
+#: The ``progress.csv`` column that counts each unit of a job's ``"total"``.
+_COLUMN = {"steps": "global_step", "episodes": "episodes"}
 
 
 def _one_thread() -> None:
@@ -25,40 +36,151 @@ def _one_thread() -> None:
     torch.set_num_threads(1)
 
 
-def run_jobs(fn: Callable[[dict[str, Any]], Any], jobs: list[dict[str, Any]], *, backend: str = "local",
-             workers: int = 1, address: str = "", log: Callable[[str], None] = print) -> list[Any]:
-    """``[fn(job) for job in jobs]`` on ``backend``; a job's ``"out"`` (relative to its ``"root"``, when given)
-    is logged as it finishes. A failing run raises here, in the caller."""
-    def name(j: dict[str, Any]) -> str:
-        out = Path(j.get("out", "?"))
-        return str(out.relative_to(j["root"])) if "root" in j else str(out)
+def job_name(job: dict[str, Any]) -> str:
+    """A job's ``"out"``, relative to its ``"root"`` when given (``"?"`` without one)."""
+    out = Path(job.get("out", "?"))
+    return str(out.relative_to(job["root"])) if "root" in job else str(out)
 
+
+def last_row(progress_csv: Path) -> dict[str, str] | None:
+    """The last complete row of a ``progress.csv`` being written (None: no file, or no row yet)."""
+    try:
+        with open(progress_csv, "rb") as f:
+            header = f.readline().decode().strip().split(",")
+            f.seek(0, 2)
+            size = f.tell()
+            f.seek(max(0, size - 65536))
+            tail = f.read().decode(errors="replace")
+    except OSError:
+        return None
+    lines = tail.split("\n")[:-1]  # the text after the last newline may be a row being written
+    if not lines or (len(lines) == 1 and size <= 65536):
+        return None  # the header alone
+    values = lines[-1].strip().split(",")
+    return dict(zip(header, values, strict=False)) if len(values) == len(header) else None
+
+
+def _float(row: dict[str, str], key: str) -> float:
+    try:
+        return float(row.get(key, "nan"))
+    except ValueError:
+        return float("nan")
+
+
+class _Watcher(threading.Thread):
+    """Reads the running jobs' ``progress.csv`` every ``poll_s`` seconds and reports them on ``board``."""
+
+    def __init__(self, board: RunBoard, poll_s: float) -> None:
+        super().__init__(daemon=True)
+        self.board, self.poll_s = board, poll_s
+        self.jobs: dict[str, dict[str, Any]] = {}
+        self.lock = threading.Lock()
+        self.halt = threading.Event()
+
+    def add(self, job: dict[str, Any]) -> None:
+        with self.lock:
+            self.jobs[job_name(job)] = job
+        self.board.start(job_name(job), job.get("total"), job.get("unit", "steps"))
+
+    def remove(self, job: dict[str, Any]) -> None:
+        with self.lock:
+            self.jobs.pop(job_name(job), None)
+        self.poll_once()
+
+    def poll_once(self) -> None:
+        with self.lock:
+            jobs = list(self.jobs.items())
+        for name, job in jobs:
+            if "out" not in job:
+                continue
+            row = last_row(Path(job["out"]) / "progress.csv")
+            if row is not None:
+                done = _float(row, _COLUMN.get(job.get("unit", "steps"), "global_step"))
+                if done == done:
+                    self.board.update(name, done, _float(row, "steps_per_s"), _float(row, "win_rate"))
+
+    def run(self) -> None:
+        while not self.halt.wait(self.poll_s):
+            self.poll_once()
+
+
+def run_jobs(fn: Callable[[dict[str, Any]], Any], jobs: list[dict[str, Any]], *, backend: str = "local",
+             workers: int = 1, address: str = "", log: Callable[[str], None] = print, title: str = "runs",
+             options: ProgressOptions | None = None) -> list[Any]:
+    """``[fn(job) for job in jobs]`` on ``backend``, with progress shown under ``title``. A job's ``"total"`` and
+    ``"unit"`` (``steps``, the default, or ``episodes``) say how far its run goes. A failing run raises here,
+    in the caller."""
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend = {backend!r} is not allowed; expected 'local' or 'ray'")
+    options = options or ProgressOptions()
+    board = RunBoard(title, len(jobs), log=log, options=options)
+    results: list[Any] = [None] * len(jobs)
+    todo = []
+    try:
+        for k, j in enumerate(jobs):  # runs that finished before: read back here
+            if "out" in j and (Path(j["out"]) / "done.json").exists():
+                results[k] = fn(j)
+                board.skip(job_name(j))
+            else:
+                todo.append(k)
+        watcher = _Watcher(board, options.poll_s)
+        watcher.start()
+        try:
+            _dispatch(fn, jobs, todo, results, watcher, backend=backend, workers=workers, address=address)
+        finally:
+            watcher.halt.set()
+    finally:
+        board.close()
+    return results
+
+
+def _dispatch(fn: Callable[[dict[str, Any]], Any], jobs: list[dict[str, Any]], todo: list[int],
+              results: list[Any], watcher: _Watcher, *, backend: str, workers: int, address: str) -> None:
+    """Run ``jobs[k]`` for ``k`` in ``todo`` into ``results``, telling ``watcher`` when each starts and ends."""
     if backend == "ray":
         import ray
 
         if not ray.is_initialized():
             ray.init(address=address or None, include_dashboard=False, log_to_driver=False)
         remote = ray.remote(num_cpus=1)(fn)
-        return list(ray.get([remote.remote(j) for j in jobs]))
-    if backend != "local":
-        raise ValueError(f"backend = {backend!r} is not allowed; expected 'local' or 'ray'")
-    if workers > 1 and len(jobs) > 1:
+        refs = {}
+        for k in todo:
+            refs[remote.remote(jobs[k])] = k
+            watcher.add(jobs[k])
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1, timeout=watcher.poll_s)
+            for ref in ready:
+                k = refs[ref]
+                results[k] = ray.get(ref)  # re-raises a task's error here
+                watcher.remove(jobs[k])
+                watcher.board.finish(job_name(jobs[k]))
+        return
+    if workers > 1 and len(todo) > 1:
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        t0 = time.time()
-        results: list[Any] = [None] * len(jobs)
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=mp.get_context("spawn"),
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=mp.get_context("spawn"),
                                  initializer=_one_thread) as pool:
-            futures = {pool.submit(fn, j): k for k, j in enumerate(jobs)}
-            for fut in as_completed(futures):
-                k = futures[fut]
-                results[k] = fut.result()  # re-raises a worker's error here
-                log(f"  {name(jobs[k])} (stage at {time.time() - t0:.0f} s)")
-        return results
-    results = []
-    for j in jobs:
-        t0 = time.time()
-        results.append(fn(j))
-        log(f"  {name(j)} ({time.time() - t0:.0f} s)")
-    return results
+            futures = {pool.submit(fn, jobs[k]): k for k in todo}
+            started: set[int] = set()
+            pending = set(futures)
+            while pending:
+                for fut in pending:  # a job shows once a worker has taken it
+                    if futures[fut] not in started and (fut.running() or fut.done()):
+                        started.add(futures[fut])
+                        watcher.add(jobs[futures[fut]])
+                done, pending = wait(pending, timeout=watcher.poll_s, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    k = futures[fut]
+                    results[k] = fut.result()  # re-raises a worker's error here
+                    if k not in started:
+                        watcher.add(jobs[k])
+                    watcher.remove(jobs[k])
+                    watcher.board.finish(job_name(jobs[k]))
+        return
+    for k in todo:
+        watcher.add(jobs[k])
+        results[k] = fn(jobs[k])
+        watcher.remove(jobs[k])
+        watcher.board.finish(job_name(jobs[k]))

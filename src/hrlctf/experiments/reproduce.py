@@ -34,6 +34,7 @@ import numpy as np
 
 from ..game.config import ConfigError, GameConfig, apply_overrides, dump_toml, require
 from ..game.config import preset as game_preset
+from ..progress import ProgressOptions
 from ..rl.checkpoint import has_checkpoint
 from ..rl.config import FAST_PPO, SUB_POLICY_GAMES, TrainConfig, train_preset
 from ..rl.hierarchy import SubPolicyLibrary
@@ -212,13 +213,20 @@ def _run_job(job: dict[str, Any]) -> str:
     return str(out)
 
 
-def _map(cfg: ReproduceConfig, jobs: list[dict[str, Any]], log: Callable[[str], None]) -> list[str]:
-    return run_jobs(_run_job, jobs, backend=cfg.backend, workers=cfg.workers, address=cfg.ray_address, log=log)
+def _map(cfg: ReproduceConfig, jobs: list[dict[str, Any]], log: Callable[[str], None], title: str,
+         options: ProgressOptions | None) -> list[str]:
+    for j in jobs:  # how far each run goes, for its progress
+        j["total"], j["unit"] = (j["train"].total_steps, "steps") if j["kind"] == "train" else \
+            (cfg.adapt_episodes, "episodes")
+    return run_jobs(_run_job, jobs, backend=cfg.backend, workers=cfg.workers, address=cfg.ray_address, log=log,
+                    title=title, options=options)
 
 
 # ---------------------------------------------------------------------------------------------- pipeline
-def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run (or resume) the whole experiment into ``out``; returns the report's data (also written)."""
+def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] = print,
+              options: ProgressOptions | None = None) -> dict[str, Any]:
+    """Run (or resume) the whole experiment into ``out``; returns the report's data (also written). Each stage's
+    runs show their progress (:func:`~hrlctf.experiments.jobs.run_jobs`; ``options`` chooses the display)."""
     cfg.validate()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -236,7 +244,7 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
         log(stage("sub-policies"))
         names = list(SUB_POLICY_GAMES)
         _map(cfg, [{**common, "kind": "train", "train": sub_policy_config(cfg, n), "out": str(out / "sub" / n),
-                    "steady": False} for n in names], log)
+                    "steady": False} for n in names], log, "sub-policies", options)
         if not library.exists():
             SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names}).save(library)
     log(stage("source policies"))
@@ -246,7 +254,7 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
         for k in range(cfg.source_replicates):
             jobs.append({**common, "kind": "train", "train": source_config(cfg, m, library, k),
                          "out": str(out / "source" / f"{m}-r{k}"), "steady": True})
-    _map(cfg, jobs, log)
+    _map(cfg, jobs, log, "source policies", options)
     log(stage("adaptation"))
     jobs = []
     for m in cfg.methods:
@@ -256,7 +264,7 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
                 jobs.append({**common, "kind": "adapt", "source": str(src), "target": target,
                              "seed": cfg.seed + 7919 * (r + 1), "out": str(out / "adapt" / m / target / f"r{r}"),
                              "finetune": m in _FINETUNED})
-    _map(cfg, jobs, log)
+    _map(cfg, jobs, log, "adaptation", options)
     log(stage("report"))
     report = build_report(cfg, out)
     end = time.time()

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from ..game.config import ConfigError, apply_overrides, dump_toml
+from ..progress import ProgressOptions
 from ..rl.checkpoint import has_checkpoint
 from ..rl.config import TrainConfig
 from ..rl.trainer import Trainer
@@ -96,12 +97,13 @@ def _curve_figures(progress: Path, window: int, target: float) -> dict[str, Any]
 
 def sweep(base: TrainConfig, grid: dict[str, list[str]], out: str | Path, *, window: int = 64,
           target: float = 0.5, backend: str = "local", workers: int = 1, address: str = "",
-          log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+          log: Callable[[str], None] = print, options: ProgressOptions | None = None) -> list[dict[str, Any]]:
     """Train ``base`` once per combination of ``grid`` into ``out/<combo>``; write the table and heat map.
 
     Every combination is validated before anything trains (a bad key or value is a :class:`ConfigError`
     naming it). Returns one dict per combination (``combo``, ``win_rate``, ``minutes``, ``episodes_to_target``,
-    ...), in grid order.
+    ...), in grid order. The runs show their progress (:func:`~hrlctf.experiments.jobs.run_jobs`; ``options``
+    chooses the display).
     """
     if not grid:
         raise ConfigError("grid is empty; give at least one key=v1,v2,... (e.g. ppo.lr=1e-4,3e-4)")
@@ -116,9 +118,10 @@ def sweep(base: TrainConfig, grid: dict[str, list[str]], out: str | Path, *, win
         combo = dict(zip(keys, values, strict=True))
         cfg = apply_overrides(replace(base, tensorboard=False), [f"{k}={v}" for k, v in combo.items()])
         jobs.append({"train": cfg, "combo": combo, "out": str(out / _name(combo)), "root": str(out),
-                     "window": window, "target": target})
+                     "total": cfg.total_steps, "unit": "steps", "window": window, "target": target})
     (out / "sweep.toml").write_text(dump_toml(base))
-    results = run_jobs(_job, jobs, backend=backend, workers=workers, address=address, log=log)
+    results = run_jobs(_job, jobs, backend=backend, workers=workers, address=address, log=log, title="sweep",
+                       options=options)
     with open(out / "sweep.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow([*keys, "win_rate", "episodes_to_target", "minutes", "steps_per_s", "global_step", "episodes"])

@@ -34,9 +34,11 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
 
 
 def play_games(cfg: GameConfig, players: tuple[Any, Any], games: int, seed: int = 0, batch: int = 100,
-               engine: Engine | None = None) -> dict[str, np.ndarray]:
+               engine: Engine | None = None, on_batch: Callable[[int, np.ndarray], None] | None = None
+               ) -> dict[str, np.ndarray]:
     """Play ``games`` games (game ``i`` seeded ``seed + i``) between ``players = (blue, red)``; each has the
-    ``seed / reset / act(state)`` interface. Returns per-game ``winner``, ``reason`` and ``length``."""
+    ``seed / reset / act(state)`` interface. Returns per-game ``winner``, ``reason`` and ``length``.
+    ``on_batch(games_done, winners)`` is called after each batch with the winners of all games so far."""
     eng = engine if engine is not None else Engine(cfg)
     winners, reasons, lengths = [], [], []
     for start in range(0, games, batch):
@@ -56,19 +58,29 @@ def play_games(cfg: GameConfig, players: tuple[Any, Any], games: int, seed: int 
         winners.append(state.winner.copy())
         reasons.append(state.reason.copy())
         lengths.append(state.t.copy())
+        if on_batch is not None:
+            on_batch(start + m, np.concatenate(winners))
     return {"winner": np.concatenate(winners), "reason": np.concatenate(reasons), "length": np.concatenate(lengths)}
 
 
 def evaluate(make_player: Callable[[GameConfig, int], Any], cfg: GameConfig, opponents: list[str], games: int,
-             team: int = 0, seed: int = 0) -> list[dict[str, Any]]:
-    """Rates of the player made by ``make_player(cfg, team)`` against each opponent in ``opponents``."""
+             team: int = 0, seed: int = 0, progress: Callable[[str, int, int], None] | None = None
+             ) -> list[dict[str, Any]]:
+    """Rates of the player made by ``make_player(cfg, team)`` against each opponent in ``opponents``;
+    ``progress(opponent, games_done, wins)`` is called after each batch of games (e.g.
+    :meth:`hrlctf.progress.GameBoard.update`)."""
     rows = []
     eng = Engine(cfg)
     for name in opponents:
         me = make_player(cfg, team)
         other = make_opponent(name, cfg, 1 - team)
         players = (me, other) if team == 0 else (other, me)
-        res = play_games(cfg, players, games, seed=seed, engine=eng)
+
+        def batch_done(done: int, winners: np.ndarray, name: str = name) -> None:
+            if progress is not None:
+                progress(name, done, int((winners == team).sum()))
+
+        res = play_games(cfg, players, games, seed=seed, engine=eng, on_batch=batch_done)
         w = res["winner"]
         row: dict[str, Any] = {"opponent": name, "games": games}
         for key, code in (("win", team), ("draw", 2), ("loss", 1 - team)):

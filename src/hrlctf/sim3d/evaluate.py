@@ -51,7 +51,8 @@ def sim_to_sim(cfg: GameConfig, blue: PolicyMaker | str | Path, red: PolicyMaker
     """Play ``games`` games of ``blue(cfg, 0)`` against ``red(cfg, 1)`` in 2D and in 3D (game ``i`` on seed
     ``seed + i`` in both); returns one row per world (``"2d"``, ``"3d"``) with blue's rates, plus per-game
     ``winners`` and, for 3D, the mean real-time factor and the planner faults. ``blue`` and ``red`` may be names
-    of :mod:`hrlctf.players` (a trained policy is read once)."""
+    of :mod:`hrlctf.players` (a trained policy is read once). ``progress(i, world)`` is called after game ``i``
+    of ``"3d"`` and after each batch of ``"2d"`` games (``i`` the last game of the batch)."""
     if games < 1:
         raise ValueError(f"games = {games} is not allowed; expected at least 1")
     if isinstance(blue, (str, Path)):
@@ -60,11 +61,14 @@ def sim_to_sim(cfg: GameConfig, blue: PolicyMaker | str | Path, red: PolicyMaker
         red = open_policy(red)
     engine = Engine(cfg, parallel=False)
     t0 = time.perf_counter()
-    res2 = play_games(cfg, (blue(cfg, 0), red(cfg, 1)), games, seed=seed, batch=min(games, 100), engine=engine)
+    def batch_done(done: int, _winners: np.ndarray) -> None:
+        if progress is not None:
+            progress(done - 1, "2d")
+
+    res2 = play_games(cfg, (blue(cfg, 0), red(cfg, 1)), games, seed=seed, batch=min(games, 100), engine=engine,
+                      on_batch=batch_done)
     row2 = {"world": "2d", **rates(res2["winner"], res2["length"]), "winners": res2["winner"].tolist(),
             "wall_s": time.perf_counter() - t0}
-    if progress is not None:
-        progress(games - 1, "2d")
     winners, lengths, rtf, faults = [], [], [], 0
     t0 = time.perf_counter()
     for i in range(games):
