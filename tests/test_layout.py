@@ -19,7 +19,7 @@ ALLOWED: dict[str, set[str]] = {
     "sim3d": {"game", "envs", "rl", "players"},
     "cli": {"game", "envs", "rl", "players", "experiments", "sim3d"},
 }
-LEAVES = {"", "registration"}  # hrlctf/__init__.py (the version) and the Gymnasium registration
+LEAVES = {"", "registration", "progress"}  # hrlctf/__init__.py (the version), the Gymnasium registration, progress
 MAX_LINES = 600
 MAX_PARAMS = 12
 

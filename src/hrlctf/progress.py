@@ -231,7 +231,8 @@ class GameBoard:
 
     def __init__(self, opponents: list[str], games: int, *, log: Log = print, options: ProgressOptions | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        self.opponents, self.games, self.options, self.clock = list(opponents), games, options or ProgressOptions()
+        self.opponents, self.games, self.clock = list(opponents), games, clock
+        self.options = options or ProgressOptions()
         self.done: dict[str, int] = dict.fromkeys(self.opponents, 0)
         self.t0 = clock()
         self._view = _Display("eval", len(self.opponents), "opponents", self.options, log)

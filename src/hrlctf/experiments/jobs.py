@@ -83,13 +83,16 @@ class _Watcher(threading.Thread):
         self.board.start(job_name(job), job.get("total"), job.get("unit", "steps"))
 
     def remove(self, job: dict[str, Any]) -> None:
+        """Stop watching ``job`` (finished), after reading its last row."""
+        self.poll_once([(job_name(job), job)])
         with self.lock:
             self.jobs.pop(job_name(job), None)
-        self.poll_once()
 
-    def poll_once(self) -> None:
-        with self.lock:
-            jobs = list(self.jobs.items())
+    def poll_once(self, jobs: list[tuple[str, dict[str, Any]]] | None = None) -> None:
+        """Report the last row of each of ``jobs`` (default: all watched)."""
+        if jobs is None:
+            with self.lock:
+                jobs = list(self.jobs.items())
         for name, job in jobs:
             if "out" not in job:
                 continue
