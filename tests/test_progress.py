@@ -37,7 +37,7 @@ def test_run_board_plain_lines_carry_counts_and_eta() -> None:
     board.skip("source/ppo-r0")
     board.start("source/fixed-r0", total=1000, unit="steps")
     clock.t += 10
-    board.update("source/fixed-r0", 0, 0.0, float("nan"))  # the first row seen: the run's starting point
+    board.update("source/fixed-r0", 0, 0.0, float("nan"))  # the header row alone
     clock.t += 10
     board.update("source/fixed-r0", 250, 1234.4, 0.4)  # within every_s of the last line: not logged
     clock.t += 30
@@ -60,8 +60,8 @@ def test_run_board_plain_lines_carry_counts_and_eta() -> None:
 def test_a_resumed_run_counts_only_the_work_of_this_call() -> None:
     clock, log = Clock(), []
     board = RunBoard("adaptation", 1, log=log.append, options=ProgressOptions(mode="plain", every_s=0), clock=clock)
-    board.start("adapt/ppo/weak/r0", total=100, unit="episodes")
-    board.update("adapt/ppo/weak/r0", 60)  # done before this call
+    board.start("adapt/ppo/weak/r0", total=100, unit="episodes", base=60)  # 60 done before this call
+    assert board.eta() is None
     clock.t += 20
     board.update("adapt/ppo/weak/r0", 80)  # half of what was left, in 20 s
     assert board.eta() == pytest.approx(20.0)

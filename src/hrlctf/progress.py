@@ -128,11 +128,10 @@ class _Run:
     total: float | None
     unit: str
     done: float = 0.0
-    base: float = 0.0  # done when this call first saw the run (a resumed run's earlier work)
+    base: float = 0.0  # done before this call (a resumed run's earlier work)
     speed: float = float("nan")
     win: float = float("nan")
     logged: float = -math.inf
-    seen: bool = False
     started: float = field(default_factory=time.monotonic)
 
 
@@ -174,10 +173,11 @@ class RunBoard:
                           f"ETA {format_duration(self.eta())}")
 
     # ------------------------------------------------------------------ events
-    def start(self, name: str, total: float | None = None, unit: str = "steps") -> None:
-        """Run ``name`` (of ``total`` ``unit``, when known) has started."""
+    def start(self, name: str, total: float | None = None, unit: str = "steps", base: float = 0.0) -> None:
+        """Run ``name`` (of ``total`` ``unit``, when known; ``base`` of them done before, by a run being
+        resumed) has started."""
         with self._lock:
-            self.runs[name] = _Run(total, unit, started=self.clock())
+            self.runs[name] = _Run(total, unit, done=base, base=base, started=self.clock())
             self._view.line(f"{self.counts()} {name}: started{self._suffix()}")
             self._view.item(name, 0, total, "")
             self._refresh()
@@ -188,8 +188,6 @@ class RunBoard:
             r = self.runs.get(name)
             if r is None:
                 return
-            if not r.seen:
-                r.seen, r.base = True, min(done, r.total or done)
             r.done, r.speed, r.win = done, speed, win
             info = f"{speed:,.0f} steps/s  win {_rate(win)}" if speed == speed else f"win {_rate(win)}"
             self._view.item(name, done, r.total, info)

@@ -83,3 +83,19 @@ def test_last_row_reads_only_complete_rows(tmp_path: Path) -> None:
     assert last_row(p) == {"iteration": "1", "global_step": "256"}
     p.write_text("iteration,global_step\n" + "".join(f"{i},{i * 256}\n" for i in range(1, 20_000)))
     assert last_row(p) == {"iteration": "19999", "global_step": str(19999 * 256)}
+
+
+def test_ray_tasks_report_progress_and_finishes(tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        log: list[str] = []
+        assert run_jobs(logging_job, make_jobs(tmp_path, 2), backend="ray", log=log.append, options=FAST) == [1024] * 2
+        again: list[str] = []
+        run_jobs(logging_job, make_jobs(tmp_path, 2), backend="ray", log=again.append, options=FAST)
+    finally:
+        ray.shutdown()
+    assert any(re.search(r"run[01]: [\d,]+/1,024 steps \(\d+%\), 1,000 steps/s", line) for line in log), log
+    done = [line for line in log if ": finished in " in line]
+    assert [line.split()[0] for line in done] == ["[1/2", "[2/2"] and done[-1].endswith("| ETA 0s")
+    assert again == ["[1/2 runs] run0: skipped (finished) | ETA ?", "[2/2 runs] run1: skipped (finished) | ETA 0s"]

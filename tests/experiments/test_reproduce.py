@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from dataclasses import replace
 
 import pytest
@@ -54,8 +55,17 @@ def test_tiny_reproduction_writes_the_table_and_resumes(tmp_path):
     # a second call finds every run finished: nothing is retrained, the report is rebuilt identically
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")}
     assert len(stamps) == 3 + 3 + 12
-    again = reproduce(replace(cfg, workers=1), out, log=lambda _: None)
+    again_log: list[str] = []
+    again = reproduce(replace(cfg, workers=1), out, log=again_log.append)
     assert again["rows"] == rows
+    # the plain log: every run finished once, with the stage's count and an ETA; a rerun skips each, saying so
+    done = [line for line in logs if ": finished in " in line]
+    assert len(done) == 3 + 3 + 12 and all(re.search(r" \| ETA (\d+s|\d+m\d\ds|\?)$", line) for line in done)
+    assert sum(line.startswith("[3/3 runs] ") for line in done) == 2 and done[-1].startswith("[12/12 runs] adapt/")
+    assert any(line.startswith("stage 3: adaptation") for line in logs)
+    skipped = [line for line in again_log if line.endswith("skipped (finished)", 0, line.rfind(" | ETA"))]
+    assert len(skipped) == 18 and not any(": started" in line or ": finished" in line for line in again_log)
+    assert "[12/12 runs] adapt/ppo/slow/r1: skipped (finished) | ETA 0s" in again_log
     assert {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")} == stamps
 
 

@@ -30,13 +30,22 @@ def test_sweep_trains_every_combination_and_resumes(tmp_path, capsys):
     cfg = (out / "lr=3e-3_epochs=4" / "config.toml").read_text()
     assert "lr = 0.003" in cfg and "epochs = 4" in cfg
     assert (out / "fig4_3_sweep.png").stat().st_size > 0
-    assert "best win rate" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "best win rate" in printed
+    # not a terminal: a line per event, each with the count of runs and an ETA
+    done = [line for line in printed.splitlines() if ": finished in " in line]
+    assert [line.split()[0] for line in done] == ["[1/4", "[2/4", "[3/4", "[4/4"]
+    assert done[0].startswith("[1/4 runs] lr=1e-4_epochs=1: finished in ") and done[-1].endswith(" | ETA 0s")
     # the largest step and the most epochs learn the 1 v 1 fastest: a sweep that can tell settings apart
     res = {tuple(r["combo"].values()): r for r in json.loads((out / "sweep.json").read_text())["results"]}
     assert res[("3e-3", "4")]["win_rate"] > res[("1e-4", "1")]["win_rate"]
     stamps = {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")}
     assert main(args) == 0  # finished runs are skipped
     assert {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")} == stamps
+    printed = capsys.readouterr().out
+    assert [line for line in printed.splitlines() if line.startswith("[")] == [
+        f"[{k + 1}/4 runs] {name}: skipped (finished) | ETA {'0s' if k == 3 else '?'}" for k, name in
+        enumerate(["lr=1e-4_epochs=1", "lr=1e-4_epochs=4", "lr=3e-3_epochs=1", "lr=3e-3_epochs=4"])]
 
 
 def test_sweep_errors(tmp_path, capsys):

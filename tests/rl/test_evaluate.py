@@ -153,6 +153,18 @@ def test_evaluate_counts_every_game_once(team: int) -> None:
     assert stay["win"] > 0.5  # A* against units that never move takes the flag in most games
 
 
+def test_progress_is_reported_after_each_batch() -> None:
+    cfg = small_cfg()
+    calls: list[tuple[int, np.ndarray]] = []
+    res = play_games(cfg, players(cfg, "random"), 23, seed=4, batch=10, on_batch=lambda n, w: calls.append((n, w)))
+    assert [n for n, _ in calls] == [10, 20, 23]
+    assert all(np.array_equal(w, res["winner"][:n]) for n, w in calls)  # the winners of the games so far
+    seen: list[tuple[str, int, int]] = []
+    rows = evaluate(lambda c, t: make_opponent("astar", c, t), cfg, ["stay", "random"], 9, team=1, seed=2,
+                    progress=lambda *a: seen.append(a))
+    assert seen == [(r["opponent"], 9, round(r["win"] * 9)) for r in rows]
+
+
 # --------------------------------------------------------------------------------------------
 # the report
 

@@ -78,9 +78,15 @@ class _Watcher(threading.Thread):
         self.halt = threading.Event()
 
     def add(self, job: dict[str, Any]) -> None:
+        """Watch ``job`` (started), from what its folder's ``progress.csv`` holds already (a resumed run)."""
+        before = self._done(job, last_row(Path(job["out"]) / "progress.csv") if "out" in job else None)
+        self.board.start(job_name(job), job.get("total"), job.get("unit", "steps"), before if before == before else 0)
         with self.lock:
             self.jobs[job_name(job)] = job
-        self.board.start(job_name(job), job.get("total"), job.get("unit", "steps"))
+
+    @staticmethod
+    def _done(job: dict[str, Any], row: dict[str, str] | None) -> float:
+        return float("nan") if row is None else _float(row, _COLUMN.get(job.get("unit", "steps"), "global_step"))
 
     def remove(self, job: dict[str, Any]) -> None:
         """Stop watching ``job`` (finished), after reading its last row."""
@@ -97,10 +103,9 @@ class _Watcher(threading.Thread):
             if "out" not in job:
                 continue
             row = last_row(Path(job["out"]) / "progress.csv")
-            if row is not None:
-                done = _float(row, _COLUMN.get(job.get("unit", "steps"), "global_step"))
-                if done == done:
-                    self.board.update(name, done, _float(row, "steps_per_s"), _float(row, "win_rate"))
+            done = self._done(job, row)
+            if row is not None and done == done:
+                self.board.update(name, done, _float(row, "steps_per_s"), _float(row, "win_rate"))
 
     def run(self) -> None:
         while not self.halt.wait(self.poll_s):
@@ -163,14 +168,16 @@ def _dispatch(fn: Callable[[dict[str, Any]], Any], jobs: list[dict[str, Any]], t
         import multiprocessing as mp
         from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=mp.get_context("spawn"),
-                                 initializer=_one_thread) as pool:
+        n = min(workers, len(todo))
+        with ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"), initializer=_one_thread) as pool:
             futures = {pool.submit(fn, jobs[k]): k for k in todo}
             started: set[int] = set()
             pending = set(futures)
             while pending:
-                for fut in pending:  # a job shows once a worker has taken it
-                    if futures[fut] not in started and (fut.running() or fut.done()):
+                # a job shows once a worker has taken it: the pool queues one job ahead, so at most n at a time
+                for fut in sorted(pending, key=futures.__getitem__):
+                    running = sum(f in pending and futures[f] in started for f in futures)
+                    if futures[fut] not in started and running < n and (fut.running() or fut.done()):
                         started.add(futures[fut])
                         watcher.add(jobs[futures[fut]])
                 done, pending = wait(pending, timeout=watcher.poll_s, return_when=FIRST_COMPLETED)
