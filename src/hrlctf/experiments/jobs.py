@@ -10,7 +10,8 @@ a picklable dict and executed by a module-level function, so the same list runs 
 
 Progress is the same on every backend (:class:`~hrlctf.progress.RunBoard`): this process reads each run
 folder's ``progress.csv`` (one row per training iteration) every ``poll_s`` seconds, so a run in a worker
-process or a Ray task shows its steps (or episodes), steps/s and win rate, and reports finishes as they happen.
+process or a Ray task shows its steps (or episodes), steps/s and win rate, and reports finishes as they happen
+(a Ray task shows once its run has written ``progress.csv``: Ray queues the tasks beyond its CPUs).
 A job whose folder holds ``done.json`` has finished before: it says ``skipped (finished)`` and its function runs
 here (it only reads the result back).
 """
@@ -18,6 +19,7 @@ here (it only reads the result back).
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -74,6 +76,7 @@ class _Watcher(threading.Thread):
         super().__init__(daemon=True)
         self.board, self.poll_s = board, poll_s
         self.jobs: dict[str, dict[str, Any]] = {}
+        self.queued: dict[str, tuple[dict[str, Any], float]] = {}
         self.lock = threading.Lock()
         self.halt = threading.Event()
 
@@ -84,12 +87,34 @@ class _Watcher(threading.Thread):
         with self.lock:
             self.jobs[job_name(job)] = job
 
+    def queue(self, job: dict[str, Any]) -> None:
+        """Watch for ``job`` (sent to Ray) to start: its ``progress.csv`` written from now on."""
+        with self.lock:
+            self.queued[job_name(job)] = (job, time.time())
+
+    def _check_queued(self) -> None:
+        with self.lock:
+            queued = list(self.queued.items())
+        for name, (job, since) in queued:
+            try:
+                began = (Path(job["out"]) / "progress.csv").stat().st_mtime >= since - 1.0
+            except (OSError, KeyError):
+                began = False
+            if began:
+                with self.lock:
+                    self.queued.pop(name, None)
+                self.add(job)
+
     @staticmethod
     def _done(job: dict[str, Any], row: dict[str, str] | None) -> float:
         return float("nan") if row is None else _float(row, _COLUMN.get(job.get("unit", "steps"), "global_step"))
 
     def remove(self, job: dict[str, Any]) -> None:
         """Stop watching ``job`` (finished), after reading its last row."""
+        with self.lock:
+            was_queued = self.queued.pop(job_name(job), None) is not None
+        if was_queued:
+            self.add(job)
         self.poll_once([(job_name(job), job)])
         with self.lock:
             self.jobs.pop(job_name(job), None)
@@ -109,6 +134,7 @@ class _Watcher(threading.Thread):
 
     def run(self) -> None:
         while not self.halt.wait(self.poll_s):
+            self._check_queued()
             self.poll_once()
 
 
@@ -137,6 +163,7 @@ def run_jobs(fn: Callable[[dict[str, Any]], Any], jobs: list[dict[str, Any]], *,
             _dispatch(fn, jobs, todo, results, watcher, backend=backend, workers=workers, address=address)
         finally:
             watcher.halt.set()
+            watcher.join()
     finally:
         board.close()
     return results
@@ -154,7 +181,7 @@ def _dispatch(fn: Callable[[dict[str, Any]], Any], jobs: list[dict[str, Any]], t
         refs = {}
         for k in todo:
             refs[remote.remote(jobs[k])] = k
-            watcher.add(jobs[k])
+            watcher.queue(jobs[k])  # shown once its run writes progress.csv (Ray queues tasks past the CPUs)
         pending = list(refs)
         while pending:
             ready, pending = ray.wait(pending, num_returns=1, timeout=watcher.poll_s)
