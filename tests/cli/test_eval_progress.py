@@ -20,3 +20,10 @@ def test_eval_prints_games_done_per_opponent(tmp_path, capsys):
     assert re.fullmatch(r"\[2/2 opponents\] random: 3/3 games, win (\d\.\d\d) \| ETA 0s", progress[1])
     assert lines.index(progress[-1]) < next(i for i, line in enumerate(lines) if line.startswith("## "))
     assert (tmp_path / "ev" / "eval.json").exists()
+
+
+def test_eval_of_a_shipped_policy_is_titled_by_its_name(tmp_path, capsys):
+    assert main(["eval", "ppo", "--opponents", "stay", "--games", "1", "--out", str(tmp_path / "ev")]) == 0
+    title = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("## "))
+    assert title.startswith("## ppo vs heuristics (1 games each"), title
+    assert "ppo vs heuristics" in (tmp_path / "ev" / "eval.md").read_text()

@@ -56,7 +56,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
                         progress=board.update)
     finally:
         board.close()
-    title = f"{run} vs heuristics ({args.games} games each{', most likely actions' if args.deterministic else ''})"
+    how = ", most likely actions" if args.deterministic else ""
+    title = f"{args.run if shipped else run} vs heuristics ({args.games} games each{how})"
     print(format_markdown(rows, title))
     out = Path(args.out) if args.out else (Path(f"eval-{Path(run).stem}") if shipped else checkpoint_file(run).parent)
     for f in write_report(rows, out, title, stem="eval-deterministic" if args.deterministic else "eval"):

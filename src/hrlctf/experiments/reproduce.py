@@ -186,9 +186,8 @@ def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: boo
     if (out / "done.json").exists():
         return out
     tr = Trainer.resume(out) if has_checkpoint(out) else Trainer(tcfg, out)
-    per_iter = tcfg.ppo.num_envs * tcfg.ppo.rollout_steps
     reason = "budget"
-    while tr.global_step + per_iter <= tcfg.total_steps:
+    while tr.global_step < tcfg.total_steps:  # whole iterations, at least the budget (as Trainer.train)
         tr.train(progress=False, max_iterations=tcfg.checkpoint_every)
         block = cfg.steady_window or 8 * cfg.curve_window
         if steady and tr.global_step >= cfg.source_min_steps and tr.episodes >= 2 * block:
