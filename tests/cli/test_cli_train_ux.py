@@ -56,6 +56,16 @@ def test_train_rounds_the_budget_up_and_says_so(tmp_path, capsys):
     assert "drop --preset/--config/--set/--seed" in capsys.readouterr().err
 
 
+def test_keep_is_saved_with_the_run_and_survives_resume(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *SMALL, "--steps", "16", "--out", str(out), "--keep", "1"]) == 0
+    assert load_toml(out / "config.toml", base=TrainConfig()).keep_checkpoints == 1
+    # resumed without --keep: the run's saved setting holds (1 history file, not the default's several)
+    assert main(["train", "--out", str(out), "--resume", "--steps", "48", "--no-progress"]) == 0
+    assert [p.name for p in history(out)] == ["step-000000000048.pt"]
+    capsys.readouterr()
+
+
 def test_train_refuses_bad_keep_and_seed(tmp_path, capsys):
     assert main(["train", *SMALL, "--keep", "-1", "--out", str(tmp_path / "a")]) == 2
     assert "--keep -1 is not allowed; expected an integer >= 0" in capsys.readouterr().err

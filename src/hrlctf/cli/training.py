@@ -9,7 +9,7 @@ from typing import Any
 from ..game.config import dump_toml
 from .configs import parse_steps, train_config
 
-#: :data:`hrlctf.rl.trainer.KEEP_CHECKPOINTS` (kept here so the parser needs no torch).
+#: :data:`hrlctf.rl.config.KEEP_CHECKPOINTS` (kept here so the parser needs no torch).
 KEEP_CHECKPOINTS = 5
 
 #: The target games of ``reproduce`` (:data:`hrlctf.experiments.adaptation.TARGETS`, named here without torch).
@@ -37,10 +37,10 @@ def add_train(sub: Subparsers) -> None:
     p.add_argument("--steps", default=None, help="total game steps, e.g. 5e6 (sets total_steps; rounded up to whole "
                                                  "iterations of num_envs x rollout_steps)")
     p.add_argument("--seed", type=int, default=None, help="the run's seed (sets seed; default: the config's, 0)")
-    p.add_argument("--keep", type=int, default=KEEP_CHECKPOINTS, metavar="N",
+    p.add_argument("--keep", type=int, default=None, metavar="N",
                    help="keep the newest N periodic checkpoints (every checkpoint_every iterations) in "
                         f"<out>/checkpoints/step-<N>.pt to evaluate the run at several points; 0: none "
-                        f"(default: {KEEP_CHECKPOINTS})")
+                        f"(default: {KEEP_CHECKPOINTS})")  # sets keep_checkpoints, saved with the run
     p.add_argument("--out", default="runs/ppo-1", help="run folder (default: runs/ppo-1)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint "
                                                          "(--steps N extends a finished one to N steps)")
@@ -64,22 +64,25 @@ def cmd_train(args: argparse.Namespace) -> int:
     from ..rl.trainer import Trainer
 
     out = Path(args.out)
-    if args.keep < 0:
+    if args.keep is not None and args.keep < 0:
         raise ValueError(f"--keep {args.keep} is not allowed; expected an integer >= 0 (0: keep no history)")
     if args.resume:
         if args.set or args.config or args.preset or args.seed is not None:
             raise ValueError("--resume continues with the run's saved config; drop --preset/--config/--set/--seed")
         tr = Trainer.resume(out)
+        changes = {} if args.keep is None else {"keep_checkpoints": args.keep}
         if args.steps is not None:
-            from dataclasses import replace
-
             steps = parse_steps(args.steps, "5e6")
             if steps <= tr.global_step:
                 raise ValueError(f"--steps {args.steps} is not allowed: {out} is already at step {tr.global_step:,}; "
                                  f"expected more steps than that to extend it")
-            tr.cfg = replace(tr.cfg, total_steps=steps)
+            changes["total_steps"] = steps
+        if changes:
+            from dataclasses import replace
+
+            tr.cfg = replace(tr.cfg, **changes)
             (out / "config.toml").write_text(dump_toml(tr.cfg))  # the run's saved config stays the truth
-        elif tr.global_step >= tr.cfg.total_steps:
+        if args.steps is None and tr.global_step >= tr.cfg.total_steps:
             print(f"{out} already finished at step {tr.global_step:,}; pass --steps to extend")
             return 0
         print(f"resuming {out} at step {tr.global_step:,} (iteration {tr.iteration}), to {_budget(tr)}")
@@ -88,11 +91,12 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise ValueError(f"{out} already holds a run; use --resume to continue it or another --out")
         if args.seed is not None:
             args.set = [*args.set, f"seed={args.seed}"]
+        if args.keep is not None:
+            args.set = [*args.set, f"keep_checkpoints={args.keep}"]
         cfg = train_config(args)
         tr = Trainer(cfg, out)
         print(f"training into {out}: {_budget(tr)}, net {cfg.net.preset}, "
               f"opponents {', '.join(cfg.opponents)}, device {tr.device}{' (bf16)' if tr.bf16 else ''}")
-    tr.keep = args.keep
     rows = tr.train(progress=not args.no_progress)
     if rows:
         last = rows[-1]

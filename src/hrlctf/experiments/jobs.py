@@ -18,6 +18,7 @@ here (it only reads the result back).
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -83,7 +84,8 @@ class _Watcher(threading.Thread):
     def add(self, job: dict[str, Any]) -> None:
         """Watch ``job`` (started), from what its folder's ``progress.csv`` holds already (a resumed run)."""
         before = self._done(job, last_row(Path(job["out"]) / "progress.csv") if "out" in job else None)
-        self.board.start(job_name(job), job.get("total"), job.get("unit", "steps"), before if before == before else 0)
+        self.board.start(job_name(job), job.get("total"), job.get("unit", "steps"),
+                         0 if math.isnan(before) else before)
         with self.lock:
             self.jobs[job_name(job)] = job
 
@@ -129,7 +131,7 @@ class _Watcher(threading.Thread):
                 continue
             row = last_row(Path(job["out"]) / "progress.csv")
             done = self._done(job, row)
-            if row is not None and done == done:
+            if row is not None and not math.isnan(done):
                 self.board.update(name, done, _float(row, "steps_per_s"), _float(row, "win_rate"))
 
     def run(self) -> None:

@@ -133,6 +133,10 @@ def _agent_game() -> GameConfig:
     return g.replace(obs=replace(g.obs, mode="agent"))
 
 
+#: History checkpoints a run keeps by default (``TrainConfig.keep_checkpoints``, ``hrlctf train --keep``).
+KEEP_CHECKPOINTS = 5
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run depends on; saved as ``config.toml`` in the run folder.
@@ -168,6 +172,8 @@ class TrainConfig:
     precision: Literal["auto", "fp32", "bf16"] = "fp32"
     compile: bool = False
     checkpoint_every: int = 10
+    #: Periodic checkpoints kept in ``<out>/checkpoints/step-<N>.pt`` (0: none), to evaluate a run at several points.
+    keep_checkpoints: int = KEEP_CHECKPOINTS
     tensorboard: bool = True
 
     def __post_init__(self) -> None:
@@ -195,6 +201,8 @@ class TrainConfig:
         require(0 <= self.seed < 2**62, "seed", "an integer in 0..2**62-1", self.seed)
         require(1 <= self.checkpoint_every <= 10**9, "checkpoint_every", "an integer >= 1 (iterations)",
                self.checkpoint_every)
+        require(isinstance(self.keep_checkpoints, int) and 0 <= self.keep_checkpoints <= 10**6, "keep_checkpoints",
+                "an integer >= 0 (0: keep no history)", self.keep_checkpoints)
         if not self.opponents:
             raise ConfigError("opponents = [] is not allowed; expected at least one opponent name")
         from ..envs.opponents import OPPONENTS, opponent_name

@@ -16,7 +16,7 @@ term), :class:`~hrlctf.rl.subpolicy_tuning.SubPolicyTuner` (``hc.finetune``: the
 
 Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and torch versions),
 ``progress.csv``, ``tb/`` (TensorBoard), ``checkpoint.pt`` (atomic; everything needed to resume exactly),
-``checkpoints/step-<N>.pt`` (the newest :attr:`Trainer.keep` periodic checkpoints, to evaluate the run at several
+``checkpoints/step-<N>.pt`` (the newest ``keep_checkpoints`` periodic checkpoints, to evaluate the run at several
 points). ``total_steps`` is rounded up to whole iterations (:attr:`Trainer.planned_steps`).
 
 The rollout buffer stores each observation frame once (:class:`~hrlctf.rl.rollout.FrameRollout`: ``k - 1 + T``
@@ -43,7 +43,7 @@ from ..envs.wrappers import FrameStack
 from ..game.config import ConfigError, dump_toml, to_dict
 from .after_death import dead_take_team_values, stream_ends
 from .checkpoint import CHECKPOINT_FILE, CheckpointError, keep_history, open_run, save_checkpoint
-from .config import TrainConfig
+from .config import KEEP_CHECKPOINTS, TrainConfig
 from .device import resolve_device, use_bf16
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
 from .kickstart import Kickstart
@@ -78,8 +78,6 @@ CSV_FIELDS = (
     "time_update_s",
 )
 
-#: History checkpoints a run keeps by default (:attr:`Trainer.keep`).
-KEEP_CHECKPOINTS = 5
 
 
 def _buffer(name: str) -> property:
@@ -156,8 +154,6 @@ class Trainer:
         self.iteration = 0
         self.global_step = 0
         self.episodes = 0
-        #: Periodic checkpoints kept in ``<out>/checkpoints/`` (0: none), see :func:`keep_history`.
-        self.keep = KEEP_CHECKPOINTS
         self.rollout = RolloutBuffers.allocate(p.rollout_steps, p.num_envs * self.n_agents, cfg.frame_stack,
                                                self.obs_shape)
         self._build_components()
@@ -468,8 +464,9 @@ class Trainer:
 
     def train(self, progress: bool = True, max_iterations: int | None = None) -> list[dict[str, float]]:
         """Iterate until ``total_steps`` is reached (:attr:`planned_steps`; or ``max_iterations`` more iterations),
-        checkpointing every ``checkpoint_every`` iterations (keeping the newest :attr:`keep` of those in the run's
-        history, :func:`~hrlctf.rl.checkpoint.keep_history`) and at the end. A rich progress bar when ``progress``."""
+        checkpointing every ``checkpoint_every`` iterations (keeping the newest ``keep_checkpoints`` of those in the
+        run's history, :func:`~hrlctf.rl.checkpoint.keep_history`) and at the end.
+        A rich progress bar when ``progress``."""
         rows = []
         bar = ProgressBar(self.planned_steps, self.global_step) if progress else None
         try:
@@ -482,7 +479,7 @@ class Trainer:
                 done += 1
                 if self.out is not None and self.iteration % self.cfg.checkpoint_every == 0:
                     self.save()
-                    keep_history(self.out, self.global_step, self.keep)
+                    keep_history(self.out, self.global_step, self.cfg.keep_checkpoints)
                 if bar is not None:
                     bar.update(row)
         finally:
