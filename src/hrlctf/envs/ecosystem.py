@@ -139,5 +139,6 @@ def rllib_env(config: dict[str, Any] | None = None) -> Any:
     try:
         from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
     except ImportError:
-        raise ImportError(f"this recipe needs RLlib (ray[rllib]): {_HINT}") from None
+        raise ImportError('this recipe needs RLlib, which the ecosystem extra does not bring (it pins its own '
+                          'gymnasium): pip install "ray[rllib]" in an environment of its own') from None
     return ParallelPettingZooEnv(PlanesAsImages(CTFParallelEnv(**dict(config or {}))))
