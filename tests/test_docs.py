@@ -11,7 +11,7 @@ success is checked (exit 0), never output text. Markers keep the long ones short
   ``<!-- test: replace OLD => NEW -->`` substitutes text in the block (a Python block's budget).
 
 Blocks in other languages (``toml``, diagrams) and commands other than ``hrlctf`` (``pip``, ``apt-get``) are not
-run. A doc whose markers a helper cannot add (not editable here) gets them from :data:`EXTERNAL`.
+run.
 """
 
 from __future__ import annotations
@@ -33,12 +33,6 @@ APPEND_FLAGS = ("--set", "--sim")
 FENCE = re.compile(r"^(\s*)```\s*([\w+-]*)\s*$")
 MARKER = re.compile(r"<!--\s*test:\s*(.*?)\s*-->")
 TRAILING = re.compile(r"#\s*test:\s*(.*)$")
-
-#: Markers for commands in docs whose text this suite does not control: (doc, command prefix) -> marker.
-EXTERNAL = {
-    ("docs/performance.md", "hrlctf sweep --method ppo --preset thesis"):
-        "skip (the measured sweep: 9 runs of 1e5 steps; README's sweep command runs the same code)",
-}
 
 
 @dataclass
@@ -195,9 +189,6 @@ def test_doc_block_runs(block: Block, tmp_path: Path):
         return
     skipped = []
     for command, marker in commands(text):
-        for (doc, prefix), ext in EXTERNAL.items():
-            if doc == block.doc and command.startswith(prefix):
-                marker = ext
         if (reason := _skip_reason(marker)) is not None:
             skipped.append(f"{command!r}: {reason}")
             continue
@@ -218,9 +209,8 @@ def test_the_docs_have_runnable_blocks_and_few_skips():
         if b.lang == "python":
             n_run += 1
             continue
-        for command, marker in commands(b.text):
-            ext = [v for (d, p), v in EXTERNAL.items() if d == b.doc and command.startswith(p)]
-            if _skip_reason(ext[0] if ext else marker) is not None:
+        for _command, marker in commands(b.text):
+            if _skip_reason(marker) is not None:
                 n_skip += 1
             else:
                 n_run += 1
