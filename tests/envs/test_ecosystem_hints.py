@@ -30,11 +30,3 @@ def test_supersuit_recipes_without_supersuit(monkeypatch):
     with pytest.raises(ImportError, match=HINT):
         ecosystem.sb3_vec_env(preset="tiny")
 
-
-def test_rllib_recipe_without_rllib_names_its_own_install(monkeypatch):
-    from hrlctf.envs import ecosystem
-
-    monkeypatch.setitem(sys.modules, "ray.rllib.env.wrappers.pettingzoo_env", None)
-    with pytest.raises(ImportError, match=r'pip install "ray\[rllib\]" in an environment of its own') as e:
-        ecosystem.rllib_env({"preset": "tiny"})
-    assert "\n" not in str(e.value) and e.value.__cause__ is None

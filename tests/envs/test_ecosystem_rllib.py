@@ -36,7 +36,8 @@ def test_rllib_env_without_rllib_gives_a_one_line_hint(monkeypatch):
         return real(name, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "__import__", no_rllib)
-    with pytest.raises(ImportError, match=r'pip install -e "\.\[ecosystem\]"') as e:
+    # the ecosystem extra does not bring RLlib (it pins its own gymnasium): the hint names its own install
+    with pytest.raises(ImportError, match=r'pip install "ray\[rllib\]" in an environment of its own') as e:
         rllib_env({"preset": "tiny"})
     assert "\n" not in str(e.value)
 
