@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import builtins
+import os
 
 import numpy as np
 import pytest
@@ -43,8 +44,10 @@ def test_rllib_env_without_rllib_gives_a_one_line_hint(monkeypatch):
 
 
 def test_rllib_ppo_trains_on_the_parallel_env():
-    pytest.importorskip("ray.rllib", reason="ray[rllib] is not installed (it pins gymnasium==1.2.2)",
-                        exc_type=ImportError)
+    if os.environ.get("HRLCTF_REQUIRE_RLLIB"):  # .ci/run's RLlib environment: a missing RLlib is a failure
+        import ray.rllib  # noqa: F401
+    pytest.importorskip("ray.rllib", reason="ray[rllib] is not installed (it pins gymnasium==1.2.2; .ci/run "
+                        "runs this test in an environment of its own)", exc_type=ImportError)
     import ray
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
