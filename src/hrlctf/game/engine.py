@@ -14,7 +14,7 @@ import numpy as np
 from . import kernels
 from .config import ConfigError, GameConfig
 from .maps import MapBank, load_bank
-from .rng import ENGINE_STREAM, seed_states
+from .rng import ENGINE_STREAM, game_seeds, seed_states
 from .state import GameState, StepResult, UnitLayout, new_state
 
 __all__ = [
@@ -126,7 +126,7 @@ class Engine:
         if seeds is None:
             seeds = np.random.SeedSequence().generate_state(1, np.uint64)[0] % (2**62)
         if np.isscalar(seeds):
-            seeds = int(seeds) + np.arange(n, dtype=np.int64)
+            seeds = game_seeds(seeds, n)
         seeds = np.asarray(seeds)
         if seeds.shape != (n,):
             raise ValueError(f"seeds has shape {seeds.shape}; expected ({n},) or one integer")

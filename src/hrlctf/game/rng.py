@@ -18,9 +18,27 @@ _S31 = np.uint64(31)
 _S11 = np.uint64(11)
 _INV53 = 1.0 / 9007199254740992.0  # 2**-53
 
+#: Seeds are integers in ``[0, SEED_LIMIT)``: a seed is hashed as 64 bits (:func:`seed_states`).
+SEED_LIMIT = 2**64
+
 #: Stream offsets so that engine and opponents draw from independent streams of one game seed.
 ENGINE_STREAM = 0x0
 OPPONENT_STREAM = 0x5EED0FF5E7
+
+
+def check_seed(value: object, name: str = "seed") -> int:
+    """``value`` as a seed (a Python or NumPy integer, not a bool, in ``[0, 2**64)``); a ``ValueError`` naming
+    ``name`` and the allowed values otherwise."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not (
+            0 <= int(value) < SEED_LIMIT):
+        raise ValueError(f"{name} = {value!r} is not allowed; expected an integer from 0 to 2**64 - 1")
+    return int(value)
+
+
+def game_seeds(seed: int, n: int) -> np.ndarray:
+    """The seeds of ``n`` games started from ``seed``: ``seed, seed + 1, ...`` modulo 2**64, as ``uint64``."""
+    seed = check_seed(seed)
+    return ((seed + np.arange(n, dtype=object)) % SEED_LIMIT).astype(np.uint64)
 
 
 @njit(cache=True, inline="always")
