@@ -43,6 +43,8 @@ from ..game.config import GameConfig
 from ..game.engine import Engine
 from ..game.maps import MapBank
 from ..game.observe import Observer, update_unit_channels
+from ..game.rng import check_seed as _check_seed
+from ..game.rng import game_seeds
 from ..game.state import REASONS, GameState, StepResult
 from ..registration import ENV_ID, ENV_VERSION, register_envs
 from .config import TEAMS, resolve_config, team_index
@@ -51,6 +53,7 @@ from .opponents import Opponent, make_opponent
 __all__ = ["CTFEnv", "ENV_VERSION", "ENV_ID", "register_envs"]
 
 
+#: The largest seed drawn for an unseeded first reset (any seed in ``[0, 2**64)`` may be given).
 SEED_MAX = 2**63 - 1
 
 
@@ -90,14 +93,22 @@ def _write_opponent(opp, acts, lo):  # pragma: no cover - numba
 
 
 def check_seed(seed: Any) -> int:
-    """``seed`` as an int in 0..2**63-1, or a ValueError."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= SEED_MAX:
-        raise ValueError(f"seed = {seed!r} is not allowed; expected an integer in 0..2**63-1")
-    return int(seed)
+    """``seed`` as an int in ``[0, 2**64)`` (:func:`hrlctf.game.rng.check_seed`), or a ValueError naming ``seed``."""
+    return _check_seed(seed, "seed")
+
+
+def check_options(options: Any) -> dict[str, Any]:
+    """Reset ``options`` as a dict (None: empty), or a ValueError naming ``options``."""
+    if options is None:
+        return {}
+    if not isinstance(options, dict):
+        raise ValueError(f"options = {options!r} is not allowed; expected None or a dict such as {{'map_id': 0}}")
+    return options
 
 
 def reset_map_ids(options: dict[str, Any] | None, n_maps: int) -> np.ndarray | None:
     """The ``map_ids`` argument of :meth:`Engine.reset` for one game from reset ``options``."""
+    options = check_options(options)
     if not options:
         return None
     unknown = set(options) - {"map_id"}
@@ -221,13 +232,13 @@ class CTFEnv(gym.Env):
         allowed = f"shape {self._action_shape}: {self.n_agents} integers in 0..4 (stay, up, right, down, left)"
         try:
             a = np.asarray(action)
-        except Exception as e:  # ragged lists and the like
-            raise ValueError(f"action {action!r} is not allowed; expected {allowed}") from e
+        except Exception:  # ragged lists and the like
+            raise ValueError(f"action {action!r} is not allowed; expected {allowed}") from None
         if a.shape != self._action_shape:
             raise ValueError(f"action has shape {a.shape}; expected {allowed}")
         if a.dtype.kind not in "iu":
             raise ValueError(f"action has dtype {a.dtype}; expected {allowed}")
-        return np.ascontiguousarray(a)
+        return np.ascontiguousarray(a, dtype=a.dtype.newbyteorder("="))  # native byte order for the kernel
 
     def _reset_info(self) -> dict[str, Any]:
         s = self._state
@@ -246,11 +257,13 @@ class CTFEnv(gym.Env):
 
         ``options``: ``{"map_id": k}`` plays map ``k`` of the pool (``-1`` or absent: draw one).
         """
-        super().reset(seed=seed)
+        if seed is not None:
+            seed = check_seed(seed)
         map_ids = reset_map_ids(options, len(self.engine.pool))
+        super().reset(seed=seed)
         if seed is not None or not self._seeded:
-            game_seed = check_seed(seed) if seed is not None else int(self.np_random.integers(0, SEED_MAX))
-            seeds = np.array([game_seed], np.int64)
+            game_seed = seed if seed is not None else int(self.np_random.integers(0, SEED_MAX))
+            seeds = game_seeds(game_seed, 1)
             self.engine.seed(self._state, seeds)
             self.opponent.seed(seeds)
             self._seeded = True
@@ -266,14 +279,16 @@ class CTFEnv(gym.Env):
         if self._needs_reset:
             raise RuntimeError("call reset() before step(); the episode is over or has not started")
         a = action
-        if type(a) is not np.ndarray or a.shape != self._action_shape or a.dtype.kind not in "iu":
+        if (type(a) is not np.ndarray or a.shape != self._action_shape or a.dtype.kind not in "iu"
+                or not a.dtype.isnative):
             a = self._bad_action(action)
         s = self._state
         obsv = self.observer
         bad = _prepare(a, self._acts, self._agent_lo, self.team == 1, s.pos, obsv.prev_pos, s.alive, obsv.prev_alive)
         if bad >= 0:
             raise ValueError(
-                f"action[{bad}] = {int(a[bad])} is not allowed; allowed actions are 0..4 (stay, up, right, down, left)"
+                f"action[{bad}] = {int(a[bad])} is not allowed; allowed actions are 0..4 (stay, up, right, down, left) "
+                f"for each of the {self.n_agents} agents"
             )
         if self._opp_fast and self._use_kernel:
             opp = self._opp_out

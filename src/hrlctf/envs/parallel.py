@@ -30,9 +30,10 @@ from ..game.config import GameConfig
 from ..game.engine import Engine
 from ..game.maps import MapBank
 from ..game.observe import N_CHANNELS, Observer, team_frames
+from ..game.rng import game_seeds
 from ..game.state import REASONS, GameState, StepResult
 from .config import TEAMS, resolve_config
-from .gym_env import ENV_VERSION, SEED_MAX, check_seed, reset_map_ids
+from .gym_env import ENV_VERSION, SEED_MAX, check_options, check_seed, reset_map_ids
 
 __all__ = ["CTFParallelEnv", "parallel_env", "agent_names"]
 
@@ -143,12 +144,14 @@ class CTFParallelEnv(ParallelEnv):
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         """Start a new game; returns ``(observations, infos)`` for every agent."""
-        options = {k: v for k, v in (options or {}).items() if k == "map_id"}  # others are ignored
+        if seed is not None:
+            seed = check_seed(seed)
+        options = {k: v for k, v in check_options(options).items() if k == "map_id"}  # others are ignored
         map_ids = reset_map_ids(options, len(self.engine.pool))
         if seed is not None or not self._seeded:
             if seed is None:
                 seed = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] % SEED_MAX)
-            self.engine.seed(self.game, np.array([check_seed(seed)], np.int64))
+            self.engine.seed(self.game, game_seeds(seed, 1))
             self._seeded = True
         self.engine.reset(self.game, None, map_ids)
         for o in self.observers:
@@ -161,17 +164,22 @@ class CTFParallelEnv(ParallelEnv):
         return self._observations(self.agents), infos
 
     def _write_actions(self, actions: dict[str, Any]) -> None:
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions = {actions!r} is not allowed; expected a dict {{agent name: move 0..4}}")
         acts = self._acts
         acts[:] = 0
         index = self.unit_index
         for name, a in actions.items():
-            k = index.get(name)
+            k = index.get(name) if isinstance(name, str) else None
             if k is None:
                 raise ValueError(f"unknown agent {name!r}; agents are {', '.join(self.possible_agents)}")
             if isinstance(a, (int, np.integer)) and not isinstance(a, bool):
                 v = int(a)
             else:
-                arr = np.asarray(a)
+                try:
+                    arr = np.asarray(a)
+                except (ValueError, TypeError):  # ragged lists and the like
+                    arr = np.asarray(None)
                 if arr.size != 1 or arr.dtype.kind not in "iu":
                     raise ValueError(
                         f"action of {name} = {a!r} is not allowed; expected one integer in 0..4 ({_MOVES})"
@@ -188,6 +196,8 @@ class CTFParallelEnv(ParallelEnv):
         for the agents that were in play at the start of the step."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions = {actions!r} is not allowed; expected a dict {{agent name: move 0..4}}")
         if not self.agents:
             return {}, {}, {}, {}, {}
         live = set(self.agents)

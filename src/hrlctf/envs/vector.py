@@ -21,7 +21,8 @@ from ..game.config import ConfigError, GameConfig, MapConfig, from_dict, to_dict
 from ..game.engine import Engine, MapPool, check_actions, min_spawn_cells
 from ..game.maps import MapBank, load_bank
 from ..game.observe import Observer, to_world_actions
-from ..game.state import REASONS, GameState, UnitLayout, new_state
+from ..game.rng import check_seed, game_seeds
+from ..game.state import REASONS, GameState, UnitLayout, check_memory, new_state
 from .config import TEAMS, resolve_config, team_index
 from .env_state import (
     check_array,
@@ -60,6 +61,17 @@ _STATE_KEYS = (
 )
 
 
+def game_bytes(cfg: GameConfig, team: int = 0) -> int:
+    """An estimate of the memory one game of a :class:`CTFVectorEnv` takes: its :class:`GameState` arrays and its
+    observer's buffers, twice (the observation handed out is a copy of them at episode ends)."""
+    one = new_state(cfg, 1)
+    observer = Observer.for_game(one, team, cfg)
+    state = sum(getattr(one, f.name).nbytes for f in dataclasses.fields(one)
+                if isinstance(getattr(one, f.name), np.ndarray))
+    buffers = sum(v.nbytes for v in vars(observer).values() if isinstance(v, np.ndarray))
+    return int(state + 2 * buffers)
+
+
 class CTFVectorEnv:
     """``num_envs`` CTF games stepped together; the agent controls ``team``'s units.
 
@@ -91,6 +103,8 @@ class CTFVectorEnv:
         self._base_config = self.config  # what the env was built with (set_state refuses another)
         self.num_envs = num_envs
         self.team = team_index(team)
+        check_memory(num_envs * game_bytes(self.config, self.team), "num_envs", num_envs,
+                     f"{num_envs} games of {self.config.map.height}x{self.config.map.width} with their observations")
         self.copy = copy
         self.parallel = parallel
         self._opponent_spec = opponent
@@ -98,7 +112,7 @@ class CTFVectorEnv:
         self._pending: list[dict[str, Any]] = []
         self._scheduled: list[tuple[np.ndarray, dict[str, Any]]] = []
         self._composition: GameConfig | None = None
-        self._seed = seed
+        self._seed = None if seed is None else check_seed(seed, "seed")
         self._build()
         self.total_steps = 0
 
@@ -137,10 +151,16 @@ class CTFVectorEnv:
 
     # ------------------------------------------------------------------ gym-like API
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
-        """Start new episodes in all games. ``seed`` seeds game ``i`` with ``seed + i``.
+        """Start new episodes in all games. ``seed`` (an integer in ``[0, 2**64)``) seeds game ``i`` with
+        ``(seed + i) mod 2**64``.
 
         ``options["map_ids"]`` fixes the map of each game (index into the pool, -1 = draw one).
         """
+        if seed is not None:
+            seed = check_seed(seed, "seed")
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options = {options!r} is not allowed; expected None or a dict such as "
+                             "{'map_ids': [...]}")
         if self._composition is not None:
             engine = Engine(self._composition, self.engine.pool, self.parallel)
             self.config, self._composition, self.engine = self._composition, None, engine
@@ -148,13 +168,12 @@ class CTFVectorEnv:
         if seed is None:
             seed = self._seed
             self._seed = None
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-            raise ValueError(f"seed = {seed!r} is not allowed; expected an integer >= 0")
         if seed is not None or self._needs_reset:
             if seed is None:
                 seed = int(np.random.SeedSequence().generate_state(1)[0])
-            self.engine.seed(self.state, int(seed))
-            self.opponent.seed(int(seed) + np.arange(self.num_envs, dtype=np.int64))
+            seeds = game_seeds(seed, self.num_envs)
+            self.engine.seed(self.state, seeds)
+            self.opponent.seed(seeds)
         map_ids = None
         if options:
             unknown = set(options) - {"map_ids"}

@@ -9,6 +9,7 @@ field and what is allowed.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import tomllib
 import types
 import typing
@@ -68,7 +69,9 @@ class UnitStats:
     attack_range: float = 2.0
 
     def validate(self, name: str) -> None:
-        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type (integral floats
+        become integers, as on loading: :func:`check_types`) or out of range."""
+        check_types(self, name)
         require(1 <= self.speed <= 8, f"{name}.speed", "an integer in 1..8", self.speed)
         require(1 <= self.period <= 16, f"{name}.period", "an integer in 1..16", self.period)
         require(0.0 <= self.strength <= 1e6, f"{name}.strength", "a number >= 0", self.strength)
@@ -95,7 +98,9 @@ class TeamConfig:
     strength_bias: float = 0.0
 
     def validate(self, name: str) -> None:
-        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type (integral floats
+        become integers, as on loading: :func:`check_types`) or out of range."""
+        check_types(self, name)
         require(0 <= self.n_ground <= MAX_UNITS, f"{name}.n_ground", f"an integer in 0..{MAX_UNITS}", self.n_ground)
         require(0 <= self.n_air <= MAX_UNITS, f"{name}.n_air", f"an integer in 0..{MAX_UNITS}", self.n_air)
         require(self.n_ground + self.n_air >= 1, f"{name}.n_ground + n_air", "at least 1 unit", 0)
@@ -127,7 +132,9 @@ class MapConfig:
     cache_dir: str = ""
 
     def validate(self, name: str) -> None:
-        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type (integral floats
+        become integers, as on loading: :func:`check_types`) or out of range."""
+        check_types(self, name)
         require(5 <= self.height <= 256, f"{name}.height", "an integer in 5..256", self.height)
         require(5 <= self.width <= 256, f"{name}.width", "an integer in 5..256", self.width)
         require(
@@ -157,7 +164,9 @@ class RewardConfig:
     individual_weight: float = 0.0
 
     def validate(self, name: str) -> None:
-        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type (integral floats
+        become integers, as on loading: :func:`check_types`) or out of range."""
+        check_types(self, name)
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             require(abs(v) <= 1e6, f"{name}.{f.name}", "a finite number with |x| <= 1e6", v)
@@ -184,8 +193,8 @@ class ObsConfig:
     clock: bool = False
 
     def validate(self, name: str) -> None:
-        """Nothing beyond the field types (checked on loading) to validate."""
-        return None
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type."""
+        check_types(self, name)
 
 
 @dataclass(frozen=True)
@@ -306,7 +315,11 @@ def _convert(tp: Any, value: Any, name: str) -> Any:
 
 def check_types(obj: Any, prefix: str = "") -> None:
     """Check that every field of a config dataclass (recursively) has its declared type or allowed value,
-    so configs built in Python are held to the same rules as TOML files and overrides."""
+    so configs built in Python are held to the same rules as TOML files and overrides.
+
+    Values are converted as TOML loading converts them, in place: an integral float in an integer field
+    (``7.0``) becomes ``7``, an integer in a float field a float, a list in a tuple field a tuple; anything else
+    of the wrong type is a :class:`ConfigError` naming the field (``prefix.name``)."""
     for name, tp in _fields(type(obj)).items():
         value = getattr(obj, name)
         full = f"{prefix}.{name}" if prefix else name
@@ -315,9 +328,12 @@ def check_types(obj: Any, prefix: str = "") -> None:
                 raise ConfigError(f"{full} = {value!r} is not allowed; expected a {tp.__name__}")
             check_types(value, full)
         else:
-            _convert(tp, value, full)
+            conv = _convert(tp, value, full)
+            if type(conv) is not type(value) or conv != value:
+                object.__setattr__(obj, name, conv)  # frozen dataclasses: the converted, equal value
 
 
+@functools.cache
 def _fields(cls: type) -> dict[str, Any]:
     hints = typing.get_type_hints(cls)
     return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
@@ -396,7 +412,7 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     """The TOML table of a file, or a :class:`ConfigError` naming the file."""
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a leading UTF-8 BOM is dropped
     except FileNotFoundError:
         raise ConfigError(f"config file {str(path)!r} does not exist") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
@@ -428,7 +444,8 @@ def _parse_value(text: str) -> Any:
 
 def apply_overrides(cfg: T, overrides: list[str] | tuple[str, ...]) -> T:
     """Apply ``dotted.key=value`` overrides to any config dataclass (values in TOML syntax; bare
-    words are strings) and validate the result."""
+    words are strings) and validate the result. An inline table (``map={height=9}``) merges into the
+    current table key by key, as a table of a TOML file does."""
     d = to_dict(cfg)
     for item in overrides:
         if "=" not in item:
@@ -445,7 +462,10 @@ def apply_overrides(cfg: T, overrides: list[str] | tuple[str, ...]) -> T:
             node = node[p]
         if parts[-1] not in node:
             raise ConfigError(f"unknown key {key!r}; allowed keys here: {', '.join(sorted(node))}")
-        node[parts[-1]] = _parse_value(text.strip())
+        value = _parse_value(text.strip())
+        if isinstance(value, dict) and isinstance(node[parts[-1]], dict):
+            value = merge_tables(node[parts[-1]], value)  # an inline table merges, as a TOML file's table does
+        node[parts[-1]] = value
     return from_dict(type(cfg), d)
 
 
@@ -495,6 +515,6 @@ PRESETS: dict[str, typing.Callable[[], GameConfig]] = {
 
 def preset(name: str) -> GameConfig:
     """The named preset: one of :data:`PRESETS` (``default``, ``thesis``, ``scouts``, ``tiny``)."""
-    if name not in PRESETS:
+    if not isinstance(name, str) or name not in PRESETS:
         raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(PRESETS)}")
     return PRESETS[name]()

@@ -13,7 +13,7 @@ import numpy as np
 
 from . import kernels
 from .config import ConfigError, GameConfig
-from .maps import MapBank, load_bank
+from .maps import MapBank, MapError, check_pool, load_bank
 from .rng import ENGINE_STREAM, game_seeds, seed_states
 from .state import GameState, StepResult, UnitLayout, new_state
 
@@ -70,15 +70,20 @@ def _reward_weights(cfg: GameConfig) -> np.ndarray:
 
 
 def check_actions(actions: np.ndarray, shape: tuple[int, ...], name: str = "actions") -> np.ndarray:
-    """Validate an action array (integers in 0..4 of exactly ``shape``) and return it as int8."""
-    a = np.asarray(actions)
+    """Validate an action array (integers in 0..4 of exactly ``shape``, any integer dtype and byte order) and
+    return it as native int8; a ValueError naming ``name``, the first bad (game, unit) and the allowed values."""
+    try:
+        a = np.asarray(actions)
+    except (ValueError, TypeError):  # ragged lists and the like
+        raise ValueError(f"{name} is not an array of shape {shape} (games, units) of integers 0..4") from None
     if a.shape != shape:
         raise ValueError(f"{name} has shape {a.shape}; expected {shape} (games, units)")
     if a.dtype.kind not in "iu":
         raise ValueError(f"{name} has dtype {a.dtype}; expected an integer dtype with values 0..4")
     if a.size and (a.min() < 0 or a.max() > 4):
-        bad = a[(a < 0) | (a > 4)].ravel()[0]
-        raise ValueError(f"{name} contains {int(bad)}; allowed actions are 0..4 (stay, up, right, down, left)")
+        where = tuple(int(i) for i in np.argwhere((a < 0) | (a > 4))[0])
+        raise ValueError(f"{name} contains {int(a[where])} at {list(where)} (game, unit); allowed actions are 0..4 "
+                         "(stay, up, right, down, left)")
     return a.astype(np.int8, copy=False)
 
 
@@ -97,9 +102,16 @@ class Engine:
 
     # ---------------------------------------------------------------- map pool
     def set_pool(self, pool: MapPool | MapBank) -> None:
-        """Use ``pool`` for future resets (the adaptation knob "change the map pool")."""
-        if isinstance(pool, MapBank):
+        """Use ``pool`` for future resets (the adaptation knob "change the map pool").
+
+        Every map is checked against the map rules (:func:`hrlctf.game.maps.check_pool`, with the spawn cells the
+        config's teams need): a :class:`~hrlctf.game.maps.MapError` names the first bad map's index and the rule.
+        """
+        built = isinstance(pool, MapBank)
+        if built:
             pool = MapPool.from_bank(pool)
+        elif not isinstance(pool, MapPool):
+            raise ConfigError(f"pool = {type(pool).__name__} is not allowed; expected a MapBank or a MapPool")
         h, w = pool.shape
         if (h, w) != (self.cfg.map.height, self.cfg.map.width):
             raise ConfigError(
@@ -107,7 +119,16 @@ class Engine:
             )
         need = min_spawn_cells(self.cfg)
         if int(pool.spawn_count.min()) < need:
-            raise ConfigError(f"a map in the pool has {int(pool.spawn_count.min())} spawn cells; {need} needed")
+            fewest = pool.spawn_count.min(axis=1)
+            i = int(np.argmin(fewest))
+            raise MapError(f"map pool: map {i} of {len(pool)} has {int(fewest[i])} spawn cells for a team; "
+                           f"{need} needed (the largest unit layer of a team)")
+        check_pool(pool.bank, need)
+        flat = pool if built else MapPool.from_bank(pool.bank)
+        if not (np.array_equal(flat.spawn_count, pool.spawn_count)
+                and np.array_equal(flat.spawn_cells, pool.spawn_cells)):
+            raise ConfigError("map pool: spawn_cells / spawn_count do not match the bank's spawn masks; build the "
+                              "pool with MapPool.from_bank")
         self.pool = pool
 
     # ---------------------------------------------------------------- state

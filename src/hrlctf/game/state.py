@@ -8,11 +8,12 @@ everything else has the batch axis ``N`` first.
 from __future__ import annotations
 
 import dataclasses
+import os
 from dataclasses import dataclass
 
 import numpy as np
 
-from .config import GameConfig
+from .config import ConfigError, GameConfig
 
 __all__ = [
     "ACTIONS",
@@ -26,6 +27,8 @@ __all__ = [
     "GameState",
     "StepResult",
     "new_state",
+    "physical_memory",
+    "check_memory",
 ]
 
 #: Action ids and their (d_row, d_col). Row 0 is the top of the map, so "up" decreases the row.
@@ -200,3 +203,20 @@ def new_state(cfg: GameConfig, n: int) -> GameState:
         rng=np.zeros(n, np.uint64),
         episode=np.zeros(n, np.int64),
     )
+
+
+def physical_memory() -> int:
+    """This machine's physical memory in bytes (0 when the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):  # pragma: no cover - not POSIX
+        return 0
+
+
+def check_memory(nbytes: int, name: str, value: object, what: str) -> None:
+    """Refuse up front (a :class:`ConfigError` naming ``name = value`` and the estimate in GiB) a request whose
+    estimated ``nbytes`` for ``what`` exceed the machine's physical memory (:func:`physical_memory`)."""
+    total = physical_memory()
+    if total and nbytes > total:
+        raise ConfigError(f"{name} = {value!r} is not allowed here: {what} would need about {nbytes / 2**30:.1f} GiB "
+                          f"but this machine has {total / 2**30:.1f} GiB of memory; use a smaller value")

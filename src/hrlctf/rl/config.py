@@ -21,6 +21,7 @@ from ..game.config import (
     GameConfig,
     ObsConfig,
     apply_overrides,
+    check_types,
     from_dict,
     merge_tables,
     read_toml,
@@ -79,7 +80,8 @@ class PPOConfig:
     after_death: Literal["end", "team"] = "end"
 
     def validate(self, name: str) -> None:
-        """Raise :class:`ConfigError` naming ``name.<field>`` for the first out-of-range field."""
+        """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type or out of range."""
+        check_types(self, name)
         require(0.0 < self.lr <= 1.0, f"{name}.lr", "a number in (0, 1]", self.lr)
         require(0.0 < self.gamma <= 1.0, f"{name}.gamma", "a number in (0, 1]", self.gamma)
         require(0.0 <= self.gae_lambda <= 1.0, f"{name}.gae_lambda", "a number in [0, 1]", self.gae_lambda)
@@ -180,7 +182,9 @@ class TrainConfig:
         self.validate()
 
     def validate(self) -> None:
-        """Check every field; raise :class:`ConfigError` naming the first bad one."""
+        """Check every field (types first, converted as TOML loading does: :func:`~hrlctf.game.config.check_types`);
+        raise :class:`ConfigError` naming the first bad one."""
+        check_types(self)
         self.net.validate("net")
         self.ppo.validate("ppo")
         self.shaping.validate("shaping")
@@ -310,7 +314,7 @@ def train_preset(name: str) -> TrainConfig:
     the ``watch-raid`` heuristic), ``tiny`` (1 v 1 against ``stay`` on 7x7: a learning smoke test), and
     ``sub-attack``, ``sub-scout``, ``sub-defend`` (Table 4.1's partial games and sub-rewards, for a sub-policy
     library)."""
-    if name not in TRAIN_PRESETS:
+    if not isinstance(name, str) or name not in TRAIN_PRESETS:
         raise ConfigError(f"preset = {name!r} is not allowed; expected one of {', '.join(TRAIN_PRESETS)}")
     return TRAIN_PRESETS[name]()
 

@@ -73,9 +73,10 @@ from pathlib import Path
 import numpy as np
 
 from hrlctf.game.config import MapConfig
+from hrlctf.game.state import check_memory
 
 from .bank import SYMMETRIES, MapBank, MapError, default_spawn, default_territory
-from .checks import check_map, map_stats
+from .checks import check_map, check_pool, map_stats
 from .generate import _LOW_COVER as _LOW_COVER  # re-exported: tests read it here
 from .generate import MAX_TRIES, _Plan, generate_bank, generate_map
 from .text import format_map, parse_map, read_map_file
@@ -92,11 +93,13 @@ __all__ = [
     "generate_map",
     "generate_bank",
     "load_bank",
+    "bank_bytes",
     "cache_path",
     "parse_map",
     "read_map_file",
     "format_map",
     "check_map",
+    "check_pool",
     "map_stats",
     "shipped_maps",
     "resolve_map_path",
@@ -229,6 +232,13 @@ def resolve_map_path(name: str | os.PathLike[str]) -> Path:
     )
 
 
+def bank_bytes(cfg: MapConfig) -> int:
+    """An estimate of the memory generating the bank of ``cfg`` takes: its arrays (obstacles, territory, two spawn
+    masks, flags) twice over (the maps as made and the stacked bank), plus the labels of the pool check."""
+    per_map = 4 * cfg.height * cfg.width + 8
+    return cfg.bank_size * (2 * per_map + 4 * cfg.height * cfg.width)
+
+
 def load_bank(cfg: MapConfig, min_spawn: int = 1, *, use_cache: bool = True) -> MapBank:
     """The maps of a game.
 
@@ -255,6 +265,8 @@ def load_bank(cfg: MapConfig, min_spawn: int = 1, *, use_cache: bool = True) -> 
                 raise MapError(f"{path}: {e}") from None
             banks.append(bank)
         return MapBank.concat(banks)
+    check_memory(bank_bytes(cfg), "map.bank_size", cfg.bank_size,
+                 f"a bank of {cfg.bank_size} maps of {cfg.height}x{cfg.width} (generated, checked and cached)")
     plan_check = _Plan(cfg, min_spawn)  # fail fast on impossible requests, before touching the cache
     del plan_check
     if not use_cache:

@@ -24,6 +24,28 @@ class MapError(ConfigError):
     """A map or map request is invalid: the message names the map (file, line, column) and the problem."""
 
 
+def _exact(label: str, value: object, dtype: type[np.integer]) -> np.ndarray:
+    """``value`` as a contiguous ``dtype`` array, or a :class:`MapError` naming ``MapBank.<label>`` (and the map, for
+    a stack) if a value is not an integer that ``dtype`` holds exactly (NaN, 2.5, a value that would wrap)."""
+    try:
+        a = np.asarray(value)
+    except (ValueError, TypeError) as e:
+        raise MapError(f"MapBank.{label} is not an array of integers: {e}") from None
+    if a.dtype.kind not in "biuf":
+        raise MapError(f"MapBank.{label} has dtype {a.dtype}; expected integers")
+    info = np.iinfo(dtype)
+    if a.size and a.dtype.kind in "iuf":
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(a) | (a != np.round(a)) if a.dtype.kind == "f" else np.zeros(a.shape, bool)
+            bad |= (a < info.min) | (a > info.max)
+        if bad.any():
+            where = np.argwhere(bad)[0]
+            at = f" (map {int(where[0])})" if a.ndim >= 3 else ""
+            raise MapError(f"MapBank.{label}{at} holds {a[tuple(where)].item()!r}; expected integers in "
+                           f"{info.min}..{info.max}")
+    return np.ascontiguousarray(a, dtype=dtype)
+
+
 @dataclass(frozen=True, eq=False)
 class MapBank:
     """``M`` maps of one size ``H x W``, as stacked arrays.
@@ -44,13 +66,13 @@ class MapBank:
     symmetry: str
 
     def __post_init__(self) -> None:
-        obs = np.ascontiguousarray(self.obstacles, dtype=np.uint8)
+        obs = _exact("obstacles", self.obstacles, np.uint8)
         if obs.ndim != 3:
             raise MapError(f"MapBank.obstacles must have shape (M, H, W), got {obs.shape}")
         m, h, w = obs.shape
-        terr = np.ascontiguousarray(self.territory, dtype=np.int8)
-        flags = np.ascontiguousarray(self.flags, dtype=np.int16)
-        spawn = np.ascontiguousarray(self.spawn, dtype=np.uint8)
+        terr = _exact("territory", self.territory, np.int8)
+        flags = _exact("flags", self.flags, np.int16)
+        spawn = _exact("spawn", self.spawn, np.uint8)
         names = tuple(str(n) for n in self.names)
         for label, arr, shape in (
             ("territory", terr, (m, h, w)),

@@ -1,4 +1,5 @@
-"""The map rules every accepted map passes (:func:`check_map`) and a bank's fairness figures (:func:`map_stats`)."""
+"""The map rules every accepted map passes (:func:`check_map`, :func:`check_pool` for a whole bank at once) and a
+bank's fairness figures (:func:`map_stats`)."""
 
 from __future__ import annotations
 
@@ -6,12 +7,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from hrlctf.game.paths import bfs_distances
 
 from .bank import _TEAMS, _TERR_NAMES, MapBank, MapError, _image, _image_rc, _swap_territory
 
-__all__ = ["check_map", "map_stats"]
+__all__ = ["check_map", "check_pool", "map_stats"]
 
 Where = Callable[[int, int], str]
 
@@ -166,6 +168,57 @@ def check_map(bank: MapBank, i: int, min_spawn: int = 1) -> None:
         _rowcol,
         f"map {bank.names[i]!r}",
     )
+
+
+#: 4-neighbour connectivity within each map of an (M, H, W) stack (no links between maps).
+_PLANE_CROSS = np.zeros((3, 3, 3), bool)
+_PLANE_CROSS[1] = ndimage.generate_binary_structure(2, 1)
+
+
+def _bad_maps(bank: MapBank, min_spawn: int) -> np.ndarray:
+    """A boolean per map of ``bank``: True where some rule of :func:`check_map` is broken (vectorised)."""
+    obs, terr, flags, spawn = bank.obstacles, bank.territory, bank.flags, bank.spawn
+    m, h, w = obs.shape
+    ax = (1, 2)
+    bad = (obs > 1).any(axis=ax) | (terr < 0).any(axis=ax) | (terr > 2).any(axis=ax) | (spawn > 1).any(axis=(1, 2, 3))
+    fr, fc = flags[..., 0].astype(np.int64), flags[..., 1].astype(np.int64)  # (M, 2)
+    off = ((fr < 0) | (fr >= h) | (fc < 0) | (fc >= w)).any(axis=1)
+    bad |= off
+    fr, fc = np.clip(fr, 0, h - 1), np.clip(fc, 0, w - 1)
+    rows = np.arange(m)[:, None]
+    if bank.symmetry != "none":
+        bad |= (obs != _image(obs, bank.symmetry)).any(axis=ax)
+        bad |= (_image(terr, bank.symmetry) != _swap_territory(terr)).any(axis=ax)
+        er, ec = (h - 1 - fr[:, 0]) if bank.symmetry == "rotate" else fr[:, 0], w - 1 - fc[:, 0]
+        bad |= (fr[:, 1] != er) | (fc[:, 1] != ec)
+        bad |= (_image(spawn[:, 0], bank.symmetry) != spawn[:, 1]).any(axis=ax)
+    bad |= obs[rows, fr, fc].any(axis=1)
+    bad |= (terr[rows, fr, fc] != np.array([0, 1])).any(axis=1)
+    labels, _ = ndimage.label(obs == 0, structure=_PLANE_CROSS)
+    flag_label = labels[rows, fr, fc]  # (M, 2)
+    bad |= flag_label[:, 0] != flag_label[:, 1]
+    for t in (0, 1):
+        s = spawn[:, t] == 1
+        bad |= (s & (obs == 1)).any(axis=ax) | (s & (terr != t)).any(axis=ax)
+        bad |= s[rows, fr, fc].any(axis=1)
+        bad |= (s & (labels != flag_label[:, 1 - t, None, None])).any(axis=ax)
+        bad |= s.sum(axis=ax) < min_spawn
+    return bad
+
+
+def check_pool(bank: MapBank, min_spawn: int = 1, label: str = "map pool") -> None:
+    """Check every map of ``bank`` against the rules of :func:`check_map` at once (vectorised: a bank of
+    thousands of maps takes milliseconds); raise :class:`MapError` naming ``label``, the first bad map's index and
+    name and the rule it breaks."""
+    bad = np.flatnonzero(_bad_maps(bank, int(min_spawn)))
+    if not bad.size:
+        return
+    i = int(bad[0])
+    try:
+        check_map(bank, i, min_spawn)
+    except MapError as e:
+        raise MapError(f"{label}: map {i} of {len(bank)} ({e})") from None
+    raise MapError(f"{label}: map {i} of {len(bank)} ({bank.names[i]!r}) breaks a map rule")  # pragma: no cover
 
 
 def map_stats(bank: MapBank) -> dict[str, Any]:

@@ -29,6 +29,7 @@ def parse_map(text: str, name: str = "<string>", *, source: str | None = None) -
     :func:`check_map` with ``min_spawn=1``.
     """
     src = source if source is not None else name
+    text = text.removeprefix("\ufeff")  # a UTF-8 byte order mark
 
     def fail(msg: str, line: int | None = None, col: int | None = None) -> MapError:
         loc = src
@@ -202,7 +203,7 @@ def read_map_file(path: str | os.PathLike[str]) -> MapBank:
     """Read one text map file (a bank of 1 named after the file stem unless it has a ``name:`` header)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a leading UTF-8 byte order mark is dropped
     except FileNotFoundError:
         raise MapError(f"map file {str(p)!r} does not exist") from None
     except UnicodeDecodeError as e:
