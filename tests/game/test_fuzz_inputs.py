@@ -10,6 +10,7 @@ hangs). :class:`Tally` is shared with the other fuzz modules.
 from __future__ import annotations
 
 import atexit
+import copy
 import json
 import os
 import signal
@@ -25,9 +26,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hrlctf.envs.config import load_config
-from hrlctf.game.config import ConfigError, GameConfig, check_types
+from hrlctf.game.config import ConfigError, GameConfig, check_types, preset, to_dict
 from hrlctf.game.maps import SHIPPED_MAPS_DIR, MapBank, check_map, read_map_file
-from hrlctf.rl.config import TrainConfig, load_train_config
+from hrlctf.rl.config import TrainConfig, load_train_config, train_preset
 
 #: Inputs per fuzzer (hypothesis ``max_examples``).
 FUZZ_EXAMPLES = int(os.environ.get("HRLCTF_FUZZ_EXAMPLES", "25"))
@@ -149,10 +150,49 @@ def _toml_text(table: dict[str, Any]) -> str:
     return "\n".join(f"{json.dumps(k)} = {_toml(v)}" for k, v in table.items()) + "\n"
 
 
+def _leaves(d: dict[str, Any], prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    out = []
+    for k, v in d.items():
+        out += _leaves(v, prefix + (k,)) if isinstance(v, dict) else [prefix + (k,)]
+    return out
+
+
+_GAME_TABLE = to_dict(preset("tiny"))
+_TRAIN_TABLE = to_dict(train_preset("tiny"))
+
+
+@st.composite
+def _config_tables(draw: st.DrawFn, kind: str) -> dict[str, Any]:
+    """A random table, or a valid config's table with one to three leaves replaced by random values."""
+    if draw(st.booleans()):
+        return draw(_TABLES)
+    table = copy.deepcopy(_GAME_TABLE if kind == "game" else _TRAIN_TABLE)
+    leaves = _leaves(table)
+    for _ in range(draw(st.integers(1, 3))):
+        *path, last = draw(st.sampled_from(leaves))
+        node = table
+        for p in path:
+            node = node[p]
+        node[last] = draw(_VALUES | _near(node[last]))
+    return table
+
+
+def _near(v: Any) -> st.SearchStrategy[Any]:
+    """Values near ``v`` (often still valid): a flipped bool, an integer a step away or as a float, a scaled number."""
+    if isinstance(v, bool):
+        return st.booleans()
+    if isinstance(v, int):
+        return st.integers(v - 2, v + 2) | st.just(float(v))
+    if isinstance(v, float):
+        return st.floats(min(0.0, v), abs(v) * 2 + 1e-3)
+    return st.just(v)
+
+
 @fuzz_settings()
-@given(table=_TABLES, kind=st.sampled_from(["game", "train"]))
-def test_fuzz_config_files(tmp_path_factory: pytest.TempPathFactory, table: dict[str, Any], kind: str) -> None:
+@given(data=st.data(), kind=st.sampled_from(["game", "train"]))
+def test_fuzz_config_files(tmp_path_factory: pytest.TempPathFactory, data: st.DataObject, kind: str) -> None:
     """Random TOML tables as game and training config files: a valid config or one clean error."""
+    table = data.draw(_config_tables(kind))
     path = tmp_path_factory.mktemp("cfg") / "c.toml"
     path.write_text(_toml_text(table))
     t = tally(f"config files ({kind})")
