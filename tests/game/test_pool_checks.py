@@ -257,3 +257,49 @@ def test_the_pool_check_is_cheap_for_the_generated_bank() -> None:
     start = time.perf_counter()
     check_pool(bank, 4)
     assert time.perf_counter() - start < 1.0  # about 20 ms on one core for 2000 maps of 20x20
+
+
+def test_positions_built_from_outside_never_wrap_either() -> None:
+    """state_from_positions refuses flags and positions that int16 cannot hold (65536 + 4 would become row 4)."""
+    from hrlctf.game.engine import state_from_positions
+    from hrlctf.game.maps import default_territory
+
+    cfg = _cfg(9, 9)
+    obst, terr = np.zeros((9, 9), np.uint8), default_territory(9, 9, "rotate")
+    flags, pos = np.array([[4, 0], [4, 8]]), np.array([(2, 2), (2, 3)])
+    assert state_from_positions(cfg, obst, terr, flags, pos).flags[0].tolist() == flags.tolist()
+    for name, kw in (("flags", {"flags": np.array([[65536 + 4, 0], [4, 8]])}),
+                     ("pos", {"pos": np.array([(2, 2), (2, -65536 + 3)])}),
+                     ("pos", {"pos": np.array([(2.5, 2), (2, 3)])}),
+                     ("obstacles", {"obst": np.full((9, 9), 256)}),
+                     ("territory", {"terr": np.full((9, 9), np.nan)})):
+        args = {"obst": obst, "terr": terr, "flags": flags, "pos": pos} | kw
+        with pytest.raises(ValueError, match=rf"^{name} holds .*; expected integers in"):
+            state_from_positions(cfg, args["obst"], args["terr"], args["flags"], args["pos"])
+
+
+def test_engine_seeds_are_integers_from_0_to_2_64() -> None:
+    cfg = _cfg(7, 7, size=2)
+    eng = Engine(cfg)
+    top = eng.new_state(2, seeds=2**64 - 1)
+    same = eng.new_state(2, seeds=np.array([2**64 - 1, 0], np.uint64))
+    assert top.rng.tolist() == same.rng.tolist()
+    assert eng.new_state(2, seeds=[2**64 - 1, 0]).rng.tolist() == top.rng.tolist()
+    for bad, msg in ((-1, "seeds = -1 is not allowed"), (2**64, "seeds = 18446744073709551616"),
+                     (np.array([1, -2]), "seeds contains -2"), (np.array([1.0, 2.0]), "seeds has dtype float64"),
+                     ([0, 2**64], "seeds\\[1\\] = 18446744073709551616"), (np.arange(3), "seeds has shape")):
+        with pytest.raises(ValueError, match=rf"^{msg}"):
+            eng.new_state(2, seeds=bad)
+
+
+def test_the_pool_check_goes_through_a_large_bank_in_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
+    import hrlctf.game.maps.checks as checks
+
+    monkeypatch.setattr(checks, "_CHUNK", 2)
+    a = _arrays(generate_bank(_cfg(7, 7, size=5).map))
+    a["spawn"][3, 0, a["flags"][3, 1, 0], a["flags"][3, 1, 1]] = 1
+    a["symmetry"] = "none"
+    with pytest.raises(MapError, match=r"^map pool: map 3 of 5 \(map 'random-0-3': blue spawn cell .* is not in blue"):
+        check_pool(_bank(a))
+    a["spawn"][3] = generate_bank(_cfg(7, 7, size=5).map).spawn[3]
+    check_pool(_bank(a))

@@ -14,12 +14,12 @@ import numpy as np
 from . import kernels
 from .config import ConfigError, GameConfig
 from .maps import MapBank, MapError, check_pool, load_bank
-from .rng import ENGINE_STREAM, game_seeds, seed_states
+from .rng import ENGINE_STREAM, check_seed, game_seeds, seed_states
 from .state import GameState, StepResult, UnitLayout, new_state
 
 __all__ = [
     "MapPool", "Engine", "min_spawn_cells", "state_from_positions", "interact", "finish_step", "check_actions",
-    "PARALLEL_THRESHOLD",
+    "seed_array", "PARALLEL_THRESHOLD",
 ]
 
 #: Batches at least this large use the ``prange`` kernel (numba ``parallel=True``) by default.
@@ -87,6 +87,24 @@ def check_actions(actions: np.ndarray, shape: tuple[int, ...], name: str = "acti
     return a.astype(np.int8, copy=False)
 
 
+def seed_array(seeds: np.ndarray | int, n: int) -> np.ndarray:
+    """The ``(n,)`` uint64 seeds of ``n`` games: one integer ``s`` gives ``(s + i) mod 2**64``
+    (:func:`~hrlctf.game.rng.game_seeds`), an array must hold ``n`` integers in ``[0, 2**64)``; a ValueError
+    naming ``seeds`` otherwise."""
+    if np.isscalar(seeds):
+        return game_seeds(check_seed(seeds, "seeds"), n)
+    a = seeds if isinstance(seeds, np.ndarray) else np.array(seeds, dtype=object)  # lists: exact Python ints
+    if a.shape != (n,):
+        raise ValueError(f"seeds has shape {a.shape}; expected ({n},) or one integer")
+    if a.dtype.kind == "O":
+        return np.array([check_seed(v, f"seeds[{k}]") for k, v in enumerate(a.tolist())], np.uint64)
+    if a.dtype.kind not in "iu":
+        raise ValueError(f"seeds has dtype {a.dtype}; expected integers from 0 to 2**64 - 1")
+    if a.size and a.dtype.kind == "i" and a.min() < 0:
+        raise ValueError(f"seeds contains {int(a.min())}; expected integers from 0 to 2**64 - 1")
+    return a.astype(np.uint64)
+
+
 class Engine:
     """The rules of one :class:`GameConfig` applied to batches of games."""
 
@@ -146,12 +164,7 @@ class Engine:
         n = state.n_games
         if seeds is None:
             seeds = np.random.SeedSequence().generate_state(1, np.uint64)[0] % (2**62)
-        if np.isscalar(seeds):
-            seeds = game_seeds(seeds, n)
-        seeds = np.asarray(seeds)
-        if seeds.shape != (n,):
-            raise ValueError(f"seeds has shape {seeds.shape}; expected ({n},) or one integer")
-        st = seed_states(seeds.astype(np.uint64), ENGINE_STREAM)
+        st = seed_states(seed_array(seeds, n), ENGINE_STREAM)
         if mask is None:
             state.rng[:] = st
         else:
@@ -320,6 +333,20 @@ def finish_step(state: GameState, result: StepResult, cfg: GameConfig, *,
     return s, out
 
 
+def _exact_ints(name: str, a: np.ndarray, dtype: type[np.integer]) -> np.ndarray:
+    """``a`` as ``dtype``, or a ValueError naming ``name`` if a value is not an integer that ``dtype`` holds."""
+    info = np.iinfo(dtype)
+    if a.dtype.kind not in "biuf":
+        raise ValueError(f"{name} has dtype {a.dtype}; expected integers in {info.min}..{info.max}")
+    with np.errstate(invalid="ignore"):
+        bad = (a < info.min) | (a > info.max)
+        if a.dtype.kind == "f":
+            bad |= ~np.isfinite(a) | (a != np.round(a))
+    if bad.any():
+        raise ValueError(f"{name} holds {a[bad].ravel()[0].item()!r}; expected integers in {info.min}..{info.max}")
+    return a.astype(dtype)
+
+
 def state_from_positions(cfg: GameConfig, obstacles: np.ndarray, territory: np.ndarray, flags: np.ndarray,
                          pos: np.ndarray, alive: np.ndarray | None = None, seeds: np.ndarray | int = 0,
                          t: np.ndarray | int = 0) -> GameState:
@@ -341,10 +368,9 @@ def state_from_positions(cfg: GameConfig, obstacles: np.ndarray, territory: np.n
         a = np.asarray(a)
         return a if batched else a[None]
 
-    obst = batch(obstacles).astype(np.uint8)
-    terr = batch(territory).astype(np.int8)
-    fl = batch(flags).astype(np.int16)
-    ps = batch(pos).astype(np.int16)
+    obst = _exact_ints("obstacles", batch(obstacles), np.uint8)
+    terr = _exact_ints("territory", batch(territory), np.int8)
+    fl, ps = _exact_ints("flags", batch(flags), np.int16), _exact_ints("pos", batch(pos), np.int16)
     n, h, w = obst.shape
     al = np.ones((n, u), np.bool_) if alive is None else batch(alive).astype(np.bool_)
     for name, arr, shape in (("territory", terr, (n, h, w)), ("flags", fl, (n, 2, 2)), ("pos", ps, (n, u, 2)),
@@ -377,10 +403,5 @@ def state_from_positions(cfg: GameConfig, obstacles: np.ndarray, territory: np.n
     state.alive[:] = al
     state.t[:] = t
     state.done[:] = False
-    if np.isscalar(seeds):
-        seeds = int(seeds) + np.arange(n, dtype=np.int64)
-    seeds = np.asarray(seeds)
-    if seeds.shape != (n,):
-        raise ValueError(f"seeds has shape {seeds.shape}; expected ({n},) or one integer")
-    state.rng[:] = seed_states(seeds.astype(np.uint64), ENGINE_STREAM)
+    state.rng[:] = seed_states(seed_array(seeds, n), ENGINE_STREAM)
     return state

@@ -175,9 +175,13 @@ _PLANE_CROSS = np.zeros((3, 3, 3), bool)
 _PLANE_CROSS[1] = ndimage.generate_binary_structure(2, 1)
 
 
-def _bad_maps(bank: MapBank, min_spawn: int) -> np.ndarray:
-    """A boolean per map of ``bank``: True where some rule of :func:`check_map` is broken (vectorised)."""
-    obs, terr, flags, spawn = bank.obstacles, bank.territory, bank.flags, bank.spawn
+#: Maps checked at once by :func:`check_pool` (bounds its temporary arrays).
+_CHUNK = 4096
+
+
+def _bad_maps(bank: MapBank, sel: slice, min_spawn: int) -> np.ndarray:
+    """A boolean per map of ``bank[sel]``: True where some rule of :func:`check_map` is broken (vectorised)."""
+    obs, terr, flags, spawn = bank.obstacles[sel], bank.territory[sel], bank.flags[sel], bank.spawn[sel]
     m, h, w = obs.shape
     ax = (1, 2)
     bad = (obs > 1).any(axis=ax) | (terr < 0).any(axis=ax) | (terr > 2).any(axis=ax) | (spawn > 1).any(axis=(1, 2, 3))
@@ -210,10 +214,13 @@ def check_pool(bank: MapBank, min_spawn: int = 1, label: str = "map pool") -> No
     """Check every map of ``bank`` against the rules of :func:`check_map` at once (vectorised: a bank of
     thousands of maps takes milliseconds); raise :class:`MapError` naming ``label``, the first bad map's index and
     name and the rule it breaks."""
-    bad = np.flatnonzero(_bad_maps(bank, int(min_spawn)))
-    if not bad.size:
+    for start in range(0, len(bank), _CHUNK):
+        bad = np.flatnonzero(_bad_maps(bank, slice(start, start + _CHUNK), int(min_spawn)))
+        if bad.size:
+            break
+    else:
         return
-    i = int(bad[0])
+    i = start + int(bad[0])
     try:
         check_map(bank, i, min_spawn)
     except MapError as e:
