@@ -208,11 +208,13 @@ _SET_KEYS = st.sampled_from(["max_steps", "map", "map.height", "map.files", "blu
                              "obs", "obs.mode", "territory_bias", "rewards.capture", "preset", "nope", "map.x",
                              "game.max_steps", "game.map", "game.preset", "ppo.lr", "ppo", "opponents", "seed",
                              "total_steps", ""])
-_SET_VALUES = st.one_of(_VALUES.map(_toml), st.text(alphabet=string.printable, max_size=12))
+_LIKELY = st.sampled_from(["9", "2", "100", "0.5", "true", "false", "agent", '"agent"', "{height=9}", "{n_ground=2}",
+                          '["random"]', "scouts", "1e-3", "7.0", "{lr=0.01}"])
+_SET_VALUES = st.one_of(_VALUES.map(_toml), st.text(alphabet=string.printable, max_size=12), _LIKELY, _LIKELY)
 
 
 @fuzz_settings()
-@given(items=st.lists(st.tuples(_SET_KEYS, st.sampled_from(["=", " = ", "", "=="]), _SET_VALUES), max_size=3),
+@given(items=st.lists(st.tuples(_SET_KEYS, st.sampled_from(["="] * 4 + [" = ", "", "=="]), _SET_VALUES), max_size=3),
        kind=st.sampled_from(["game", "train"]))
 def test_fuzz_set_overrides(items: list[tuple[str, str, str]], kind: str) -> None:
     """Random ``--set`` strings through the loaders the CLI uses: a valid config or one clean error."""
