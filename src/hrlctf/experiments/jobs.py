@@ -6,7 +6,8 @@ a picklable dict and executed by a module-level function, so the same list runs 
 - ``local`` with ``workers = 1``: in this process, in order;
 - ``local`` with ``workers > 1``: a :class:`concurrent.futures.ProcessPoolExecutor` (spawned processes, one
   torch thread each; see docs/performance.md for what two workers give on two cores);
-- ``ray``: one Ray task per run on ``ray.init(address=...)`` (a local Ray instance when the address is empty).
+- ``ray``: one Ray task per run on the Ray cluster at ``address``, or, when it is empty, on a new local Ray
+  instance that listens on 127.0.0.1 only (:func:`~hrlctf.experiments.ray_local.start_ray`; docs/cluster.md).
 
 Progress is the same on every backend (:class:`~hrlctf.progress.RunBoard`): this process reads each run
 folder's ``progress.csv`` (one row per training iteration) every ``poll_s`` seconds, so a run in a worker
@@ -177,8 +178,9 @@ def _dispatch(fn: Callable[[dict[str, Any]], Any], jobs: list[dict[str, Any]], t
     if backend == "ray":
         import ray
 
-        if not ray.is_initialized():
-            ray.init(address=address or None, include_dashboard=False, log_to_driver=False)
+        from .ray_local import start_ray
+
+        start_ray(address)  # the cluster at address, or a local instance on 127.0.0.1 only
         remote = ray.remote(num_cpus=1)(fn)
         refs = {}
         for k in todo:
