@@ -150,8 +150,9 @@ class TrainConfig:
     ``opponents`` are sampled uniformly per game per episode; ``self_play`` mixes in frozen snapshots of the
     learner's own network (:class:`SelfPlayConfig`; off by default). ``teacher`` kickstarts flat PPO from a
     scripted teacher (:class:`~hrlctf.rl.teacher.TeacherConfig`; off by default). ``device``: ``auto`` picks CUDA when
-    present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast (``auto``: bf16 on
-    CUDA and on CPUs with AMX/AVX-512-BF16, else fp32).
+    present. ``precision``: ``bf16`` runs forward and backward under bf16 autocast; ``auto`` picks bf16 only
+    where the device supports it and a short measurement, cached per machine, finds it clearly faster than fp32
+    (:func:`hrlctf.rl.device.auto_precision`), else fp32.
     """
 
     game: GameConfig = field(default_factory=_agent_game)
