@@ -68,7 +68,13 @@ def test_local_ray_listens_on_loopback_only(tmp_path: Path, monkeypatch: pytest.
     monkeypatch.setenv("RAY_OVERRIDE_RESOURCES", '{"CPU": 1}')
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     me = psutil.Process()
-    before = {(ip, port) for _, _, _, ip, port in listening(psutil, {me.pid})}
+    before = {(ip, port) for _, _, _, ip, port in listening(psutil, {me.pid})}  # not Ray's: left out
+    older = {p.pid for p in me.children(recursive=True)}  # children of earlier tests: left out
+
+    def ray_sockets() -> list[tuple[int, str, str, str, int]]:
+        pids = {me.pid} | {p.pid for p in me.children(recursive=True)} - older
+        return [s for s in listening(psutil, pids) if s[0] != me.pid or (s[3], s[4]) not in before]
+
     job = {"root": str(tmp_path), "out": str(tmp_path / "run0"), "total": 1, "unit": "steps"}
     seen: list[tuple[int, str, str, str, int]] = []
 
@@ -79,8 +85,7 @@ def test_local_ray_listens_on_loopback_only(tmp_path: Path, monkeypatch: pytest.
             time.sleep(0.05)
         time.sleep(1.0)  # the agents and the idle workers Ray starts beside the busy one
         for _ in range(3):
-            pids = {me.pid} | {p.pid for p in me.children(recursive=True)}
-            seen.extend(s for s in listening(psutil, pids) if s[0] != me.pid or (s[3], s[4]) not in before)
+            seen.extend(ray_sockets())
             time.sleep(0.3)
         (tmp_path / "run0" / "checked").write_text("")
 
@@ -91,8 +96,7 @@ def test_local_ray_listens_on_loopback_only(tmp_path: Path, monkeypatch: pytest.
         looker.join(timeout=30)
         assert ray.cluster_resources().get("CPU") == 1
         node_ip = ray.util.get_node_ip_address()
-        pids = {me.pid} | {p.pid for p in me.children(recursive=True)}
-        seen.extend(s for s in listening(psutil, pids) if s[0] != me.pid or (s[3], s[4]) not in before)
+        seen.extend(ray_sockets())
     finally:
         ray.shutdown()
     names = {name for _, name, _, _, _ in seen}
