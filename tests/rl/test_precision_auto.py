@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import replace
 from pathlib import Path
 
@@ -94,6 +95,17 @@ def test_an_unreadable_cache_is_measured_again_and_rewritten(machine, content: b
         assert use_bf16("auto", CPU) is True
     assert m.calls == 1
     assert json.loads(path.read_text())[device_key(CPU)]["bf16"] is True
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
+def test_a_cache_path_that_is_no_regular_file_is_measured_again_without_blocking(machine) -> None:
+    path = precision_cache_path()
+    path.parent.mkdir(parents=True)
+    os.mkfifo(path)  # reading it would wait for a writer forever
+    m = machine(100.0, 300.0)
+    with pytest.warns(UserWarning, match="precision cache .* unreadable .* measuring again"):
+        assert use_bf16("auto", CPU) is True
+    assert m.calls == 1 and path.is_file()  # replaced by the new cache
 
 
 @pytest.mark.parametrize("entry", [{"bf16": "yes", "fp32_steps_per_s": 1.0, "bf16_steps_per_s": 2.0},

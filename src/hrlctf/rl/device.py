@@ -121,6 +121,8 @@ def measure_bf16_speed(device: torch.device) -> tuple[float, float]:
 
 def _read_cache(path: Path) -> dict[str, Any]:
     try:
+        if path.exists() and not path.is_file():  # a FIFO would block the read; a folder cannot be read
+            raise OSError("not a regular file")
         data = json.loads(path.read_text())
     except (FileNotFoundError, NotADirectoryError):  # nothing cached (an unusable folder warns when written)
         return {}
