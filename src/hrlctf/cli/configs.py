@@ -39,12 +39,16 @@ def config_parent() -> argparse.ArgumentParser:
     return p
 
 
-def parse_steps(text: str, example: str) -> int:
-    """A ``--steps`` value (``5e6``, ``2000``) as an int; ``ValueError`` naming ``example`` otherwise."""
+def parse_steps(text: str | int, example: str) -> int:
+    """A ``--steps`` value (``5e6``, ``2000``; a finite number from 1 to 1e13, a fraction rounded up) as an int;
+    ``ValueError`` naming ``--steps`` and ``example`` otherwise (:func:`hrlctf.cli.options.steps`)."""
+    from .options import steps
+
     try:
-        return int(float(text))
-    except ValueError:
-        raise ValueError(f"--steps {text!r} is not allowed; expected a number such as {example}") from None
+        return steps(text)
+    except argparse.ArgumentTypeError:
+        raise ValueError(f"--steps {str(text)!r} is not allowed; expected a finite number of steps from 1 to 1e13, "
+                         f"such as {example}") from None
 
 
 def _one_source(preset_name: str | None, config: str | None) -> None:

@@ -6,6 +6,12 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from . import options as opt
+from .output import write_files_atomically
+
+#: The most games per opponent.
+MAX_GAMES = 1_000_000
+
 __all__ = ["add_eval"]
 
 Subparsers = Any  # argparse's private _SubParsersAction
@@ -21,9 +27,13 @@ def add_eval(sub: Subparsers) -> None:
         epilog="example: hrlctf eval runs/ppo-1 --opponents random,patrol,astar,defend,roomba --games 500",
     )
     p.add_argument("run", help="run folder, checkpoint or policy file, or a shipped policy: hrl, hrl-fixed, ppo")
-    p.add_argument("--opponents", default="random,patrol,astar,defend,roomba", help="comma-separated names")
-    p.add_argument("--games", type=int, default=500, help="games per opponent (default: 500)")
-    p.add_argument("--seed", type=int, default=10_000, help="seed of the first game (default: 10000)")
+    p.add_argument("--opponents", type=opt.opponent_list(weights=False), default=("random", "patrol", "astar",
+                   "defend", "roomba"), help="comma-separated heuristic names, each once (default: "
+                                             "random,patrol,astar,defend,roomba)")
+    p.add_argument("--games", type=opt.int_range(1, MAX_GAMES), default=500,
+                   help=f"games per opponent, 1 to {MAX_GAMES} (default: 500)")
+    p.add_argument("--seed", type=opt.seed, default=10_000,
+                   help=f"seed of the first game, {opt.SEED_RANGE} (default: 10000)")
     p.add_argument("--deterministic", action="store_true",
                    help="take the most likely action instead of sampling (writes eval-deterministic.*)")
     p.add_argument("--out", default=None, help="folder for eval.md / eval.json (default: the run folder)")
@@ -38,9 +48,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from ..rl.evaluate import evaluate, format_markdown, write_report
     from ..rl.policy import load_policy
 
-    names = [n.strip() for n in args.opponents.split(",") if n.strip()]
-    if args.games < 1:
-        raise ValueError(f"--games {args.games} is not allowed; expected at least 1")
+    names = list(opt.opponent_list(weights=False)(args.opponents) if isinstance(args.opponents, str)
+                 else args.opponents)
     path = policy_path(args.run)  # a shipped policy's name (hrl, ppo, ...) works too
     shipped = path is not None and not Path(args.run).exists()
     run = str(path or args.run)
@@ -60,6 +69,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     title = f"{args.run if shipped else run} vs heuristics ({args.games} games each{how})"
     print(format_markdown(rows, title))
     out = Path(args.out) if args.out else (Path(f"eval-{Path(run).stem}") if shipped else checkpoint_file(run).parent)
-    for f in write_report(rows, out, title, stem="eval-deterministic" if args.deterministic else "eval"):
+    stem = "eval-deterministic" if args.deterministic else "eval"
+    for f in write_files_atomically(out, lambda d: write_report(rows, d, title, stem=stem)):  # whole or not at all
         print(f"wrote {f}")
     return 0

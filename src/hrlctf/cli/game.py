@@ -8,13 +8,57 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from ..game.config import apply_overrides, dump_toml
+from ..game.config import ConfigError, GameConfig, apply_overrides, dump_toml
 from ..game.engine import min_spawn_cells
+from . import options as opt
 from .configs import game_config, game_for
 
 __all__ = ["add_play", "add_maps", "add_config"]
 
 Subparsers = Any  # argparse's private _SubParsersAction
+
+#: The largest ``--cell`` (pixels per grid cell): a 20 x 20 field at 256 px is a 5,124 x 10,244 frame (157 MiB).
+MAX_CELL = 256
+
+#: :class:`~hrlctf.game.config.GameConfig`'s bound on ``max_steps`` and ``map.bank_size``.
+MAX_STEPS = 1_000_000
+MAX_BANK = 1_000_000
+
+
+def check_match_frames(cfg: GameConfig, cell: int, obs: bool) -> None:
+    """``ValueError`` naming ``--cell`` (and ``--max-steps``) when the frames of a match of ``cfg`` drawn at
+    ``cell`` pixels per grid cell (with blue's observation beside the map when ``obs``) would need more than
+    :data:`~hrlctf.cli.options.FRAME_MEMORY_LIMIT`."""
+    from ..game.render import GAP, STATUS_H
+
+    h, w = cfg.map.height, cfg.map.width
+
+    def need(c: int) -> int:
+        return opt.frame_bytes(STATUS_H + h * c, (2 * w * c + GAP) if obs else w * c, cfg.max_steps + 1)
+
+    if need(cell) > opt.FRAME_MEMORY_LIMIT:
+        fits = [c for c in range(4, cell) if need(c) <= opt.FRAME_MEMORY_LIMIT]
+        hint = f"--cell {fits[-1]} or less" if fits else "a smaller --max-steps"
+        px_h, px_w = STATUS_H + h * cell, (2 * w * cell + GAP) if obs else w * cell
+        raise ValueError(f"--cell {cell} is not allowed for this game: up to {cfg.max_steps + 1:,} frames of "
+                         f"{px_w:,} x {px_h:,} pixels would need about {opt.format_bytes(need(cell))}, more than "
+                         f"{opt.format_bytes(opt.FRAME_MEMORY_LIMIT)}; expected {hint} (or --max-steps)")
+
+
+def check_sheet(cfg: GameConfig, n: int, cols: int | None, cell: int) -> None:
+    """``ValueError`` naming ``--cell`` when the sheet of ``n`` maps of ``cfg`` (``cols`` per row) at ``cell``
+    pixels per grid cell would need more than :data:`~hrlctf.cli.options.FRAME_MEMORY_LIMIT`."""
+    import math
+
+    n = min(n, len(cfg.map.files) or cfg.map.bank_size)  # a file holds one map
+    cols = min(cols or math.ceil(math.sqrt(n)), n)
+    rows = math.ceil(n / cols)
+    px_h, px_w = rows * (cfg.map.height * cell + 2) + 2, cols * (cfg.map.width * cell + 2) + 2
+    size = opt.frame_bytes(px_h, px_w)
+    if size > opt.FRAME_MEMORY_LIMIT:
+        raise ValueError(f"--cell {cell} is not allowed with --n {n}: a sheet of {px_w:,} x {px_h:,} pixels would "
+                         f"need about {opt.format_bytes(size)}, more than {opt.format_bytes(opt.FRAME_MEMORY_LIMIT)}; "
+                         "expected a smaller --cell or --n")
 
 
 def add_play(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
@@ -29,11 +73,15 @@ def add_play(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--blue", default="astar", help="blue's policy, a player name (see below; default: astar)")
     p.add_argument("--red", default="patrol", help="red's policy, a player name (see below; default: patrol)")
-    p.add_argument("--seed", type=int, default=0, help="game seed (default: 0)")
+    p.add_argument("--seed", type=opt.seed, default=0, help=f"game seed, {opt.SEED_RANGE} (default: 0)")
     p.add_argument("--out", default="match.gif", help="animation file, .gif or .mp4 (default: match.gif)")
-    p.add_argument("--fps", type=float, default=4, help="frames per second (default: 4)")
-    p.add_argument("--max-steps", type=int, default=None, help="override the config's step limit")
-    p.add_argument("--cell", type=int, default=24, help="pixels per grid cell (default: 24)")
+    p.add_argument("--fps", type=opt.number_range(*opt.FPS_RANGE), default=4,
+                   help=f"frames per second, {opt.FPS_RANGE[0]:g} to {opt.FPS_RANGE[1]:g} (default: 4)")
+    p.add_argument("--max-steps", type=opt.int_range(1, MAX_STEPS, "sets max_steps"), default=None,
+                   help=f"override the config's step limit (1 to {MAX_STEPS})")
+    p.add_argument("--cell", type=opt.int_range(4, MAX_CELL), default=24,
+                   help=f"pixels per grid cell, 4 to {MAX_CELL}, as long as the frames fit in "
+                        f"{opt.format_bytes(opt.FRAME_MEMORY_LIMIT)} (default: 24)")
     p.add_argument("--no-obs", action="store_true", help="do not draw blue's observation beside the map")
     p.set_defaults(func=cmd_play)
 
@@ -62,11 +110,10 @@ def cmd_play(args: argparse.Namespace) -> int:
     cfg = game_for(args, policies)
     if args.max_steps is not None:
         cfg = cfg.replace(max_steps=args.max_steps)
-    if args.fps <= 0:
-        raise ValueError(f"--fps {args.fps} is not allowed; expected a number > 0")
     out = Path(args.out)
     if out.suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"--out {args.out!r} is not allowed; expected a .gif or .mp4 file name")
+    check_match_frames(cfg, args.cell, not args.no_obs)
     blue, red = (p.player(cfg, t) for t, p in enumerate(policies))
     result = play_match(cfg, blue, red, seed=args.seed, team_view=None if args.no_obs else 0, cell=args.cell)
     print(result.summary(args.blue, args.red))
@@ -88,11 +135,15 @@ def add_maps(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
         help="draw the first maps of the map bank and print its statistics",
         description="Draw a sheet of the first N maps of the config's map bank and print bank statistics.",
     )
-    p.add_argument("--n", type=int, default=16, help="number of maps to draw (default: 16)")
+    p.add_argument("--n", type=opt.int_range(1, MAX_BANK), default=16,
+                   help="number of maps to draw, at most the bank's (default: 16)")
     p.add_argument("--out", default="maps.png", help="image file (default: maps.png)")
-    p.add_argument("--seed", type=int, default=None, help="map bank seed (sets map.bank_seed)")
-    p.add_argument("--cols", type=int, default=None, help="maps per row (default: about sqrt(n))")
-    p.add_argument("--cell", type=int, default=8, help="pixels per grid cell (default: 8)")
+    p.add_argument("--seed", type=opt.seed, default=None, help="map bank seed (sets map.bank_seed)")
+    p.add_argument("--cols", type=opt.int_range(1, MAX_BANK), default=None,
+                   help="maps per row (default: about sqrt(n))")
+    p.add_argument("--cell", type=opt.int_range(2, MAX_CELL), default=8,
+                   help=f"pixels per grid cell, 2 to {MAX_CELL}, as long as the sheet fits in "
+                        f"{opt.format_bytes(opt.FRAME_MEMORY_LIMIT)} (default: 8)")
     p.set_defaults(func=cmd_maps)
 
 
@@ -128,12 +179,14 @@ def cmd_maps(args: argparse.Namespace) -> int:
 
     cfg = game_config(args)
     if args.seed is not None:
-        cfg = apply_overrides(cfg, [f"map.bank_seed={args.seed}"])
-    if args.n < 1:
-        raise ValueError(f"--n {args.n} is not allowed; expected at least 1 map")
+        try:
+            cfg = apply_overrides(cfg, [f"map.bank_seed={args.seed}"])
+        except ConfigError as e:
+            raise ValueError(f"--seed {args.seed} is not allowed for the map bank: {e}") from None
     out = Path(args.out)
     if out.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp", ".gif", ".webp"):
         raise ValueError(f"--out {args.out!r} is not allowed; expected an image file name such as maps.png")
+    check_sheet(cfg, args.n, args.cols, args.cell)
     bank = load_bank(cfg.map, min_spawn=min_spawn_cells(cfg))
     sheet = map_sheet(bank, args.n, cols=args.cols, cell=args.cell)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -12,11 +12,16 @@ from pathlib import Path
 from typing import Any
 
 from ..game.config import GameConfig
+from . import options as opt
 from .configs import game_for, parse_steps
+from .output import write_text_atomically
 
 __all__ = ["add_sim3d", "add_sim3d_eval", "add_sim3d_finetune"]
 
 Subparsers = Any  # argparse's private _SubParsersAction
+
+#: The largest ``--width`` / ``--height`` of a 3D video (MuJoCo renders it offscreen at that size).
+MAX_VIDEO_SIDE = 4096
 
 
 class _Sim3DMissing(Exception):
@@ -53,7 +58,8 @@ def _need_mujoco() -> None:
 
 def _sim3d_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--blue", default="astar", help="blue's policy: a heuristic or a run folder (default: astar)")
-    p.add_argument("--max-steps", type=int, default=None, help="override the config's step limit (decisions)")
+    p.add_argument("--max-steps", type=opt.int_range(1, 1_000_000, "sets max_steps"), default=None,
+                   help="override the config's step limit (decisions, 1 to 1000000)")
     p.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE",
                    help="override a 3D setting, e.g. --sim cell_size=2 --sim gps_noise=0.1 (see docs/sim3d.md)")
     p.add_argument("--red", default="patrol", help="red's policy (default: patrol)")
@@ -84,7 +90,8 @@ def add_sim3d(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
         epilog="example: hrlctf sim3d --blue astar --red patrol --seed 3 --out match3d.mp4",
     )
     _sim3d_common(p)
-    p.add_argument("--seed", type=int, default=0, help="game seed: the same map and spawns as the 2D game (default: 0)")
+    p.add_argument("--seed", type=opt.seed, default=0,
+                   help="game seed: the same map and spawns as the 2D game (default: 0)")
     p.add_argument("--out", default="match3d.mp4", help="video file, .mp4 or .gif (default: match3d.mp4)")
     p.add_argument("--no-video", action="store_true", help="do not film (fastest)")
     p.add_argument("--camera", default="overhead", help="camera of the main video: overhead (default) or oblique")
@@ -92,10 +99,14 @@ def add_sim3d(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
                    help="also film a UAV's downward camera into FILE (.mp4 or .gif)")
     p.add_argument("--uav", default=None, metavar="NAME",
                    help="the UAV of --uav-video (default: blue's first, blue_a0)")
-    p.add_argument("--width", type=int, default=480, help="video width in pixels (default: 480)")
-    p.add_argument("--height", type=int, default=480, help="video height in pixels (default: 480)")
-    p.add_argument("--fps", type=float, default=20, help="video frames per second (default: 20)")
-    p.add_argument("--speed", type=float, default=4, help="simulated seconds per video second (default: 4)")
+    p.add_argument("--width", type=opt.int_range(16, MAX_VIDEO_SIDE), default=480,
+                   help=f"video width in pixels, 16 to {MAX_VIDEO_SIDE} (default: 480)")
+    p.add_argument("--height", type=opt.int_range(16, MAX_VIDEO_SIDE), default=480,
+                   help=f"video height in pixels, 16 to {MAX_VIDEO_SIDE} (default: 480)")
+    p.add_argument("--fps", type=opt.number_range(*opt.FPS_RANGE), default=20,
+                   help=f"video frames per second, {opt.FPS_RANGE[0]:g} to {opt.FPS_RANGE[1]:g} (default: 20)")
+    p.add_argument("--speed", type=opt.number_range(0.0, 1000.0, lo_open=True), default=4,
+                   help="simulated seconds per video second, > 0 and <= 1000 (default: 4)")
     p.set_defaults(func=_cmd_sim3d)
 
 
@@ -106,8 +117,6 @@ def _cmd_sim3d(args: argparse.Namespace) -> int:
     from ..envs.match import match_summary
     from ..sim3d.match import MatchVideo, Sim3DMatch
 
-    if args.seed < 0:
-        raise ValueError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
     blue, red = (p.player(cfg, t) for t, p in enumerate(policies))
     videos = []
     if not args.no_video:
@@ -146,8 +155,9 @@ def add_sim3d_eval(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
         epilog="example: hrlctf sim3d-eval --blue astar --red patrol --games 50",
     )
     _sim3d_common(p)
-    p.add_argument("--games", type=int, default=50, help="games in each world (default: 50)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the first game (default: 0)")
+    p.add_argument("--games", type=opt.int_range(1, 100_000), default=50,
+                   help="games in each world, 1 to 100000 (default: 50)")
+    p.add_argument("--seed", type=opt.seed, default=0, help="seed of the first game (default: 0)")
     p.add_argument("--out", default=None, metavar="FILE.json", help="also write the rows as JSON")
     p.set_defaults(func=_cmd_sim3d_eval)
 
@@ -160,10 +170,6 @@ def _cmd_sim3d_eval(args: argparse.Namespace) -> int:
     cfg, sim, (blue, red) = _sim3d_setup(args)
     from ..sim3d.evaluate import format_markdown, sim_to_sim
 
-    if args.games < 1:
-        raise ValueError(f"--games {args.games} is not allowed; expected at least 1")
-    if args.seed < 0:
-        raise ValueError(f"--seed {args.seed} is not allowed; expected an integer >= 0")
     blue.player(cfg, 0)  # fail fast with the list of known policies
     red.player(cfg, 1)
 
@@ -175,9 +181,7 @@ def _cmd_sim3d_eval(args: argparse.Namespace) -> int:
     print(format_markdown(rows, f"{args.blue} (blue) vs {args.red} (red), {args.games} games, seeds {args.seed}.."
                                 f"{args.seed + args.games - 1}"))
     if args.out:
-        path = Path(args.out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(rows, indent=2))
+        path = write_text_atomically(Path(args.out), json.dumps(rows, indent=2))
         print(f"wrote {path}")
     return 0
 
@@ -193,12 +197,16 @@ def add_sim3d_finetune(sub: Subparsers) -> None:
         epilog="example: hrlctf sim3d-finetune runs/ppo-1 --steps 2000 --out runs/ppo-1-3d",
     )
     p.add_argument("run", help="the 2D run folder (or checkpoint) to start from")
-    p.add_argument("--steps", required=True, help="decisions to train, summed over the games (e.g. 2e3)")
+    p.add_argument("--steps", type=opt.steps, required=True,
+                   help="decisions to train, summed over the games, 1 to 1e13 (e.g. 2e3)")
     p.add_argument("--out", required=True, help="run folder of the fine-tuned policy")
-    p.add_argument("--num-envs", type=int, default=4, help="3D games played at once (default: 4)")
-    p.add_argument("--rollout-steps", type=int, default=None, help="decisions per game per update (default: the run's)")
-    p.add_argument("--opponents", default=None, help="comma-separated opponents (default: the run's)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the fine-tuning run (default: 0)")
+    p.add_argument("--num-envs", type=opt.int_range(1, 1 << 16), default=4,
+                   help="3D games played at once, 1 to 65536 (default: 4)")
+    p.add_argument("--rollout-steps", type=opt.int_range(1, 100_000), default=None,
+                   help="decisions per game per update, 1 to 100000 (default: the run's)")
+    p.add_argument("--opponents", type=opt.opponent_list(weights=True), default=None,
+                   help="comma-separated opponents, each NAME or NAME:WEIGHT (default: the run's)")
+    p.add_argument("--seed", type=opt.seed, default=0, help="seed of the fine-tuning run (default: 0)")
     p.add_argument("--sim", action="append", default=[], metavar="KEY=VALUE", help="override a 3D setting")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_sim3d_finetune)
@@ -211,7 +219,8 @@ def _cmd_sim3d_finetune(args: argparse.Namespace) -> int:
 
     _need_mujoco()
     steps = parse_steps(args.steps, "2e3")
+    opponents = ",".join(args.opponents) if isinstance(args.opponents, tuple) else args.opponents
     out = finetune(args.run, args.out, steps, num_envs=args.num_envs, sim_overrides=args.sim, seed=args.seed,
-                   opponents=args.opponents, progress=not args.no_progress, rollout_steps=args.rollout_steps)
+                   opponents=opponents, progress=not args.no_progress, rollout_steps=args.rollout_steps)
     print(f"fine-tuned {args.run} in 3D for {steps:,} decisions: run folder {out}")
     return 0

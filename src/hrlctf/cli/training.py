@@ -7,13 +7,25 @@ from pathlib import Path
 from typing import Any
 
 from ..game.config import dump_toml
+from . import options as opt
 from .configs import parse_steps, train_config
+from .output import write_text_atomically
 
 #: :data:`hrlctf.rl.config.KEEP_CHECKPOINTS` (kept here so the parser needs no torch).
 KEEP_CHECKPOINTS = 5
 
 #: The target games of ``reproduce`` (:data:`hrlctf.experiments.adaptation.TARGETS`, named here without torch).
 REPRODUCE_TARGETS = ("weak-fast", "fast", "strong-fast", "weak", "strong", "weak-slow", "slow", "strong-slow")
+
+#: The scales and methods of ``reproduce`` (:data:`hrlctf.experiments.reproduce.SCALES` and ``METHODS``).
+REPRODUCE_SCALES = ("tiny", "quick", "paper")
+REPRODUCE_METHODS = ("confidence", "fixed", "ppo", "confidence-ft")
+
+#: The most local worker processes of ``sweep`` and ``reproduce``.
+MAX_WORKERS = 1024
+
+#: ``keep_checkpoints``'s bound (:class:`hrlctf.rl.config.TrainConfig`).
+MAX_KEEP = 10**6
 
 __all__ = ["add_train", "add_library", "add_sweep", "add_export", "add_reproduce"]
 
@@ -34,9 +46,10 @@ def add_train(sub: Subparsers) -> None:
     p.add_argument("--config", default=None, help="a training config TOML file (may start with preset = ...)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config value, e.g. ppo.lr=1e-4 or game.max_steps=100 (repeatable)")
-    p.add_argument("--steps", default=None, help="total game steps, e.g. 5e6 (sets total_steps; rounded up to whole "
-                                                 "iterations of num_envs x rollout_steps)")
-    p.add_argument("--seed", type=int, default=None, help="the run's seed (sets seed; default: the config's, 0)")
+    p.add_argument("--steps", type=opt.steps, default=None,
+                   help="total game steps from 1 to 1e13, e.g. 5e6 (sets total_steps; rounded up to whole "
+                        "iterations of num_envs x rollout_steps)")
+    p.add_argument("--seed", type=opt.seed, default=None, help="the run's seed (sets seed; default: the config's, 0)")
     p.add_argument("--keep", type=int, default=None, metavar="N",
                    help="keep the newest N periodic checkpoints (every checkpoint_every iterations) in "
                         f"<out>/checkpoints/step-<N>.pt to evaluate the run at several points; 0: none "
@@ -64,8 +77,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from ..rl.trainer import Trainer
 
     out = Path(args.out)
-    if args.keep is not None and args.keep < 0:
-        raise ValueError(f"--keep {args.keep} is not allowed; expected an integer >= 0 (0: keep no history)")
+    if args.keep is not None and not 0 <= args.keep <= MAX_KEEP:
+        raise ValueError(f"--keep {args.keep} is not allowed; expected an integer >= 0 (0: keep no history) and at "
+                         f"most {MAX_KEEP}")
     if args.resume:
         if args.set or args.config or args.preset or args.seed is not None:
             raise ValueError("--resume continues with the run's saved config; drop --preset/--config/--set/--seed")
@@ -81,7 +95,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             from dataclasses import replace
 
             tr.cfg = replace(tr.cfg, **changes)
-            (out / "config.toml").write_text(dump_toml(tr.cfg))  # the run's saved config stays the truth
+            write_text_atomically(out / "config.toml", dump_toml(tr.cfg))  # the run's saved config stays the truth
         if args.steps is None and tr.global_step >= tr.cfg.total_steps:
             print(f"{out} already finished at step {tr.global_step:,}; pass --steps to extend")
             return 0
@@ -156,13 +170,16 @@ def add_sweep(sub: Subparsers) -> None:
     p.add_argument("--preset", default=None, help="training preset of the base config (default: thesis)")
     p.add_argument("--config", default=None, help="a training config TOML file for the base config")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override the base config")
-    p.add_argument("--steps", default=None, help="game steps per run (e.g. 2e5)")
+    p.add_argument("--steps", type=opt.steps, default=None, help="game steps per run from 1 to 1e13 (e.g. 2e5)")
     p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
                    help="a swept key and its values (repeatable; default: the method's factorial)")
-    p.add_argument("--window", type=int, default=64, help="episodes of the moving win rate (default: 64)")
-    p.add_argument("--target", type=float, default=0.5, help="win rate that counts as trained (default: 0.5)")
-    p.add_argument("--workers", type=int, default=1, help="local worker processes (default: 1)")
-    p.add_argument("--backend", default="local", help="local (default) or ray")
+    p.add_argument("--window", type=opt.int_range(1, 10**6), default=64,
+                   help="episodes of the moving win rate, 1 to 1000000 (default: 64)")
+    p.add_argument("--target", type=opt.number_range(0.0, 1.0, lo_open=True), default=0.5,
+                   help="win rate that counts as trained, > 0 and <= 1 (default: 0.5)")
+    p.add_argument("--workers", type=opt.int_range(1, MAX_WORKERS), default=1,
+                   help=f"local worker processes, 1 to {MAX_WORKERS} (default: 1)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="local (default) or ray")
     p.add_argument("--address", default="", help="Ray cluster address for --backend ray")
     p.add_argument("--out", default="runs/sweep", help="output folder (default: runs/sweep)")
     p.set_defaults(func=cmd_sweep)
@@ -219,19 +236,21 @@ def add_reproduce(sub: Subparsers) -> None:
                     "Finished runs are skipped, so rerunning the command resumes an interrupted reproduction.",
         epilog="example: hrlctf reproduce --scale quick --out runs/reproduce",
     )
-    p.add_argument("--scale", default="quick", help="tiny (a few minutes; the tests' scale), quick (the default: about "
-                                                    "35-45 minutes on a 2-core CPU, 12x12 field), paper (the thesis's "
-                                                    "budgets and network: a GPU or cluster job)")
+    p.add_argument("--scale", choices=REPRODUCE_SCALES, default="quick",
+                   help="tiny (a few minutes; the tests' scale), quick (the default: about 35-45 minutes on a "
+                        "2-core CPU, 12x12 field), paper (the thesis's budgets and network: a GPU or cluster job)")
     p.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
-    p.add_argument("--targets", default=None, help="comma-separated subset of the 8 targets (default: all): "
-                                                   f"{', '.join(REPRODUCE_TARGETS)} (the red team weaker / stronger "
-                                                   "and slower / faster than in the source game)")
-    p.add_argument("--methods", default=None,
+    p.add_argument("--targets", type=opt.name_list(REPRODUCE_TARGETS, "targets"), default=None,
+                   help="comma-separated subset of the 8 targets, each once (default: all): "
+                        f"{', '.join(REPRODUCE_TARGETS)} (the red team weaker / stronger and slower / faster than "
+                        "in the source game)")
+    p.add_argument("--methods", type=opt.name_list(REPRODUCE_METHODS, "methods"), default=None,
                    help="comma-separated subset of confidence,fixed,ppo,confidence-ft (default: confidence,fixed,ppo; "
                         "confidence-ft: the confidence HC adapted with its sub-policies fine-tuned)")
-    p.add_argument("--replicates", type=int, default=None, help="replicates per method and target")
-    p.add_argument("--backend", default="local", help="local (default) or ray")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--replicates", type=opt.int_range(1, 10**6), default=None,
+                   help="replicates per method and target (1 or more)")
+    p.add_argument("--backend", choices=("local", "ray"), default="local", help="local (default) or ray")
+    p.add_argument("--workers", type=opt.int_range(1, MAX_WORKERS), default=None,
                    help="worker processes of the local backend (default: the scale's; quick: 2)")
     p.add_argument("--address", default="", help="Ray cluster address for --backend ray (default: a local Ray)")
     p.set_defaults(func=cmd_reproduce)
@@ -244,9 +263,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     over: dict[str, Any] = {"backend": args.backend, "ray_address": args.address}
     if args.targets:
-        over["targets"] = tuple(t.strip() for t in args.targets.split(",") if t.strip())
+        over["targets"] = tuple(args.targets)
     if args.methods:
-        over["methods"] = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+        over["methods"] = tuple(args.methods)
     if args.workers is not None:
         over["workers"] = args.workers
     if args.replicates is not None:

@@ -42,6 +42,7 @@ and add its line to :data:`OPPONENTS`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -226,17 +227,24 @@ def opponent_name(spec: str) -> str:
 
 
 def _parse_token(token: str) -> tuple[str, float | None]:
+    """One opponent entry ``NAME`` or ``NAME:WEIGHT`` (a finite weight > 0) as its canonical name and weight;
+    ``ValueError`` naming the entry and the allowed form otherwise."""
     name, sep, weight = token.strip().partition(":")
     name = name.strip().lower()
     name = _ALIASES.get(name, name)
     if name not in OPPONENTS:
-        raise ValueError(f"unknown opponent {name!r}; allowed: {', '.join(OPPONENTS)}")
+        raise ValueError(f"unknown opponent {name!r} in {token.strip()!r}; allowed: {', '.join(OPPONENTS)}, each "
+                         "optionally with a weight (e.g. 'random:2')")
     if not sep:
         return name, None
     try:
-        return name, float(weight)
+        w = float(weight)
     except ValueError:
-        raise ValueError(f"opponent weight {weight.strip()!r} in {token.strip()!r} is not a number") from None
+        w = math.nan
+    if not (math.isfinite(w) and w > 0):
+        raise ValueError(f"opponent weight {weight.strip()!r} in {token.strip()!r} is not allowed; expected "
+                         f"NAME:WEIGHT with a finite number > 0, e.g. '{name}:2'")
+    return name, w
 
 
 def first_ties_allowed() -> list[str]:
