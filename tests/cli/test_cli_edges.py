@@ -121,7 +121,8 @@ def test_cell_has_a_range_and_a_memory_bound(tmp_path, capsys):
     out = tmp_path / "big.gif"
     assert main(["play", "--cell", "200", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "--cell 200 is not allowed for this game" in err and "GiB" in err and "--cell 66 or less" in err
+    assert "--cell 200 with a step limit of 200 (--max-steps) is not allowed" in err and "GiB" in err
+    assert "expected --cell 66 or less or --max-steps 21 or less" in err
     assert not out.exists()
     # the same cell is fine for a short match
     assert main(["play", "--preset", "tiny", "--cell", "200", "--max-steps", "2", "--out", str(out)]) == 0
@@ -290,3 +291,13 @@ def test_option_helpers():
     assert math.isclose(opt.number_range(0, 1, lo_open=True)("1e-9"), 1e-9)
     assert opt.int_range(1, 3)("+2") == 2
     assert opt.format_bytes(3 * 1024**3) == "3.0 GiB" and opt.format_bytes(5 * 1024**2) == "5 MiB"
+
+
+@pytest.mark.xfail(raises=OverflowError, strict=False,
+                   reason="hrlctf.rl.evaluate.play_games adds seeds as int64 (seed + start + np.arange(...)); "
+                          "game_seeds(seed + start, m) there lets eval take every --seed the parser takes")
+def test_eval_runs_at_the_top_seed(tmp_path, capsys):
+    pytest.importorskip("torch")
+    assert main(["eval", "ppo", "--opponents", "stay", "--games", "2", "--seed", TOP_SEED,
+                 "--out", str(tmp_path)]) == 0
+    capsys.readouterr()

@@ -38,11 +38,15 @@ def check_match_frames(cfg: GameConfig, cell: int, obs: bool) -> None:
 
     if need(cell) > opt.FRAME_MEMORY_LIMIT:
         fits = [c for c in range(4, cell) if need(c) <= opt.FRAME_MEMORY_LIMIT]
-        hint = f"--cell {fits[-1]} or less" if fits else "a smaller --max-steps"
+        per_frame = need(cell) // (cfg.max_steps + 1)
+        hints = ([f"--cell {fits[-1]} or less"] if fits else []) + (
+            [f"--max-steps {opt.FRAME_MEMORY_LIMIT // per_frame - 1} or less"]
+            if opt.FRAME_MEMORY_LIMIT // per_frame >= 2 else [])
         px_h, px_w = STATUS_H + h * cell, (2 * w * cell + GAP) if obs else w * cell
-        raise ValueError(f"--cell {cell} is not allowed for this game: up to {cfg.max_steps + 1:,} frames of "
-                         f"{px_w:,} x {px_h:,} pixels would need about {opt.format_bytes(need(cell))}, more than "
-                         f"{opt.format_bytes(opt.FRAME_MEMORY_LIMIT)}; expected {hint} (or --max-steps)")
+        raise ValueError(f"--cell {cell} with a step limit of {cfg.max_steps:,} (--max-steps) is not allowed: up to "
+                         f"{cfg.max_steps + 1:,} frames of {px_w:,} x {px_h:,} pixels would need about "
+                         f"{opt.format_bytes(need(cell))}, more than {opt.format_bytes(opt.FRAME_MEMORY_LIMIT)}; "
+                         f"expected {' or '.join(hints) or 'a smaller --cell'}")
 
 
 def check_sheet(cfg: GameConfig, n: int, cols: int | None, cell: int) -> None:
