@@ -301,3 +301,18 @@ def test_eval_runs_at_the_top_seed(tmp_path, capsys):
     assert main(["eval", "ppo", "--opponents", "stay", "--games", "2", "--seed", TOP_SEED,
                  "--out", str(tmp_path)]) == 0
     capsys.readouterr()
+
+
+def test_sweep_refuses_a_bad_grid_value_before_creating_its_folder(tmp_path, capsys):
+    pytest.importorskip("torch")
+    out = tmp_path / "sweep"
+    for grid in ["ppo.lr=nan", "ppo.lr=1e-4,inf", "ppo.minibatch=0"]:
+        assert main(["sweep", "--preset", "tiny", "--steps", "10", "--grid", grid, "--out", str(out)]) == 2
+        assert "ppo." in _one_line(capsys.readouterr().err)
+        assert not out.exists()
+
+
+def _one_line(err: str) -> str:
+    lines = [line for line in err.splitlines() if "error:" in line]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]

@@ -5,8 +5,8 @@ Every input must be either accepted (and hold an allowed value, or run to exit 0
 ``error:`` line naming the option (or the bad entry); never another exit code, a traceback or a hang. Commands
 that would start long jobs (train, sweep, reproduce, the 3D commands) are fuzzed through their parser; ``play``,
 ``maps`` and ``eval`` run in-process on tiny games. ``HRLCTF_FUZZ_EXAMPLES`` sets the examples per test (default
-30, ten times that for the parser: a few seconds each); with ``HRLCTF_FUZZ_REPORT=FILE`` each test appends its counts (inputs tried, accepted,
-clean errors, crashes, hangs) to FILE as a JSON line.
+30, ten times that for the parser: a few seconds each); with ``HRLCTF_FUZZ_REPORT=FILE`` each test appends its
+counts (inputs tried, accepted, clean errors, crashes, hangs) to FILE as a JSON line.
 """
 
 from __future__ import annotations

@@ -11,12 +11,15 @@ Commands::
 
 Every game command takes ``--preset NAME`` (default ``thesis``) or ``--config FILE.toml``, plus any number
 of ``--set key=value`` overrides (:mod:`hrlctf.cli.configs`). Bad input (config errors, unknown policies, bad
-values) prints one line to stderr and exits with code 2; so does a command whose optional extra is not installed
+values: every number and list option has a range, said in its help) prints one line to stderr and exits with code 2,
+before the command creates or overwrites anything; so does a command whose optional extra is not installed
 (:mod:`hrlctf.cli.extras`, checked before the command creates anything: ``pip install -e ".[rl]"``). Output into a
 closed pipe (``hrlctf config | head -1``) ends quietly.
 
 Modules: :mod:`~hrlctf.cli.main` (the parser and :func:`main`), :mod:`~hrlctf.cli.configs` (the config loader),
-:mod:`~hrlctf.cli.extras` (the extras each command needs), :mod:`~hrlctf.cli.game` (``play``, ``maps``,
+:mod:`~hrlctf.cli.extras` (the extras each command needs), :mod:`~hrlctf.cli.options` (the checks of the options'
+values: seeds, steps, frame rates, ranges, name lists), :mod:`~hrlctf.cli.output` (result files written whole or not at
+all), :mod:`~hrlctf.cli.game` (``play``, ``maps``,
 ``config``), :mod:`~hrlctf.cli.training` (``train``, ``library``, ``sweep``, ``export``, ``reproduce``),
 :mod:`~hrlctf.cli.evaluation` (``eval``) and :mod:`~hrlctf.cli.sim3d` (``sim3d``, ``sim3d-eval``,
 ``sim3d-finetune``). Policies are looked up by name in :mod:`hrlctf.players`; the

@@ -194,6 +194,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise ValueError("--method hc sweeps a hierarchical controller: give its sub-policies with "
                          "--set hc.library=FILE (from hrlctf library)")
     grid = parse_grid(args.grid) if args.grid else DEFAULT_GRIDS[args.method]
+    _check_grid(base, grid)
     rows = sweep(base, grid, args.out, window=args.window, target=args.target, backend=args.backend,
                  workers=args.workers, address=args.address)
     print((Path(args.out) / "sweep.csv").read_text())
@@ -201,6 +202,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     print(f"best win rate {best['win_rate']:.3f} with {', '.join(f'{k}={v}' for k, v in best['combo'].items())}; "
           f"results in {args.out}")
     return 0
+
+
+def _check_grid(base: Any, grid: dict[str, list[str]]) -> None:
+    """Every combination of ``grid`` applied to ``base`` (a :class:`~hrlctf.game.config.ConfigError` naming a bad
+    key or value), before the sweep creates its folder."""
+    import itertools
+
+    from ..game.config import apply_overrides
+
+    for values in itertools.product(*grid.values()):
+        apply_overrides(base, [f"{k}={v}" for k, v in zip(grid, values, strict=True)])
 
 
 def add_export(sub: Subparsers) -> None:
