@@ -293,9 +293,6 @@ def test_option_helpers():
     assert opt.format_bytes(3 * 1024**3) == "3.0 GiB" and opt.format_bytes(5 * 1024**2) == "5 MiB"
 
 
-@pytest.mark.xfail(raises=OverflowError, strict=False,
-                   reason="hrlctf.rl.evaluate.play_games adds seeds as int64 (seed + start + np.arange(...)); "
-                          "game_seeds(seed + start, m) there lets eval take every --seed the parser takes")
 def test_eval_runs_at_the_top_seed(tmp_path, capsys):
     pytest.importorskip("torch")
     assert main(["eval", "ppo", "--opponents", "stay", "--games", "2", "--seed", TOP_SEED,

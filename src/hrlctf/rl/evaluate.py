@@ -17,6 +17,7 @@ import numpy as np
 from ..envs.opponents import make_opponent
 from ..game.config import GameConfig
 from ..game.engine import Engine
+from ..game.rng import SEED_LIMIT, game_seeds
 from ..game.state import GameState
 
 __all__ = ["wilson_interval", "play_games", "evaluate", "format_markdown", "write_report"]
@@ -36,19 +37,19 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
 def play_games(cfg: GameConfig, players: tuple[Any, Any], games: int, seed: int = 0, batch: int = 100,
                engine: Engine | None = None, on_batch: Callable[[int, np.ndarray], None] | None = None
                ) -> dict[str, np.ndarray]:
-    """Play ``games`` games (game ``i`` seeded ``seed + i``) between ``players = (blue, red)``; each has the
+    """Play ``games`` games (game ``i`` seeded ``seed + i`` mod 2**64) between ``players = (blue, red)``; each has the
     ``seed / reset / act(state)`` interface. Returns per-game ``winner``, ``reason`` and ``length``.
     ``on_batch(games_done, winners)`` is called after each batch with the winners of all games so far."""
     eng = engine if engine is not None else Engine(cfg)
     winners, reasons, lengths = [], [], []
     for start in range(0, games, batch):
         m = min(batch, games - start)
-        seeds = seed + start + np.arange(m, dtype=np.int64)
+        seeds = game_seeds((seed + start) % SEED_LIMIT, m)
         state: GameState = eng.new_state(m, seeds=seeds)
         mask = np.ones(m, np.bool_)
         units = [state.layout.team_units(0), state.layout.team_units(1)]
         for t, p in enumerate(players):
-            p.seed(seeds + 1_000_003 * (t + 1))
+            p.seed(seeds + np.uint64(1_000_003 * (t + 1)))  # modulo 2**64
             p.reset(state, mask)
         acts = np.zeros((m, state.layout.n_units), np.int8)
         while not state.done.all():

@@ -47,7 +47,7 @@ class PolicyPlayer:
 
     def seed(self, seeds: np.ndarray) -> None:
         """Seed the action sampling from the games' seeds."""
-        seeds = np.asarray(seeds, np.int64)
+        seeds = np.asarray(seeds).astype(np.uint64).view(np.int64)  # seeds in [0, 2**64) as 64 bits
         self._gen.manual_seed(int(np.bitwise_xor.reduce(seeds * 0x9E3779B1 + 7)) & (2**62 - 1))
 
     def _alloc(self, state: GameState) -> None:
