@@ -2,7 +2,14 @@
 
 A checkpoint is a dict of tensors, numbers, strings, lists and dicts only (no pickled objects), so
 loading an untrusted file cannot run code. Writing goes to a temporary file in the same folder,
-flushed and fsynced, then renamed over the target: a crash leaves the old checkpoint intact.
+flushed and fsynced, then renamed over the target: a crash leaves the old checkpoint intact (and the
+temporary ``<name>.*.tmp`` files an interrupted save leaves are removed by the next save).
+
+Every file :func:`save_checkpoint` writes carries the SHA-256 digest of its bytes (:mod:`hrlctf.rl.integrity`, in
+the zip archive's comment, which ``torch.load`` ignores), and :func:`load_checkpoint`, the one door every
+checkpoint, history copy, exported policy and sub-policy library is read through, verifies it: a file changed
+by even one byte is refused naming it. Files written before the digest existed are checked with the archive's
+CRCs. A path that is not a regular file (a FIFO, a folder) is refused without being opened.
 
 :func:`open_run` opens what training or ``hrlctf export`` wrote, a run folder (its :data:`CHECKPOINT_FILE`), a
 checkpoint file or an exported policy file, as a :class:`Run`: the validated checkpoint, its training config and
@@ -20,6 +27,8 @@ Torch is imported where a checkpoint is read or written, so finding run folders 
 
 from __future__ import annotations
 
+import glob
+import io
 import os
 import pickle
 import tempfile
@@ -28,6 +37,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from .integrity import IntegrityError, read_regular, seal, verify
+
 if TYPE_CHECKING:  # pragma: no cover
     import torch
 
@@ -35,8 +46,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .networks import ActorCritic
 
 __all__ = ["CheckpointError", "save_checkpoint", "load_checkpoint", "REQUIRED_KEYS", "CHECKPOINT_FILE",
-           "checkpoint_file", "has_checkpoint", "Run", "open_run", "HISTORY_DIR", "history_file", "history",
-           "keep_history"]
+           "checkpoint_file", "has_checkpoint", "remove_leftovers", "Run", "open_run", "HISTORY_DIR", "history_file",
+           "history", "keep_history"]
 
 REQUIRED_KEYS = ("format", "format_version", "config", "net", "model")
 
@@ -62,16 +73,31 @@ def has_checkpoint(folder: str | Path) -> bool:
     return (Path(folder) / CHECKPOINT_FILE).is_file()
 
 
+def remove_leftovers(path: str | Path) -> list[Path]:
+    """Delete the temporary files (``<name>.*.tmp``) that interrupted saves of checkpoint ``path`` left beside it;
+    returns them."""
+    path = Path(path)
+    gone = sorted(path.parent.glob(f"{glob.escape(path.name)}.*.tmp")) if path.parent.is_dir() else []
+    for f in gone:
+        f.unlink(missing_ok=True)
+    return gone
+
+
 def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:
-    """Atomically write ``data`` to ``path`` (temporary file + fsync + rename)."""
+    """Atomically write ``data`` to ``path`` (temporary file + fsync + rename) with the digest of its bytes
+    (:func:`hrlctf.rl.integrity.seal`); first removes what interrupted saves left (:func:`remove_leftovers`)."""
     import torch
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_leftovers(path)
+    buf = io.BytesIO()
+    torch.save(data, buf)
+    sealed = seal(buf.getvalue())
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            torch.save(data, f)
+            f.write(sealed)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -126,16 +152,26 @@ def _load_error(e: Exception) -> str:
 
 
 def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any]:
-    """Read and check a checkpoint written by :func:`save_checkpoint` (never unpickles objects)."""
+    """Read and check a checkpoint written by :func:`save_checkpoint` (never unpickles objects): a regular file
+    whose bytes match their digest (or, for a file written before digests, the archive's CRCs), holding a dict
+    with :data:`REQUIRED_KEYS` (for ``kind = "hrlctf-ppo"``) of format ``kind``, version 1."""
     import torch
 
     path = Path(path)
-    if not path.exists():
-        raise CheckpointError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        raw = read_regular(path)
+        verify(raw)
+    except FileNotFoundError:
+        raise CheckpointError(f"checkpoint {str(path)!r} does not exist") from None
+    except IntegrityError as e:
+        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or truncated, or not an hrlctf checkpoint: "
+                              f"{e}") from None
+    except OSError as e:
+        raise CheckpointError(f"checkpoint {str(path)!r} cannot be read: {e.strerror or e}") from None
     try:
         with warnings.catch_warnings():  # torch's notes on pickle protocols are not the user's business
             warnings.simplefilter("ignore")
-            data = torch.load(path, map_location="cpu", weights_only=True)
+            data = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
     except Exception as e:  # truncated zip, garbage bytes, disallowed pickle globals, ...
         raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or truncated, or not an hrlctf checkpoint: "
                               f"{_load_error(e)}") from None
@@ -145,9 +181,9 @@ def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any
     missing = [k for k in required if k not in data]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks {', '.join(missing)}; not an hrlctf checkpoint")
-    if data["format"] != kind:
+    if data["format"] != kind or not isinstance(data["format"], str):
         raise CheckpointError(f"checkpoint {str(path)!r} has format {data['format']!r}; expected {kind!r}")
-    if data["format_version"] != 1:
+    if type(data["format_version"]) is not int or data["format_version"] != 1:
         raise CheckpointError(f"checkpoint {str(path)!r} has format_version {data['format_version']!r}; "
                               "this hrlctf reads version 1")
     return data

@@ -59,18 +59,49 @@ class ProgressLog:
             self._writer.flush()
 
     def truncate(self, iteration: int) -> None:
-        """Drop the rows of the iterations after ``iteration`` (a run that died between checkpoints), or start the
-        file if it is missing."""
+        """Drop the rows of the iterations after ``iteration`` (a run that died between checkpoints; a torn last
+        row too) by truncating the file, which is never rewritten; start the file if it is missing or empty.
+        :class:`~hrlctf.rl.checkpoint.CheckpointError` (one line, naming the file) when its header is not this
+        run's columns or a row before the cut is malformed."""
         if self.out is None:
             return
-        if not self.path.exists():
+        if not self.path.exists() or self.path.stat().st_size == 0:
             self.start()
             return
-        with open(self.path, newline="") as f:
-            rows = list(csv.reader(f))
-        keep = [rows[0]] + [r for r in rows[1:] if r and int(r[0]) <= iteration]
-        with open(self.path, "w", newline="") as f:
-            csv.writer(f).writerows(keep)
+        data = self.path.read_bytes()
+        lines = data.splitlines(keepends=True)
+        header = self._row(lines[0], 1)
+        if tuple(header) != self.fields:
+            extra = [f for f in header if f not in self.fields][:3]
+            lacking = [f for f in self.fields if f not in header][:3]
+            raise self._error(f"its header has {len(header)} columns, not this run's {len(self.fields)} (columns "
+                              f"{extra or 'none'} are not this run's, {lacking or 'none'} are missing); it is another "
+                              "run's log: move it away")
+        offset = len(lines[0])
+        for n, line in enumerate(lines[1:], start=2):
+            if not line.endswith(b"\n") and n == len(lines):  # torn: the run died while writing it
+                break
+            row = self._row(line, n)
+            if len(row) != len(self.fields) or not row[0].isdigit():
+                raise self._error(f"line {n} is not a row of {len(self.fields)} columns starting with the "
+                                  "iteration")
+            if int(row[0]) > iteration:
+                break
+            offset += len(line)
+        if offset < len(data):
+            with open(self.path, "r+b") as f:
+                f.truncate(offset)
+
+    def _row(self, line: bytes, n: int) -> list[str]:
+        try:
+            return next(csv.reader([line.decode("utf-8")]), [])
+        except (UnicodeDecodeError, csv.Error):
+            raise self._error(f"line {n} is not UTF-8 CSV") from None
+
+    def _error(self, why: str) -> Exception:
+        from .checkpoint import CheckpointError
+
+        return CheckpointError(f"cannot resume: log {str(self.path)!r}: {why}")
 
 
 class ProgressBar:

@@ -14,10 +14,11 @@ term), :class:`~hrlctf.rl.subpolicy_tuning.SubPolicyTuner` (``hc.finetune``: the
 :class:`~hrlctf.rl.selfplay.SelfPlay` (``cfg.self_play``: the snapshot pool). Reward shaping
 (:mod:`hrlctf.rl.shaping`) and the sub-reward mix (:mod:`hrlctf.rl.subrewards`) are steps of :meth:`Trainer._reward`.
 
-Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and torch versions),
-``progress.csv``, ``tb/`` (TensorBoard), ``checkpoint.pt`` (atomic; everything needed to resume exactly),
-``checkpoints/step-<N>.pt`` (the newest ``keep_checkpoints`` periodic checkpoints, to evaluate the run at several
-points). ``total_steps`` is rounded up to whole iterations (:attr:`Trainer.planned_steps`).
+Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and torch versions), ``run_id.txt``
+(the run's id, also in its checkpoints; :mod:`hrlctf.rl.run_folder`), ``progress.csv``, ``tb/`` (TensorBoard),
+``checkpoint.pt`` (atomic; everything needed to resume exactly), ``checkpoints/step-<N>.pt`` (the newest
+``keep_checkpoints`` periodic checkpoints, to evaluate the run at several points). ``total_steps`` is rounded up
+to whole iterations (:attr:`Trainer.planned_steps`).
 
 The rollout buffer stores each observation frame once (:class:`~hrlctf.rl.rollout.FrameRollout`: ``k - 1 + T``
 frames per stream and per step the slots of its ``k`` stacked frames) and rebuilds the stacked observations for
@@ -40,9 +41,10 @@ from .. import __version__
 from ..envs.opponents import opponent_name
 from ..envs.vector import CTFVectorEnv, state_from_tensors, state_to_tensors, team_index
 from ..envs.wrappers import FrameStack
-from ..game.config import ConfigError, dump_toml, to_dict
+from ..game.config import ConfigError, to_dict
 from .after_death import dead_take_team_values, stream_ends
-from .checkpoint import CHECKPOINT_FILE, CheckpointError, keep_history, open_run, save_checkpoint
+from .checkpoint import CHECKPOINT_FILE, CheckpointError, keep_history, open_run, remove_leftovers, save_checkpoint
+from .checkpoint_state import check_trainer_state, restoring
 from .config import KEEP_CHECKPOINTS, TrainConfig
 from .device import resolve_device, use_bf16
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
@@ -62,6 +64,7 @@ from .ppo import (
 from .progress_log import ProgressBar, ProgressLog
 from .rollout import RolloutBuffers
 from .rollout_stats import EST_FIELDS, HC_FIELDS, RolloutStats
+from .run_folder import RUN_ID_FILE, init_run_folder, new_run_id, resume_config
 from .selfplay import SELF_NAME, SelfPlay
 from .shaping import FlagDistances, ShapingConfig, dead_take_team_mean, potential
 from .subpolicy_tuning import FT_FIELDS, SubPolicyTuner
@@ -154,6 +157,8 @@ class Trainer:
         self.iteration = 0
         self.global_step = 0
         self.episodes = 0
+        #: The run's id (:mod:`hrlctf.rl.run_folder`), stored in its checkpoints and its folder's ``run_id.txt``.
+        self.run_id = new_run_id()
         self.rollout = RolloutBuffers.allocate(p.rollout_steps, p.num_envs * self.n_agents, cfg.frame_stack,
                                                self.obs_shape)
         self._build_components()
@@ -165,6 +170,8 @@ class Trainer:
             self.obs, _ = self.env.reset(seed=cfg.seed)
             if self.out is not None:
                 self._init_run_folder()
+        else:  # the checkpoint's observation replaces it
+            self.obs = np.zeros((p.num_envs, *shape), self.env.single_observation_space.dtype)
 
     def _build_self_play(self, env: Any | None) -> SelfPlay | None:
         cfg = self.cfg
@@ -232,11 +239,9 @@ class Trainer:
     # ------------------------------------------------------------------ run folder
     def _init_run_folder(self) -> None:
         assert self.out is not None
-        self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "config.toml").write_text(dump_toml(self.cfg))
         meta = {"hrlctf": __version__, "torch": torch.__version__, "python": platform.python_version(),
                 "device": str(self.device), "bf16": self.bf16, "started": time.strftime("%Y-%m-%dT%H:%M:%S")}
-        (self.out / "meta.json").write_text(json.dumps(meta, indent=2))
+        init_run_folder(self.out, self.cfg, meta, self.run_id)
         self.progress.start()
 
     # ------------------------------------------------------------------ acting
@@ -499,6 +504,7 @@ class Trainer:
             "format": "hrlctf-ppo",
             "format_version": 1,
             "hrlctf": __version__,
+            "run_id": self.run_id,
             "config": to_dict(self.cfg),
             "net": {"obs_shape": list(self.obs_shape), "n_actions": self.n_outputs, "n_agents": self.n_agents},
             "model": self.net.state_dict(),
@@ -565,20 +571,30 @@ class Trainer:
 
     @classmethod
     def resume(cls, out: str | Path, env: Any | None = None) -> Trainer:
-        """Continue the run in folder ``out`` from its checkpoint (its saved config is used). ``env``: the
-        pre-built env the run trained on (see the class docstring), rebuilt with the same settings."""
+        """Continue the run in folder ``out`` from its checkpoint (its saved config is used, with the budget of
+        its ``config.toml``). ``env``: the pre-built env the run trained on (see the class docstring), rebuilt with
+        the same settings.
+
+        Refuses (:class:`CheckpointError`, one line) a checkpoint of another run (:mod:`~hrlctf.rl.run_folder`),
+        contents that do not fit (:mod:`~hrlctf.rl.checkpoint_state`), a ``progress.csv`` of other columns.
+        Removes what interrupted saves left; never rewrites ``config.toml``, only truncates ``progress.csv``."""
         out = Path(out)
         if not out.is_dir():
             raise CheckpointError(f"cannot resume {str(out)!r}: expected the run folder of hrlctf train (holding "
                                   f"{CHECKPOINT_FILE})")
+        remove_leftovers(out / CHECKPOINT_FILE)
         run = open_run(out)
-        # an HC run resumes with the sub-policies embedded in its checkpoint, wherever the library file went
-        lib = SubPolicyLibrary.from_run(run, required=False)
-        tr = cls(run.config, out, env=env, _resuming=True, _library=lib)
-        tr.load_state_dict(run.data)
-        tr._truncate_csv()
+        cfg, run_id = resume_config(out, run)
+        with restoring(run.file, "its sub-policy library"):
+            # an HC run resumes with the sub-policies embedded in its checkpoint, wherever the library file went
+            lib = SubPolicyLibrary.from_run(run, required=False)
+            tr = cls(cfg, out, env=env, _resuming=True, _library=lib)
+        check_trainer_state(tr, run.data, run.file)
+        with restoring(run.file):
+            tr.load_state_dict(run.data)
+        tr.progress.truncate(tr.iteration)  # drop log rows written after the checkpoint (died between them)
+        if run_id is None:  # a run from before run ids: it gets one now
+            (out / RUN_ID_FILE).write_text(tr.run_id + "\n")
+        else:
+            tr.run_id = run_id
         return tr
-
-    def _truncate_csv(self) -> None:
-        """Drop log rows written after the checkpoint (the run died between checkpoints)."""
-        self.progress.truncate(self.iteration)
