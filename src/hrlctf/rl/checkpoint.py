@@ -181,7 +181,7 @@ def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any
     missing = [k for k in required if k not in data]
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks {', '.join(missing)}; not an hrlctf checkpoint")
-    if data["format"] != kind or not isinstance(data["format"], str):
+    if not isinstance(data["format"], str) or data["format"] != kind:
         raise CheckpointError(f"checkpoint {str(path)!r} has format {data['format']!r}; expected {kind!r}")
     if type(data["format_version"]) is not int or data["format_version"] != 1:
         raise CheckpointError(f"checkpoint {str(path)!r} has format_version {data['format_version']!r}; "

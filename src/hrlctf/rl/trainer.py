@@ -585,7 +585,7 @@ class Trainer:
         remove_leftovers(out / CHECKPOINT_FILE)
         run = open_run(out)
         cfg, run_id = resume_config(out, run)
-        with restoring(run.file, "its sub-policy library"):
+        with restoring(run.file, "the run it holds (its config, its sub-policy library)"):
             # an HC run resumes with the sub-policies embedded in its checkpoint, wherever the library file went
             lib = SubPolicyLibrary.from_run(run, required=False)
             tr = cls(cfg, out, env=env, _resuming=True, _library=lib)
