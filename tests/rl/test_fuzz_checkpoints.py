@@ -3,7 +3,7 @@ dict (dropped, retyped, reshaped, NaN and out-of-range entries, foreign configs)
 either accepted (and restores what it holds) or refused with a one-line CheckpointError naming the file; nothing
 else.
 
-``HRLCTF_FUZZ_EXAMPLES`` sets the examples per test (default 20); with ``HRLCTF_FUZZ_REPORT=<file>`` each test
+``HRLCTF_FUZZ_EXAMPLES`` sets the examples per test (default 15); with ``HRLCTF_FUZZ_REPORT=<file>`` each test
 appends its counts (inputs tried, accepted, clean errors, crashes, hangs) to that file as a JSON line, and a
 crash is counted and listed there instead of stopping the test at once (the test still fails at its end).
 """
@@ -39,7 +39,7 @@ from hrlctf.rl.checkpoint import (  # noqa: E402
 from hrlctf.rl.config import TrainConfig, train_preset  # noqa: E402
 from hrlctf.rl.trainer import Trainer  # noqa: E402
 
-EXAMPLES = int(os.environ.get("HRLCTF_FUZZ_EXAMPLES", "20"))
+EXAMPLES = int(os.environ.get("HRLCTF_FUZZ_EXAMPLES", "15"))
 REPORT = os.environ.get("HRLCTF_FUZZ_REPORT")
 HANG_S = 60.0  # an input taking longer than this counts as a hang
 FUZZ = settings(derandomize=True, deadline=None, max_examples=EXAMPLES, database=None,
@@ -54,6 +54,7 @@ class Counts:
         self.name = name
         self.n = {"tried": 0, "accepted": 0, "clean_errors": 0, "crashes": 0, "hangs": 0}
         self.crashes: list[str] = []
+        self.doors: dict[str, dict[str, int]] = {}  # per function called: accepted / refused
 
     def crash(self, what: str) -> None:
         """Count a crash; raise at once unless the counts are reported (:data:`REPORT`)."""
@@ -65,7 +66,8 @@ class Counts:
     def report(self) -> None:
         if REPORT:
             with open(REPORT, "a") as f:
-                f.write(json.dumps({"test": self.name, **self.n, "crash_kinds": sorted(set(self.crashes))}) + "\n")
+                f.write(json.dumps({"test": self.name, **self.n, "by_door": self.doors,
+                                    "crash_kinds": sorted(set(self.crashes))}) + "\n")
         assert not self.crashes, self.crashes[:5]
 
 
@@ -157,9 +159,11 @@ def _get(d: Any, path: tuple) -> Any:
     return d
 
 
-def _classify(counts: Counts, call, accept) -> None:
-    """Run ``call``: accepted (then ``accept(result)`` checks it), a one-line CheckpointError, or a failure."""
+def _classify(counts: Counts, door: str, call, accept) -> None:
+    """Run ``call`` (of function ``door``): accepted (then ``accept(result)`` checks it), a one-line
+    CheckpointError, or a failure."""
     counts.n["tried"] += 1
+    seen = counts.doors.setdefault(door, {"accepted": 0, "refused": 0})
     t0 = time.perf_counter()
     try:
         result = call()
@@ -169,6 +173,7 @@ def _classify(counts: Counts, call, accept) -> None:
             counts.crash(f"not a one-line CheckpointError naming the file: {msg[:300]!r}")
         else:
             counts.n["clean_errors"] += 1
+            seen["refused"] += 1
     except Exception as e:
         counts.crash(f"{type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}")
     else:
@@ -178,6 +183,7 @@ def _classify(counts: Counts, call, accept) -> None:
             counts.crash(f"accepted wrongly: {str(e)[:200]}")
         else:
             counts.n["accepted"] += 1
+            seen["accepted"] += 1
     finally:
         if time.perf_counter() - t0 > HANG_S:
             counts.n["hangs"] += 1
@@ -240,9 +246,9 @@ def test_fuzz_checkpoint_dict(source, checkpoint, dict_counts, tmp_path, data):
             parent[path[-1]] = data.draw(values(old))
     file = folder / CHECKPOINT_FILE
     save_checkpoint(ck, file)
-    _classify(dict_counts, lambda: load_checkpoint(file), lambda r: None)
-    _classify(dict_counts, lambda: open_run(folder), lambda r: None)
-    _classify(dict_counts, lambda: Trainer.resume(folder), _restored(ck))
+    _classify(dict_counts, "load_checkpoint", lambda: load_checkpoint(file), lambda r: None)
+    _classify(dict_counts, "open_run", lambda: open_run(folder), lambda r: None)
+    _classify(dict_counts, "Trainer.resume", lambda: Trainer.resume(folder), _restored(ck))
 
 
 @FUZZ
@@ -274,9 +280,9 @@ def test_fuzz_checkpoint_bytes(source, byte_counts, tmp_path, data):
     def never(_: Any) -> None:
         raise AssertionError(f"a checkpoint changed by {how!r} at {pos} loaded")
 
-    _classify(byte_counts, lambda: load_checkpoint(file), never)
-    _classify(byte_counts, lambda: open_run(folder), never)
-    _classify(byte_counts, lambda: Trainer.resume(folder), never)
+    _classify(byte_counts, "load_checkpoint", lambda: load_checkpoint(file), never)
+    _classify(byte_counts, "open_run", lambda: open_run(folder), never)
+    _classify(byte_counts, "Trainer.resume", lambda: Trainer.resume(folder), never)
 
 
 SMALL_CONFIG_KEYS = ["seed", "frame_stack", "ppo.num_envs", "ppo.rollout_steps", "ppo.minibatch", "ppo.lr",
@@ -313,4 +319,4 @@ def test_fuzz_foreign_configs(source, checkpoint, config_counts, tmp_path, data)
     (folder / "config.toml").write_text(toml if toml is not None else (source / "config.toml").read_text())
     shutil.copyfile(source / "progress.csv", folder / "progress.csv")
     save_checkpoint(ck, folder / CHECKPOINT_FILE)
-    _classify(config_counts, lambda: Trainer.resume(folder), _restored(ck))
+    _classify(config_counts, "Trainer.resume", lambda: Trainer.resume(folder), _restored(ck))

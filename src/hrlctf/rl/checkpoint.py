@@ -59,7 +59,20 @@ HISTORY_DIR = "checkpoints"
 
 
 class CheckpointError(ValueError):
-    """A checkpoint is missing, corrupt, truncated, or from another network or format."""
+    """A checkpoint is missing, corrupt, truncated, or from another network or format. The message is one line
+    (whitespace runs, newlines included, become one space; at most 1,000 characters)."""
+
+    def __init__(self, message: object = "", *args: object) -> None:
+        text = " ".join(str(message).split())
+        super().__init__(text if len(text) <= 1000 else text[:997] + "...", *args)
+
+
+def _short(v: object) -> str:
+    """A value for a message: a tensor's dtype and shape, anything else's repr cut to 60 characters."""
+    if type(v).__name__ == "Tensor":
+        return f"a {getattr(v, 'dtype', '')} tensor of shape {tuple(getattr(v, 'shape', ()))}"
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def checkpoint_file(path: str | Path) -> Path:
@@ -69,8 +82,10 @@ def checkpoint_file(path: str | Path) -> Path:
 
 
 def has_checkpoint(folder: str | Path) -> bool:
-    """Whether the run folder ``folder`` holds a checkpoint (training can resume from it)."""
-    return (Path(folder) / CHECKPOINT_FILE).is_file()
+    """Whether the run folder ``folder`` holds a checkpoint (training can resume from it), or anything else at its
+    checkpoint path (a FIFO, a folder: resuming refuses it by name instead of starting the run afresh over it)."""
+    f = Path(folder) / CHECKPOINT_FILE
+    return f.exists() or f.is_symlink()
 
 
 def remove_leftovers(path: str | Path) -> list[Path]:
@@ -182,9 +197,9 @@ def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any
     if missing:
         raise CheckpointError(f"checkpoint {str(path)!r} lacks {', '.join(missing)}; not an hrlctf checkpoint")
     if not isinstance(data["format"], str) or data["format"] != kind:
-        raise CheckpointError(f"checkpoint {str(path)!r} has format {data['format']!r}; expected {kind!r}")
+        raise CheckpointError(f"checkpoint {str(path)!r} has format {_short(data['format'])}; expected {kind!r}")
     if type(data["format_version"]) is not int or data["format_version"] != 1:
-        raise CheckpointError(f"checkpoint {str(path)!r} has format_version {data['format_version']!r}; "
+        raise CheckpointError(f"checkpoint {str(path)!r} has format_version {_short(data['format_version'])}; "
                               "this hrlctf reads version 1")
     return data
 
