@@ -12,7 +12,13 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from hrlctf.game.config import apply_overrides, dump_toml  # noqa: E402
-from hrlctf.rl.checkpoint import CHECKPOINT_FILE, CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from hrlctf.rl.checkpoint import (  # noqa: E402
+    CHECKPOINT_FILE,
+    CheckpointError,
+    load_checkpoint,
+    open_run,
+    save_checkpoint,
+)
 from hrlctf.rl.config import train_preset  # noqa: E402
 from hrlctf.rl.run_folder import RUN_ID_FILE, read_run_id  # noqa: E402
 from hrlctf.rl.trainer import Trainer  # noqa: E402
@@ -192,7 +198,8 @@ BROKEN = {
     "env inner missing": (_set("env/game", KeyError), "env"),
     "env tensor shape": (_set("env/game/pos", lambda t: t[:1]), "env"),
     "net shape": (_set("net/n_actions", 7), "network"),
-    "net junk": (_set("net", "junk"), "net is str"),
+    "net junk": (_set("net", "junk"), "net is 'junk'"),
+    "net obs_shape": (_set("net/obs_shape", [9, 13]), "net is"),
 }
 
 
@@ -204,3 +211,13 @@ def test_broken_contents_are_refused_in_one_line_naming_the_file_and_the_entry(r
     change(ck)
     save_checkpoint(ck, file)
     _refused(run, str(file), named)
+
+
+def test_play_and_eval_refuse_nan_weights_too(run):
+    """``open_run`` (the door of play, eval, export, libraries) checks the network entry and the weights."""
+    file = run / CHECKPOINT_FILE
+    ck = load_checkpoint(file)
+    ck["model"]["actor.bias"] = _nan(ck["model"]["actor.bias"])
+    save_checkpoint(ck, file)
+    with pytest.raises(CheckpointError, match=r"model\.actor\.bias holds NaN"):
+        open_run(run)

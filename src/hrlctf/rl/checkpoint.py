@@ -265,6 +265,28 @@ def open_run(path: str | Path, what: str = "run") -> Run:
     data = load_checkpoint(file)
     try:
         cfg = from_dict(TrainConfig, data["config"])
-    except ConfigError as e:
+    except (ConfigError, TypeError, ValueError) as e:  # a config of the wrong types fails like a bad one
         raise CheckpointError(f"checkpoint {str(file)!r} has an invalid config: {e}") from None
+    _check_network(data, file)
     return Run(p, file, data, cfg)
+
+
+def _check_network(data: dict[str, Any], file: Path) -> None:
+    """The ``net`` entry (``obs_shape``: 3 integers > 0, ``n_actions``: an integer > 0) and the ``model`` weights
+    (named tensors, floating ones finite) of a checkpoint that :func:`open_run` opens."""
+    import torch
+
+    net = data["net"]
+    shape = net.get("obs_shape") if isinstance(net, dict) else None
+    n = net.get("n_actions") if isinstance(net, dict) else None
+    if not (isinstance(shape, (list, tuple)) and len(shape) == 3 and all(type(x) is int and x > 0 for x in shape)
+            and type(n) is int and n > 0):
+        raise CheckpointError(f"checkpoint {str(file)!r}: net is {_short(net)}; expected a table of obs_shape "
+                              "(3 integers > 0) and n_actions (an integer > 0)")
+    model = data["model"]
+    if not isinstance(model, dict) or not all(isinstance(k, str) and isinstance(v, torch.Tensor)
+                                              for k, v in model.items()):
+        raise CheckpointError(f"checkpoint {str(file)!r}: model is {_short(model)}; expected named weight tensors")
+    for k, v in model.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise CheckpointError(f"checkpoint {str(file)!r}: model.{k} holds NaN or infinite weights")
