@@ -94,6 +94,10 @@ def test_a_run_from_before_run_ids_resumes_and_gets_one(run):
     assert load_checkpoint(run / CHECKPOINT_FILE)["run_id"] == tr.run_id
     assert (run / "config.toml").read_bytes() == config
     assert Trainer.resume(run).iteration == 3
+    ck = load_checkpoint(run / CHECKPOINT_FILE)
+    del ck["run_id"]  # its checkpoint from before run ids again: the folder keeps the id it got
+    save_checkpoint(ck, run / CHECKPOINT_FILE)
+    assert Trainer.resume(run).run_id == tr.run_id == read_run_id(run)
 
 
 def test_resume_keeps_config_toml_and_truncates_progress_csv(run):

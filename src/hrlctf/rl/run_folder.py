@@ -93,9 +93,9 @@ def _folder_config(out: Path) -> TrainConfig:
 
 
 def resume_config(out: Path, run: Run) -> tuple[TrainConfig, str | None]:
-    """The config to resume run folder ``out`` with, and the checkpoint's run id (None for a checkpoint written
-    before run ids existed), after checking that the checkpoint ``run`` belongs to the folder's run (see the module
-    docstring); :class:`CheckpointError` naming the differing keys otherwise."""
+    """The config to resume run folder ``out`` with, and the run's id (the checkpoint's, else the folder's; None
+    when neither has one: a run started before run ids existed), after checking that the checkpoint ``run`` belongs
+    to the folder's run (see the module docstring); :class:`CheckpointError` naming the differing keys otherwise."""
     saved = _folder_config(out)
     folder_id = read_run_id(out)
     ck_id = run.data.get("run_id")
@@ -113,4 +113,4 @@ def resume_config(out: Path, run: Run) -> tuple[TrainConfig, str | None]:
                               f"differs from config.toml in {len(diff)} keys): {shown}{more}")
     cfg = replace(run.config, total_steps=max(saved.total_steps, run.config.total_steps),
                   keep_checkpoints=saved.keep_checkpoints)
-    return cfg, ck_id
+    return cfg, ck_id or folder_id

@@ -593,7 +593,7 @@ class Trainer:
         with restoring(run.file):
             tr.load_state_dict(run.data)
         tr.progress.truncate(tr.iteration)  # drop log rows written after the checkpoint (died between them)
-        if run_id is None:  # a run from before run ids: it gets one now
+        if run_id is None:  # a run from before run ids gets one now
             (out / RUN_ID_FILE).write_text(tr.run_id + "\n")
         else:
             tr.run_id = run_id
