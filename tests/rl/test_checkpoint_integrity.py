@@ -22,6 +22,7 @@ from hrlctf.game.config import apply_overrides  # noqa: E402
 from hrlctf.rl.checkpoint import (  # noqa: E402
     CHECKPOINT_FILE,
     CheckpointError,
+    has_checkpoint,
     history,
     keep_history,
     load_checkpoint,
@@ -168,6 +169,7 @@ def test_a_fifo_or_a_folder_at_the_checkpoint_path_is_refused_without_opening_it
     if not hasattr(os, "mkfifo"):
         pytest.skip("no FIFOs here")
     os.mkfifo(file)
+    assert has_checkpoint(folder)  # so sweeps and train resume it (and are refused) rather than start over it
     errors: list[str] = []
 
     def calls() -> None:

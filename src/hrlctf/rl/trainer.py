@@ -571,10 +571,8 @@ class Trainer:
 
     @classmethod
     def resume(cls, out: str | Path, env: Any | None = None) -> Trainer:
-        """Continue the run in folder ``out`` from its checkpoint (its saved config is used, with the budget of
-        its ``config.toml``). ``env``: the pre-built env the run trained on (see the class docstring), rebuilt with
-        the same settings.
-
+        """Continue the run in folder ``out`` from its checkpoint (its saved config, with ``config.toml``'s budget).
+        ``env``: the pre-built env the run trained on (see the class docstring), rebuilt with the same settings.
         Refuses (:class:`CheckpointError`, one line) a checkpoint of another run (:mod:`~hrlctf.rl.run_folder`),
         contents that do not fit (:mod:`~hrlctf.rl.checkpoint_state`), a ``progress.csv`` of other columns.
         Removes what interrupted saves left; never rewrites ``config.toml``, only truncates ``progress.csv``."""
@@ -585,9 +583,8 @@ class Trainer:
         remove_leftovers(out / CHECKPOINT_FILE)
         run = open_run(out)
         cfg, run_id = resume_config(out, run)
-        with restoring(run.file, "the run it holds (its config, its sub-policy library)"):
-            # an HC run resumes with the sub-policies embedded in its checkpoint, wherever the library file went
-            lib = SubPolicyLibrary.from_run(run, required=False)
+        with restoring(run.file, "the run it holds (its config, its sub-policy library)"):  # an HC run resumes with
+            lib = SubPolicyLibrary.from_run(run, required=False)  # the sub-policies in its checkpoint
             tr = cls(cfg, out, env=env, _resuming=True, _library=lib)
         check_trainer_state(tr, run.data, run.file)
         with restoring(run.file):
