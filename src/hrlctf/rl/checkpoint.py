@@ -175,14 +175,17 @@ def load_checkpoint(path: str | Path, kind: str = "hrlctf-ppo") -> dict[str, Any
     path = Path(path)
     try:
         raw = read_regular(path)
-        verify(raw)
     except FileNotFoundError:
         raise CheckpointError(f"checkpoint {str(path)!r} does not exist") from None
     except IntegrityError as e:
-        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or truncated, or not an hrlctf checkpoint: "
-                              f"{e}") from None
+        raise CheckpointError(f"checkpoint {str(path)!r}: {e}; expected a checkpoint file") from None
     except OSError as e:
         raise CheckpointError(f"checkpoint {str(path)!r} cannot be read: {e.strerror or e}") from None
+    try:
+        verify(raw)
+    except IntegrityError as e:
+        raise CheckpointError(f"checkpoint {str(path)!r} is corrupt or truncated, or not an hrlctf checkpoint: "
+                              f"{e}") from None
     try:
         with warnings.catch_warnings():  # torch's notes on pickle protocols are not the user's business
             warnings.simplefilter("ignore")

@@ -27,8 +27,8 @@ __all__ = ["check_state", "check_trainer_state", "restoring", "COUNTERS"]
 
 #: The trainer's counters: non-negative integers.
 COUNTERS = ("iteration", "global_step", "episodes")
-_WEIGHTS = ("model", "library")  # float tensors here must be finite
 _OPTIMISERS = ("optimizer", "sub_optimizer")
+_GROUP_KEYS = ("lr", "betas", "eps", "weight_decay", "amsgrad")  # what Adam's step reads from its param group
 _RNGS = ("torch_rng", "sample_rng")
 _SELF_RESTORED = ("env", "hc", "teacher", "self_play", "config", "net")  # checked by their own loaders
 
@@ -43,12 +43,13 @@ def _fail(file: Path, name: str, x: Any, expected: str) -> CheckpointError:
     return CheckpointError(f"checkpoint {str(file)!r}: {name} is {_what(x)}; expected {expected}")
 
 
-def _match(x: Any, t: Any, name: str, file: Path, finite: bool) -> None:
+def _match(x: Any, t: Any, name: str, file: Path, finite: bool, loose: bool = False) -> None:
     """``x`` has the structure of template ``t`` (dict keys, list lengths, tensor shapes and dtypes, number types);
-    floating tensors and numbers finite when ``finite``."""
+    floating tensors and numbers finite when ``finite``. ``loose``: only the dict keys and the types (tensors of
+    any shape, lists of any length), for the states whose loaders check the rest."""
     if isinstance(t, torch.Tensor):
-        if not isinstance(x, torch.Tensor) or x.dtype != t.dtype or x.shape != t.shape:
-            raise _fail(file, name, x, _what(t))
+        if not isinstance(x, torch.Tensor) or x.dtype != t.dtype or (x.shape != t.shape and not loose):
+            raise _fail(file, name, x, f"a {t.dtype} tensor" if loose else _what(t))
         if finite and x.is_floating_point() and not bool(torch.isfinite(x).all()):
             raise _fail(file, name, x, "finite values (it holds NaN or infinity)")
     elif isinstance(t, dict):
@@ -57,12 +58,13 @@ def _match(x: Any, t: Any, name: str, file: Path, finite: bool) -> None:
         for k, v in t.items():
             if k not in x:
                 raise CheckpointError(f"checkpoint {str(file)!r} lacks {name}.{k}")
-            _match(x[k], v, f"{name}.{k}", file, finite)
+            _match(x[k], v, f"{name}.{k}", file, finite, loose)
     elif isinstance(t, (list, tuple)):
-        if not isinstance(x, (list, tuple)) or len(x) != len(t):
-            raise _fail(file, name, x, f"a list of {len(t)}")
-        for i, (a, b) in enumerate(zip(x, t, strict=True)):
-            _match(a, b, f"{name}[{i}]", file, finite)
+        if not isinstance(x, (list, tuple)) or (len(x) != len(t) and not loose):
+            raise _fail(file, name, x, "a list" if loose else f"a list of {len(t)}")
+        if len(x) == len(t):
+            for i, (a, b) in enumerate(zip(x, t, strict=True)):
+                _match(a, b, f"{name}[{i}]", file, finite, loose)
     elif isinstance(t, bool):
         if not isinstance(x, bool):
             raise _fail(file, name, x, "true or false")
@@ -81,12 +83,18 @@ def _check_optimizer(x: Any, t: dict[str, Any], params: list[torch.Tensor], name
     learning rate; per-parameter state of the parameters' shapes and dtypes (scalars: finite, >= 0)."""
     if not isinstance(x, dict) or not isinstance(x.get("state"), dict) or not isinstance(x.get("param_groups"), list):
         raise _fail(file, name, x, "an optimiser state dict (state, param_groups)")
+    _check_adam_state(x["state"], len(params), name, file, complete=name == "optimizer")
     groups = x["param_groups"]
     if len(groups) != len(t["param_groups"]):
         raise _fail(file, f"{name}.param_groups", groups, f"a list of {len(t['param_groups'])}")
     for i, (g, tg) in enumerate(zip(groups, t["param_groups"], strict=True)):
         if not isinstance(g, dict) or g.get("params") != tg["params"]:
             raise _fail(file, f"{name}.param_groups[{i}]", g, f"a param group of parameters {tg['params']}")
+        for k in _GROUP_KEYS:
+            if k in tg:
+                if k not in g:
+                    raise CheckpointError(f"checkpoint {str(file)!r} lacks {name}.param_groups[{i}].{k}")
+                _match(g[k], tg[k], f"{name}.param_groups[{i}].{k}", file, finite=True)
         for k, v in g.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)):
                 continue
@@ -105,6 +113,18 @@ def _check_optimizer(x: Any, t: dict[str, Any], params: list[torch.Tensor], name
                 continue
             p = params[pid]
             _match(v, p.detach().cpu(), where, file, finite=True)
+
+
+def _check_adam_state(state: dict[Any, Any], n: int, name: str, file: Path, complete: bool) -> None:
+    """Every parameter's state has the same entries, ``step`` among them; with ``complete`` (the network's own
+    optimiser, whose every parameter gets a gradient) a state after the first update covers every parameter."""
+    keys = {frozenset(v) if isinstance(v, dict) else None for v in state.values()}
+    if len(keys) > 1 or any(k is None or "step" not in k for k in keys):
+        raise _fail(file, f"{name}.state", state, "the same entries (step, moments) for every parameter")
+    if complete and state and set(state) != set(range(n)):
+        lacking = sorted(set(range(n)) - set(state))[:5]
+        raise CheckpointError(f"checkpoint {str(file)!r}: {name}.state lacks the state of parameters {lacking}; "
+                              f"expected all {n} or none")
 
 
 def _check_counters(ck: dict[str, Any], budget: int, file: Path) -> None:
@@ -134,10 +154,11 @@ def _check_rngs(ck: dict[str, Any], np_rng: np.random.Generator, file: Path) -> 
 def check_state(ck: dict[str, Any], template: dict[str, Any], file: Path, *, budget: int,
                 optimizers: dict[str, torch.optim.Optimizer], np_rng: np.random.Generator) -> None:
     """Check checkpoint ``ck`` (read from ``file``) against ``template``, the state dict of the trainer that will
-    restore it: the same entries; the counters integers >= 0, ``global_step <= budget``; the weights
-    (:data:`_WEIGHTS`, each self-play snapshot) and the optimisers' state (``optimizers``: the entry -> the live
-    optimiser) of the template's shapes and dtypes and finite; the random-generator states restorable (``np_rng``:
-    the trainer's numpy generator); the other tensors of the template's shapes and dtypes."""
+    restore it: the same entries; the counters integers >= 0, ``global_step <= budget``; the optimisers' state
+    (``optimizers``: the entry -> the live optimiser) and every other entry the trainer restores itself (weights,
+    an HC's library, each self-play snapshot, the observation, the running returns) of the template's structure,
+    shapes and dtypes, and finite; the random-generator states restorable (``np_rng``: the trainer's numpy
+    generator). The env's, an HC's and a teacher's states are checked by their own loaders."""
     missing = [k for k in template if k not in ck and k not in ("run_id", "hrlctf")]
     if missing:
         raise CheckpointError(f"checkpoint {str(file)!r} lacks {', '.join(missing)}; it cannot resume this run")
@@ -155,8 +176,10 @@ def check_state(ck: dict[str, Any], template: dict[str, Any], file: Path, *, bud
                 raise _fail(file, k, ck[k], f"a {type(t).__name__}")
             if k == "self_play":
                 _check_snapshots(ck[k], template["model"], file)
+            elif k not in ("config", "net"):
+                _match(ck[k], t, k, file, finite=False, loose=True)
             continue
-        _match(ck[k], t, k, file, finite=k in _WEIGHTS)
+        _match(ck[k], t, k, file, finite=True)
 
 
 def check_trainer_state(trainer: Any, ck: dict[str, Any], file: Path) -> None:
