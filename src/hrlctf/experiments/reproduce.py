@@ -24,6 +24,7 @@ of a stage as Ray tasks (``ray.init(address=...)``), ``local`` one after another
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -356,9 +357,20 @@ _TITLE = {"confidence": "Confidence HC", "fixed": "Fixed HC", "ppo": "Baseline P
           "confidence-ft": "Confidence HC + fine-tuned subs"}
 
 
+#: A tau is bold (best of its target) only when at least this many replicates recovered.
+TAU_BOLD_MIN = 3
+
+
+def _interval(s: dict[str, Any], key: str) -> str:
+    lo, hi = s[f"{key}_lo"], s[f"{key}_hi"]
+    return "" if not (math.isfinite(lo) and math.isfinite(hi)) else f" [{lo:.2f}, {hi:.2f}]"
+
+
 def format_table(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:
-    """Table 4.2's layout in Markdown: per target, delta / tau / sigma per method, the best in bold
-    (lowest delta and tau, highest sigma); tau is N/A when no replicate recovered."""
+    """Table 4.2's layout in Markdown: per target, delta / tau / sigma per method. delta and sigma show their 95 %
+    intervals over replicates; tau shows how many replicates it rests on (``tau (k/n)``: the mean over the k that
+    recovered; N/A when none did). The best mean of a target is bold (lowest delta and tau, highest sigma), a tau
+    only among methods where at least :data:`TAU_BOLD_MIN` replicates recovered."""
     head = "| Strength | Speed | " + " | ".join(f"{_TITLE[m]} δ | τ | σ" for m in methods) + " |"
     sep = "|---|---|" + "---|---|---|" * len(methods)
     lines = [head, sep]
@@ -366,7 +378,7 @@ def format_table(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:
         cells = [_LABEL[row["strength"]], _LABEL[row["speed"]]]
         best = {
             "delta": min(row[m]["delta"] for m in methods),
-            "tau": min((row[m]["tau"] for m in methods if row[m]["tau_defined"]), default=None),
+            "tau": min((row[m]["tau"] for m in methods if row[m]["tau_defined"] >= TAU_BOLD_MIN), default=None),
             "sigma": max(row[m]["sigma"] for m in methods),
         }
         for m in methods:
@@ -376,12 +388,14 @@ def format_table(rows: Sequence[dict[str, Any]], methods: Sequence[str]) -> str:
             g = f"{s['sigma']:.3f}"
             if len(methods) > 1:
                 d = f"**{d}**" if s["delta"] == best["delta"] else d
-                t = f"**{t}**" if s["tau_defined"] and s["tau"] == best["tau"] else t
+                t = f"**{t}**" if s["tau_defined"] >= TAU_BOLD_MIN and s["tau"] == best["tau"] else t
                 g = f"**{g}**" if s["sigma"] == best["sigma"] else g
-            cells += [d, t, g]
+            cells += [d + _interval(s, "delta"), f"{t} ({int(s['tau_defined'])}/{int(s['replicates'])})",
+                      g + _interval(s, "sigma")]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("δ: source steady-state win rate minus the win rate right after the change; τ: episodes until the "
-                 "win rate stays within 0.02 of σ (N/A: never above the drop); σ: steady-state win rate. Means over "
-                 "replicates; intervals in table.csv / report.json.")
+                 "win rate stays within 0.02 of σ, the mean over the k of n replicates that recovered (N/A: none "
+                 f"rose above the drop; bold only where k ≥ {TAU_BOLD_MIN}); σ: steady-state win rate. Means over "
+                 "replicates, [95 % intervals] (Student t); all figures in table.csv / report.json.")
     return "\n".join(lines) + "\n"
