@@ -19,7 +19,8 @@ ALLOWED: dict[str, set[str]] = {
     "sim3d": {"game", "envs", "rl", "players"},
     "cli": {"game", "envs", "rl", "players", "experiments", "sim3d"},
 }
-LEAVES = {"", "registration", "progress"}  # hrlctf/__init__.py (the version), the Gymnasium registration, progress
+LEAVES = {"", "registration", "progress", "atomic_file"}  # hrlctf/__init__.py (the version), the Gymnasium
+# registration, progress, atomic_file (files written whole or not at all)
 MAX_LINES = 600
 MAX_PARAMS = 12
 

@@ -8,21 +8,16 @@ import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
+from ..atomic_file import atomic_file
+
 __all__ = ["write_text_atomically", "write_files_atomically"]
 
 
 def write_text_atomically(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file beside it and :func:`os.replace` (parents created)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path, "w", prefix=f".{path.name}.") as f:
+        f.write(text)
     return path
 
 

@@ -31,12 +31,12 @@ import glob
 import io
 import os
 import pickle
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from ..atomic_file import atomic_file
 from .integrity import IntegrityError, read_regular, seal, verify
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -108,17 +108,8 @@ def save_checkpoint(data: dict[str, Any], path: str | Path) -> Path:
     remove_leftovers(path)
     buf = io.BytesIO()
     torch.save(data, buf)
-    sealed = seal(buf.getvalue())
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(sealed)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_file(path, "wb") as f:  # checkpoint.pt.<random>.tmp, renamed into place when complete
+        f.write(seal(buf.getvalue()))
     return path
 
 

@@ -16,13 +16,14 @@ import json
 import math
 import os
 import platform
-import tempfile
 import time
 import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from ..atomic_file import atomic_file
 
 __all__ = ["resolve_device", "use_bf16", "bf16_supported", "measure_bf16_speed", "auto_precision", "device_key",
            "precision_cache_path", "BF16_MIN_SPEEDUP"]
@@ -144,17 +145,8 @@ def _valid(entry: Any) -> bool:
 
 def _write_cache(path: Path, data: dict[str, Any]) -> None:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-precision-", suffix=".json")
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(data, f, indent=1, sort_keys=True)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_file(path, "w", prefix=".tmp-precision-", suffix=".json") as f:
+            json.dump(data, f, indent=1, sort_keys=True)
     except OSError as e:
         warnings.warn(f"could not write the precision cache {path}: {e}", stacklevel=3)
 

@@ -66,7 +66,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 
@@ -75,6 +74,7 @@ import numpy as np
 from hrlctf.game.config import MapConfig
 from hrlctf.game.state import check_memory
 
+from ...atomic_file import atomic_file
 from .bank import SYMMETRIES, MapBank, MapError, default_spawn, default_territory
 from .checks import check_map, check_pool, map_stats
 from .generate import _LOW_COVER as _LOW_COVER  # re-exported: tests read it here
@@ -161,30 +161,18 @@ def _bank_digest(bank: MapBank) -> str:
 
 
 def _save_cache(bank: MapBank, path: Path, key: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(
-                f,
-                obstacles=bank.obstacles,
-                territory=bank.territory,
-                flags=bank.flags,
-                spawn=bank.spawn,
-                names=np.array(bank.names, dtype=str),
-                symmetry=np.array(bank.symmetry),
-                key=np.array(key),
-                digest=np.array(_bank_digest(bank)),
-            )
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with atomic_file(path, "wb", prefix=".tmp-", suffix=".npz") as f:
+        np.savez(
+            f,
+            obstacles=bank.obstacles,
+            territory=bank.territory,
+            flags=bank.flags,
+            spawn=bank.spawn,
+            names=np.array(bank.names, dtype=str),
+            symmetry=np.array(bank.symmetry),
+            key=np.array(key),
+            digest=np.array(_bank_digest(bank)),
+        )
 
 
 def _load_cache(path: Path, key: str, cfg: MapConfig) -> MapBank:
