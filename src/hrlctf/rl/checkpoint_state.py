@@ -214,4 +214,4 @@ def restoring(file: Path, what: str = "its state") -> Iterator[None]:
     except Exception as e:  # a malformed entry the checks above let through: never a traceback
         first = str(e).splitlines()[0][:200] if str(e) else ""
         raise CheckpointError(f"checkpoint {str(file)!r}: {what} cannot be restored: {type(e).__name__}: "
-                              f"{first}") from None
+                              f"{first}") from e  # the cause stays attached for debugging; the CLI prints one line
