@@ -69,14 +69,14 @@ def test_hc_sweep_over_the_switching_constants(tmp_path, capsys):
     assert main(["library", f"attack={tmp_path / 'attack'}", f"scout={tmp_path / 'scout'}", "--out", str(lib)]) == 0
     out = tmp_path / "sw"
     assert main(["sweep", "--method", "hc", "--preset", "tiny", "--steps", "2048", "--set", f'hc.library="{lib}"',
-                 "--set", "game.map.bank_size=8", "--grid", "hc.c_floor=0.05", "--grid", "hc.c_delta=0.0,0.05",
+                 "--set", "game.map.bank_size=8", "--grid", "hc.c_max=0.2", "--grid", "hc.c_delta=0.0,0.05",
                  "--window", "8", "--out", str(out)]) == 0
     with open(out / "sweep.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert [r["hc.c_delta"] for r in rows] == ["0.0", "0.05"]
-    # the setting really reached the controller: a threshold that relaxes faster means more frequent switching
+    # the setting really reached the controller: a threshold that drops faster means more frequent switching
     rates = []
-    for run in ("c_floor=0.05_c_delta=0.0", "c_floor=0.05_c_delta=0.05"):
+    for run in ("c_max=0.2_c_delta=0.0", "c_max=0.2_c_delta=0.05"):
         with open(out / run / "progress.csv", newline="") as f:
             rates.append(sum(float(r["hc_switch_rate"]) for r in csv.DictReader(f)))
     assert rates[1] > rates[0]

@@ -13,7 +13,14 @@ torch = pytest.importorskip("torch")
 
 from hrlctf.game.config import ConfigError  # noqa: E402
 from hrlctf.rl.ppo import gae, segmented_gae  # noqa: E402
-from hrlctf.rl.switching import Confidence, EveryStep, FixedStep, make_rule, uncertainty  # noqa: E402
+from hrlctf.rl.switching import (  # noqa: E402
+    Confidence,
+    ConfidenceCode,
+    EveryStep,
+    FixedStep,
+    make_rule,
+    uncertainty,
+)
 
 
 def probs_with_u(u: float) -> np.ndarray:
@@ -33,8 +40,8 @@ def test_uncertainty_is_entropy_over_option_count():
     assert uncertainty(probs_with_u(0.2)) == pytest.approx(0.2, abs=1e-9)
 
 
-def test_confidence_rule_hand_worked_sequence():
-    rule = Confidence(c_delta=0.01, c_floor=0.10)
+def test_confidence_code_rule_hand_worked_sequence():
+    rule = ConfidenceCode(c_delta=0.01, c_floor=0.10)
     rule.allocate(1, 1)
     us = [0.30, 0.32, 0.305, 0.30, 0.05, 0.12, 0.11, 0.115]
     # step 0: theta 1.0 -> switch (first step always), theta = 0.30
@@ -50,8 +57,8 @@ def test_confidence_rule_hand_worked_sequence():
         assert rule.theta[0, 0] == pytest.approx(th, abs=1e-9)
 
 
-def test_confidence_threshold_resets_per_game_and_agents_are_independent():
-    rule = Confidence()
+def test_confidence_code_threshold_resets_per_game_and_agents_are_independent():
+    rule = ConfidenceCode()
     rule.allocate(2, 2)
     p = np.stack([probs_with_u(0.3), probs_with_u(0.3)])[None].repeat(2, 0)  # (2, 2, 3)
     assert rule.step(p).all()  # the first step switches everywhere
@@ -87,8 +94,8 @@ def test_every_step_and_factory_errors():
         Confidence(c_delta=-0.1)
 
 
-def test_rule_state_round_trip():
-    rule = Confidence()
+@pytest.mark.parametrize("rule", [Confidence(c_max=0.3, c_delta=0.05), ConfidenceCode()], ids=lambda r: r.name)
+def test_rule_state_round_trip(rule):
     rule.allocate(1, 2)
     rule.step(np.full((1, 2, 3), 1 / 3))
     saved = rule.get_state()

@@ -162,8 +162,8 @@ def add_sweep(sub: Subparsers) -> None:
         help="a full-factorial hyperparameter sweep with heat maps of win rate and training time (Figure 4.3)",
         description="Train one run per combination of the --grid values for the same budget and write sweep.csv, "
                     "sweep.json and, for two keys, fig4_3_sweep.png. Defaults: the thesis's factorials, "
-                    "ppo.minibatch x ppo.lr (--method ppo) or hc.c_floor (c_max) x hc.c_delta (--method hc, "
-                    "needs --set hc.library=FILE). Finished runs are skipped on a rerun.",
+                    "ppo.minibatch x ppo.lr (--method ppo) or the confidence rule's hc.c_max x hc.c_delta (--method "
+                    "hc, needs --set hc.library=FILE). Finished runs are skipped on a rerun.",
         epilog="example: hrlctf sweep --method ppo --steps 2e5 --out runs/sweep-ppo",
     )
     p.add_argument("--method", choices=["ppo", "hc"], default="ppo", help="which default grid (default: ppo)")

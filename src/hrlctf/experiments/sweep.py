@@ -3,8 +3,8 @@
 The thesis chose PPO's batch size and learning rate from a full factorial, judged by training time and win rate,
 then the HC's c_max and c_delta from a smaller one around the best region. :func:`sweep` trains one run per
 combination of the ``grid`` values (any ``TrainConfig`` keys, e.g. ``ppo.minibatch`` and ``ppo.lr``, or
-``hc.c_floor`` and ``hc.c_delta``; the thesis's c_max is ``hc.c_floor``, see docs/hierarchy.md) for the same
-step budget and seed, and records per run:
+``hc.c_max`` and ``hc.c_delta``, the thesis's c_max and c_delta of the ``confidence`` switching rule, see
+:mod:`hrlctf.rl.switching`) for the same step budget and seed, and records per run:
 
 - ``win_rate``: the mean win rate over the run's last 20 % of episodes (the thesis's steady-state rule);
 - ``minutes``: wall-clock training time, and ``steps_per_s``;
@@ -39,10 +39,12 @@ from .jobs import run_jobs
 
 __all__ = ["DEFAULT_GRIDS", "parse_grid", "sweep"]
 
-#: The thesis's two factorials (Figure 4.3): PPO's minibatch x learning rate, the HC's c_max x c_delta.
+#: The thesis's two factorials (Figure 4.3): PPO's minibatch x learning rate, and the confidence HC's c_max (the
+#: confidence it must reach to switch) x c_delta (the threshold's drop per step of a hold; 0: constant, as in the
+#: thesis's runs).
 DEFAULT_GRIDS: dict[str, dict[str, list[str]]] = {
     "ppo": {"ppo.minibatch": ["128", "256", "512"], "ppo.lr": ["1e-4", "3e-4", "1e-3"]},
-    "hc": {"hc.c_floor": ["0.05", "0.10", "0.20"], "hc.c_delta": ["0.005", "0.01", "0.02"]},
+    "hc": {"hc.c_max": ["0.2", "0.4", "0.6"], "hc.c_delta": ["0.0", "0.01"]},
 }
 
 

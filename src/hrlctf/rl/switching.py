@@ -6,29 +6,40 @@ array: where it is true the HC samples a new option (it may equal the old one) a
 elsewhere the running sub-policy keeps acting. :meth:`SwitchRule.reset` starts new episodes for the games
 in a mask, so per-episode state (counters, thresholds) never leaks from one episode into the next.
 
-Three rules (thesis §4.2):
+Four rules (thesis §4.2):
 
 ``every``
     a decision every step (the HC is an ordinary per-step policy over options).
 ``fixed``
     a decision every ``n`` steps, counted per agent from the start of its episode: steps 0, n, 2n, ...
     (the published code shared one counter across agents and never reset it per episode -- a defect).
-``confidence``
-    thesis Algorithm 6 in the published code's form. The HC's *uncertainty* is
-    ``u = mean_k(-p_k ln p_k)`` = the entropy of its option distribution divided by ``K`` (lower = more
+``confidence`` (the default)
+    thesis §4.2 and Algorithm 6 as the text states them. The HC's *confidence* is
+    ``c = 1 - H(p) / ln K`` (:func:`confidence`): one minus the information entropy of its option
+    distribution over that of the uniform one, so ``c`` is in [0, 1], 1 when certain and 0 when uniform.
+    Per agent a threshold ``theta`` is set to ``c_max`` at the start of each episode ("initialize switching
+    threshold") and after every decision ("set new threshold"). Each step: if ``c >= theta`` the HC decides
+    (samples an option, possibly the same one) and ``theta = c_max``; otherwise the running option holds and
+    ``theta = max(theta - c_delta, 0)`` ("modify threshold"). The first step of an episode always decides
+    (each agent needs an option). With ``c_delta = 0`` (the default) the threshold is the thesis's constant
+    one: an uncertain HC (``c < c_max``) holds its option, a confident one decides every step, so segments
+    are long early in training and shorten as the HC grows confident. ``c_delta > 0`` is the "dynamic
+    threshold" the thesis says can be added: a hold lasts at most about ``(c_max - c) / c_delta`` steps.
+``confidence-code``
+    Algorithm 6 in the published code's form, kept selectable. The HC's *uncertainty* is
+    ``u = mean_k(-p_k ln p_k)`` (:func:`uncertainty`: the entropy divided by ``K``; lower = more
     confident). Per agent a threshold ``theta`` starts each episode at ``theta_init = 1.0`` (above any
     possible ``u`` for K <= 20, since ``u <= ln(K) / K <= 0.37``, so the first step always switches). Each
-    step: if ``u < theta`` the HC switches and ``theta = u`` ("set new threshold"); otherwise
-    ``theta = max(theta + c_delta, c_floor)`` ("modify threshold": the bar relaxes by ``c_delta`` per step
-    until the HC's current confidence clears it).
+    step: if ``u < theta`` the HC switches and ``theta = u``; otherwise ``theta = max(theta + c_delta,
+    c_floor)`` (the bar relaxes by ``c_delta`` per step until the HC's current confidence clears it). Since
+    ``theta`` is reset to the current ``u`` at each switch, an HC whose uncertainty merely fluctuates switches
+    every one to three steps, whatever its confidence: the opposite of §4.2's "longer trajectories early in
+    training when confidence is low". Its parameters are ``hc.code_c_delta`` and ``hc.c_floor`` (defaults
+    0.01 and 0.10, the values of every published trial).
 
-How the thesis's two parameters map onto this code: the thesis states the rule in terms of *confidence*
-(switch when confidence >= threshold). Confidence here is ``-u``, so a confidence threshold ``-theta``.
-The thesis's ``c_delta`` is ``c_delta`` (the per-step relaxation, default 0.01). The thesis's ``c_max``,
-the most confidence the rule may ever demand before a switch, is ``-c_floor`` in confidence units, i.e. a
-floor ``c_floor`` on ``theta`` (default 0.10): however confident the HC was at its last switch, after one
-step without a switch the bar is at most that demanding. Both defaults are the values of every published
-trial.
+How the thesis's two factorial parameters map onto the ``confidence`` rule: ``c_max`` is the confidence the
+HC must reach before it may switch (the threshold each segment starts with, ``hc.c_max``), and ``c_delta``
+is how much that bar drops per step of a hold (``hc.c_delta``; 0 keeps it constant, as in the thesis's runs).
 """
 
 from __future__ import annotations
@@ -41,7 +52,8 @@ import numpy as np
 
 from ..game.config import ConfigError
 
-__all__ = ["HCConfig", "SwitchRule", "EveryStep", "FixedStep", "Confidence", "make_rule", "uncertainty", "RULES"]
+__all__ = ["HCConfig", "SwitchRule", "EveryStep", "FixedStep", "Confidence", "ConfidenceCode", "make_rule",
+           "uncertainty", "confidence", "RULES"]
 
 
 def uncertainty(probs: np.ndarray) -> np.ndarray:
@@ -50,6 +62,23 @@ def uncertainty(probs: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         terms = np.where(p > 0, -p * np.log(np.where(p > 0, p, 1.0)), 0.0)
     return terms.mean(axis=-1)
+
+
+def confidence(probs: np.ndarray) -> np.ndarray:
+    """``1 - H(p) / ln K`` over the last axis, in [0, 1] (1: one option certain, 0: uniform; 1 when K = 1),
+    rounded to 12 decimals so that rounding noise in ``p`` cannot turn a uniform distribution's 0 negative."""
+    p = np.asarray(probs, np.float64)
+    k = p.shape[-1]
+    if k <= 1:
+        return np.ones(p.shape[:-1], np.float64)
+    c = 1.0 - uncertainty(p) * k / np.log(k)
+    return np.clip(np.round(c, 12), 0.0, 1.0)
+
+
+def _check_unit(field: str, v: Any, lo: float = 0.0, hi: float = 1.0) -> float:
+    if not (isinstance(v, int | float) and not isinstance(v, bool) and lo <= v <= hi):
+        raise ConfigError(f"hc.{field} = {v!r} is not allowed; expected a number in [{lo:g}, {hi:g}]")
+    return float(v)
 
 
 class SwitchRule(ABC):
@@ -133,16 +162,52 @@ class FixedStep(SwitchRule):
 
 
 class Confidence(SwitchRule):
-    """Thesis Algorithm 6 (module docstring): switch when the HC's uncertainty drops below a relaxing threshold."""
+    """Thesis §4.2 / Algorithm 6 (module docstring): decide where the HC's confidence reaches the threshold
+    ``theta`` (then ``theta = c_max``), else hold the option and lower ``theta`` by ``c_delta`` (not below 0)."""
 
     name = "confidence"
 
+    def __init__(self, c_max: float = 0.5, c_delta: float = 0.0) -> None:
+        self.c_max = _check_unit("c_max", c_max)
+        self.c_delta = _check_unit("c_delta", c_delta)
+
+    def _alloc(self) -> None:
+        self.theta = np.zeros(self.shape, np.float64)
+        #: Whether the agent's next step is the first of its episode (it always decides).
+        self.first = np.zeros(self.shape, np.bool_)
+        #: The last step's confidence ``c`` per agent (for logging).
+        self.last_c = np.zeros(self.shape, np.float64)
+
+    def reset(self, mask: np.ndarray | None) -> None:
+        """Start the masked games' episodes: thresholds at ``c_max``, and a decision on the next step."""
+        m = self._mask(mask)
+        self.theta[m] = self.c_max
+        self.first[m] = True
+
+    def step(self, probs: np.ndarray) -> np.ndarray:
+        """Decide where ``c >= theta`` or the episode starts (then ``theta = c_max``); elsewhere
+        ``theta = max(theta - c_delta, 0)`` (rounded to 12 decimals, so ``k`` equal steps land exactly)."""
+        c = confidence(probs)
+        if c.shape != self.shape:
+            raise ValueError(f"probs has shape {np.shape(probs)}; expected ({self.shape[0]}, {self.shape[1]}, K)")
+        switch = self.first | (c >= self.theta)
+        lowered = np.round(np.maximum(self.theta - self.c_delta, 0.0), 12)
+        self.theta = np.where(switch, self.c_max, lowered)
+        self.first = np.zeros(self.shape, np.bool_)
+        self.last_c = c
+        return switch
+
+
+class ConfidenceCode(SwitchRule):
+    """Algorithm 6 in the published code's form (module docstring): switch when the HC's uncertainty drops below
+    a threshold that is reset to the uncertainty at each switch and relaxes by ``c_delta`` per step."""
+
+    name = "confidence-code"
+
     def __init__(self, c_delta: float = 0.01, c_floor: float = 0.10, theta_init: float = 1.0) -> None:
-        for field, v, lo, hi in (("c_delta", c_delta, 0.0, 1.0), ("c_floor", c_floor, 0.0, 1.0),
-                                 ("theta_init", theta_init, 0.0, 10.0)):
-            if not (isinstance(v, int | float) and not isinstance(v, bool) and lo <= v <= hi):
-                raise ConfigError(f"hc.{field} = {v!r} is not allowed; expected a number in [{lo}, {hi}]")
-        self.c_delta, self.c_floor, self.theta_init = float(c_delta), float(c_floor), float(theta_init)
+        self.c_delta = _check_unit("code_c_delta", c_delta)
+        self.c_floor = _check_unit("c_floor", c_floor)
+        self.theta_init = _check_unit("theta_init", theta_init, 0.0, 10.0)
 
     def _alloc(self) -> None:
         self.theta = np.zeros(self.shape, np.float64)
@@ -165,14 +230,26 @@ class Confidence(SwitchRule):
 
 
 #: Rule names and their classes.
-RULES = {"every": EveryStep, "fixed": FixedStep, "confidence": Confidence}
+RULES: dict[str, type[SwitchRule]] = {"every": EveryStep, "fixed": FixedStep, "confidence": Confidence,
+                                      "confidence-code": ConfidenceCode}
 
 
 def make_rule(name: str, **kwargs: Any) -> SwitchRule:
-    """The switching rule ``name`` (``every``, ``fixed``, ``confidence``) with its parameters."""
+    """The switching rule ``name`` (a key of :data:`RULES`) with its parameters."""
     if name not in RULES:
         raise ConfigError(f"hc.switching = {name!r} is not allowed; expected one of {', '.join(RULES)}")
     return RULES[name](**kwargs)
+
+
+#: Each rule's own ``HCConfig`` parameters and their defaults: a parameter of one rule set away from its default
+#: under another rule is refused (it would be silently ignored).
+_RULE_FIELDS: dict[str, dict[str, float]] = {
+    "confidence": {"c_max": 0.5, "c_delta": 0.0},
+    "confidence-code": {"code_c_delta": 0.01, "c_floor": 0.10},
+}
+#: ``hc.c_delta`` of configs written before the ``confidence-code`` rule existed (then the default of every rule):
+#: still read under ``fixed`` and ``every`` so that their old checkpoints load.
+_LEGACY_C_DELTA = 0.01
 
 
 @dataclass(frozen=True)
@@ -180,20 +257,28 @@ class HCConfig:
     """The hierarchical controller's settings (``TrainConfig.hc``).
 
     ``library`` is a sub-policy library file (:mod:`hrlctf.rl.hierarchy`); empty means flat PPO (no HC).
-    ``switching`` picks the rule (``confidence``, ``fixed``, ``every``); ``fixed_steps`` is the fixed rule's
-    ``n``; ``c_delta`` / ``c_floor`` the confidence rule's parameters (module docstring).
+    ``switching`` picks the rule (``confidence``, ``confidence-code``, ``fixed``, ``every``); ``fixed_steps`` is
+    the fixed rule's ``n``; ``c_max`` / ``c_delta`` the confidence rule's threshold and its per-step decrease,
+    ``code_c_delta`` / ``c_floor`` the confidence-code rule's parameters (module docstring). Setting one rule's
+    parameter under another rule is a :class:`ConfigError`.
     ``deterministic_subpolicies`` makes the frozen sub-policies take their most likely action.
 
     ``finetune`` (off by default, as in the thesis) lets the sub-policies learn too: after the HC's own PPO update
     each iteration, a PPO update of the sub-policies on every step they acted, on the env reward
     (:meth:`hrlctf.rl.trainer.Trainer.update`). ``finetune_lr`` is their Adam's learning rate (0: the run's
     ``ppo.lr``). Fine-tuning needs a library and stochastic sub-policies.
+
+    Configs of checkpoints written before ``confidence-code`` existed (``switching = "confidence"``,
+    ``c_delta = 0.01``, ``c_floor = 0.1``) load as they are and run today's ``confidence`` rule with
+    ``c_delta = 0.01``.
     """
 
     library: str = ""
     switching: str = "confidence"
     fixed_steps: int = 4
-    c_delta: float = 0.01
+    c_max: float = 0.5
+    c_delta: float = 0.0
+    code_c_delta: float = 0.01
     c_floor: float = 0.10
     deterministic_subpolicies: bool = False
     finetune: bool = False
@@ -207,6 +292,7 @@ class HCConfig:
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming ``hc.<field>`` for the first bad field."""
         self.rule()
+        self._check_rule_fields()
         if not isinstance(self.finetune, bool):
             raise ConfigError(f"hc.finetune = {self.finetune!r} is not allowed; expected true or false")
         lr = self.finetune_lr
@@ -220,10 +306,28 @@ class HCConfig:
             raise ConfigError("hc.finetune = true is not allowed with hc.deterministic_subpolicies = true: PPO "
                               "fine-tuning needs the sub-policies' sampled actions; set one of them to false")
 
+    def _check_rule_fields(self) -> None:
+        """Refuse a parameter of another rule than ``switching`` set away from its default."""
+        for rule, fields in _RULE_FIELDS.items():
+            if rule == self.switching:
+                continue
+            for field, default in fields.items():
+                value = getattr(self, field)
+                if value == default or (field == "c_delta" and self.switching in ("fixed", "every")
+                                        and value == _LEGACY_C_DELTA):
+                    continue
+                own = _RULE_FIELDS.get(self.switching)
+                theirs = f"its parameters are {' and '.join(f'hc.{f}' for f in own)}" if own else "it has none"
+                raise ConfigError(f"hc.{field} = {value!r} is not allowed with hc.switching = {self.switching!r}: "
+                                  f"hc.{field} belongs to hc.switching = {rule!r} (leave it at {default:g}); "
+                                  f"{theirs}")
+
     def rule(self) -> SwitchRule:
         """A fresh switching rule of this config (call :meth:`SwitchRule.allocate` before use)."""
         if self.switching == "fixed":
             return FixedStep(self.fixed_steps)
         if self.switching == "confidence":
-            return Confidence(self.c_delta, self.c_floor)
+            return Confidence(self.c_max, self.c_delta)
+        if self.switching == "confidence-code":
+            return ConfidenceCode(self.code_c_delta, self.c_floor)
         return make_rule(self.switching)
