@@ -1,7 +1,8 @@
 """The report's figures, after the thesis's: 4.4 (delta, tau, sigma on a real curve), 4.5 (delta differences
 between methods over the targets), 4.6 (transient win rate of the confidence and fixed-step HCs) and 4.7 (the
 HC's sub-policy usage before and after the change, beside flat PPO's estimated usage), and 4.3 (a sweep's heat
-maps). All are written as PNG with matplotlib's Agg backend."""
+maps). Figure 4.7 also shows the HC's mean segment length per training iteration. All are written as PNG with
+matplotlib's Agg backend."""
 
 from __future__ import annotations
 
@@ -149,53 +150,77 @@ def plot_transient(curves: dict[str, dict[str, list[tuple[np.ndarray, np.ndarray
 
 
 def _usage(progress: Path, prefix: str = "use_") -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """A progress log's episodes and its columns starting with ``prefix`` (named without it); a column that
+    equals ``prefix`` is named by it."""
     with open(progress, newline="") as f:
         rows = list(csv.DictReader(f))
     x = np.array([float(r["episodes"]) for r in rows])
     cols = [c for c in (rows[0] if rows else {}) if c.startswith(prefix)]
-    return x, {c[len(prefix):]: np.array([float(r[c]) for r in rows]) for c in cols}
+    return x, {(c[len(prefix):] or c): np.array([float(r[c]) for r in rows]) for c in cols}
+
+
+#: The HC's mean segment length column of a progress log (living agent-steps per decision, per iteration).
+SEGMENT_COLUMN = "hc_segment_length"
 
 
 def plot_usage(source_progress: Path, target_progress: Path, path: str | Path, title: str = "",
-               ppo: tuple[Path, Path] | None = None) -> Path | None:
+               ppo: tuple[Path, Path] | None = None, hc_runs: dict[str, tuple[Path, Path]] | None = None
+               ) -> Path | None:
     """Figure 4.7 (:func:`usage_figure`) written as a PNG to ``path``, or ``None`` (nothing written)."""
-    fig = usage_figure(source_progress, target_progress, title, ppo)
+    fig = usage_figure(source_progress, target_progress, title, ppo, hc_runs)
     return None if fig is None else _save(fig, path)
 
 
+_Line = tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # label, x and y before, x and y after
+
+
+def _panel_lines(src: Path, tgt: Path, prefix: str) -> list[_Line]:
+    xs, us = _usage(src, prefix)
+    xt, ut = _usage(tgt, prefix)
+    if not us or not ut:
+        return []
+    return [(name, xs, us[name], xt, ut.get(name, np.full(xt.size, np.nan))) for name in us]
+
+
 def usage_figure(source_progress: Path, target_progress: Path, title: str = "",
-                 ppo: tuple[Path, Path] | None = None) -> Any | None:
+                 ppo: tuple[Path, Path] | None = None, hc_runs: dict[str, tuple[Path, Path]] | None = None
+                 ) -> Any | None:
     """Figure 4.7 as a ``Figure`` (``None`` without the HC's ``use_`` columns): the share of agent-steps
-    each sub-policy acted for an HC, before and after the change (top), and, when ``ppo = (source progress,
-    target progress)`` of a flat run is given, flat PPO's estimated usage, the share of each sub-reward its play
-    earned (bottom; the trainer's ``est_`` columns). The source is cut to its last episodes, as many as the
-    target has, so the post-change part fills half the width."""
-    panels = [("use_", source_progress, target_progress, title or "HC sub-policy usage", "share of agent-steps")]
+    each sub-policy acted for an HC, before and after the change (top); when the HC's log has the
+    ``hc_segment_length`` column, its mean segment length per training iteration (steps between decisions, log
+    scale), with that of every further HC run in ``hc_runs`` (label -> (source progress, target progress));
+    and, when ``ppo = (source progress, target progress)`` of a flat run is given, flat PPO's estimated usage,
+    the share of each sub-reward its play earned (bottom; the trainer's ``est_`` columns). The source is cut
+    to its last episodes, as many as the target has, so the post-change part fills half the width."""
+    use = _panel_lines(source_progress, target_progress, "use_")
+    if not use:
+        return None
+    panels = [(use, title or "HC sub-policy usage", "share of agent-steps", False)]
+    runs = {"this HC": (source_progress, target_progress), **(hc_runs or {})}
+    seg = [(label, *line[1:]) for label, (src, tgt) in runs.items()
+           for line in _panel_lines(src, tgt, SEGMENT_COLUMN)]
+    if seg:
+        panels.append((seg, "HC mean segment length per training iteration", "steps between decisions", True))
     if ppo is not None:
-        panels.append(("est_", ppo[0], ppo[1], "Flat PPO: estimated usage (share of sub-rewards earned)",
-                       "share of sub-rewards"))
-    data = []
-    for prefix, src, tgt, ptitle, ylabel in panels:
-        xs, us = _usage(src, prefix)
-        xt, ut = _usage(tgt, prefix)
-        if not us or not ut:
-            if prefix == "use_":
-                return None
-            continue
-        data.append((xs, us, xt, ut, ptitle, ylabel))
+        est = _panel_lines(ppo[0], ppo[1], "est_")
+        if est:
+            panels.append((est, "Flat PPO: estimated usage (share of sub-rewards earned)", "share of sub-rewards",
+                           False))
     plt = _plt()
-    fig, axes = plt.subplots(len(data), 1, figsize=(7, 3.6 * len(data)), squeeze=False, sharex=True)
-    span = max((float(d[2][-1]) for d in data if d[2].size), default=1.0)
-    for ax, (xs, us, xt, ut, ptitle, ylabel) in zip(axes[:, 0], data, strict=True):
-        shift = xs[-1] if xs.size else 0.0
-        keep = _recent(xs, span) if xs.size else np.zeros(0, np.bool_)
-        for c, name in enumerate(us):
-            ax.plot(np.r_[xs[keep] - shift, xt], np.r_[us[name][keep], ut.get(name, np.full(xt.size, np.nan))],
-                    color=f"C{c}", label=name)
+    fig, axes = plt.subplots(len(panels), 1, figsize=(7, 3.6 * len(panels)), squeeze=False, sharex=True)
+    span = max((float(line[3][-1]) for lines, *_ in panels for line in lines if line[3].size), default=1.0)
+    for ax, (lines, ptitle, ylabel, log) in zip(axes[:, 0], panels, strict=True):
+        for c, (name, xs, ys, xt, yt) in enumerate(lines):
+            shift = xs[-1] if xs.size else 0.0
+            keep = _recent(xs, span) if xs.size else np.zeros(0, np.bool_)
+            ax.plot(np.r_[xs[keep] - shift, xt], np.r_[ys[keep], yt], color=f"C{c}", label=name)
         ax.axvline(0, color="k", lw=0.8)
         ax.set_xlim(-span, span)
         ax.set_ylabel(ylabel)
-        ax.set_ylim(0, 1)
+        if log:
+            ax.set_yscale("log")
+        else:
+            ax.set_ylim(0, 1)
         ax.set_title(ptitle, fontsize=10)
         ax.legend(fontsize=8)
     axes[-1, 0].set_xlabel(f"episodes since the change (the source's last {span:.0f} shown)")
