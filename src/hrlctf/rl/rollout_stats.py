@@ -17,7 +17,12 @@ from .subrewards import SUB_REWARDS, StepInfo
 
 __all__ = ["RolloutStats", "HC_FIELDS", "EST_FIELDS"]
 
-#: Extra log columns of a hierarchical run (plus ``use_<sub-policy>``: the share of agent-steps it acted).
+#: Extra log columns of a hierarchical run (plus ``use_<sub-policy>``: the share of agent-steps it acted), per
+#: iteration and for every switching rule: ``hc_switch_rate``, the HC's decisions per living agent-step;
+#: ``hc_segment_length``, its inverse, the mean length of a segment (living agent-steps per decision; a segment
+#: begins at a decision and runs until the agent's next decision, death or episode end; NaN in an iteration
+#: without a decision); ``hc_uncertainty``, the mean of ``mean_k(-p_k ln p_k)`` over living agent-steps (the
+#: confidence of :class:`~hrlctf.rl.switching.Confidence` is ``1 - K u / ln K``).
 HC_FIELDS = ("hc_switch_rate", "hc_segment_length", "hc_uncertainty")
 #: Extra log columns of a flat run: ``est_<sub-reward>``, the share of the built-in sub-rewards (attack, scout,
 #: defend; positive parts, per game) that the flat policy's play would have earned in the iteration: the thesis's
