@@ -116,10 +116,14 @@ def test_shaping_config_errors_name_the_field():
 
 def test_sub_rewards_mix_with_the_env_reward():
     """attack: +1 per enemy killed, scout: +1 on capture, defend: +-1 at the end; mixed 0.8 / 0.2."""
+    from types import SimpleNamespace
+
     from hrlctf.rl.subrewards import StepInfo, attack, defend, resolve_sub_reward, scout
 
     info = {"died": np.array([[False, False, True, True], [False, False, False, False]]),
-            "captured_by": np.array([[-1, -1], [-1, 0]], np.int16)}  # game 1: blue unit 0 took red's flag
+            "captured_by": np.array([[-1, -1], [-1, 0]], np.int16),  # game 1: blue unit 0 took red's flag
+            "final_idx": np.array([0, 1]),  # both games ended; the states they ended in (red died in game 0)
+            "final_state": SimpleNamespace(alive=np.array([[True, True, False, False], [True] * 4]))}
     step = StepInfo(0, np.array([0, 1]), np.array([2, 3]), np.array([False, True]), np.zeros((2, 2), np.float32),
                     np.array([False, True]), np.array([True, False]), info)
     assert attack(step).tolist() == [[1.0, 1.0], [0.0, 0.0]]  # the air unit's death does not count

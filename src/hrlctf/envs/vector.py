@@ -326,6 +326,7 @@ class CTFVectorEnv:
                 self._base_strength[np.ix_(rows, typed)] = stats["strength"]
             if bias is not None:
                 self._team_bias[rows, ti] = bias
+                s.strength_bias[np.ix_(rows, ground)] = self._team_bias[rows, ti][:, None]
             s.strength[np.ix_(rows, units)] = self._base_strength[np.ix_(rows, units)]
             s.strength[np.ix_(rows, ground)] += self._team_bias[rows, ti][:, None]
 

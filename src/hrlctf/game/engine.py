@@ -19,7 +19,7 @@ from .state import GameState, StepResult, UnitLayout, new_state
 
 __all__ = [
     "MapPool", "Engine", "min_spawn_cells", "state_from_positions", "interact", "finish_step", "check_actions",
-    "seed_array", "PARALLEL_THRESHOLD",
+    "seed_array", "own_bias_of", "PARALLEL_THRESHOLD",
 ]
 
 #: Batches at least this large use the ``prange`` kernel (numba ``parallel=True``) by default.
@@ -227,7 +227,7 @@ class Engine:
             state.done, state.winner, state.reason, state.rng, actions, float(c.territory_bias), c.max_steps,
             c.end_on_elimination, c.move_conflict == "random", c.blue.n_ground, c.red.n_ground, self.weights,
             status, tk, pk, stopped, out.team_reward, out.agent_reward, out.died, out.killers, out.captured_by,
-            out.terminated, out.truncated,
+            out.terminated, out.truncated, own_bias_of(state, c.own_bias),
         )
 
     def step(self, state: GameState, actions: np.ndarray, out: StepResult | None = None,
@@ -248,18 +248,28 @@ class Engine:
         return out
 
 
-def interact(state: GameState, territory_bias: float) -> tuple[GameState, StepResult]:
+def own_bias_of(state: GameState, own_bias: bool) -> np.ndarray:
+    """The ``(N, U)`` strength bias each unit counts for itself in combat: ``state.strength_bias`` when
+    ``own_bias`` (``GameConfig.own_bias``), else zeros (only the other friendly units count)."""
+    if not isinstance(own_bias, bool | np.bool_):
+        raise ValueError(f"own_bias = {own_bias!r} is not allowed; expected True or False")
+    return state.strength_bias if own_bias else np.zeros_like(state.strength_bias)
+
+
+def interact(state: GameState, territory_bias: float, own_bias: bool = True) -> tuple[GameState, StepResult]:
     """The interaction phase alone (combat, then capture) on a copy of ``state``.
 
     Pure: ``state`` is not modified. Positions may come from outside (e.g. robots localised onto
-    the grid); the random draws come from ``state.rng`` (advanced in the returned copy). Returns the
+    the grid); the random draws come from ``state.rng`` (advanced in the returned copy). ``own_bias`` is
+    ``GameConfig.own_bias`` (whether a unit counts its own team's strength bias). Returns the
     new state and a :class:`StepResult` whose ``died``, ``killers`` and ``captured_by`` are filled.
     """
+    own = own_bias_of(state, own_bias)
     s = state.copy()
     res = StepResult.empty(s.n_games, s.layout.n_units)
     kernels.interact_serial(
         s.territory, s.flags, s.pos, s.alive, s.layout.team, s.layout.is_air, s.strength, s.attack_range,
-        float(territory_bias), s.rng, res.died, res.killers, res.captured_by,
+        float(territory_bias), s.rng, res.died, res.killers, res.captured_by, own,
     )
     return s, res
 

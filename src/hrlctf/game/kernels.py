@@ -15,9 +15,12 @@ Rules implemented here (documented in docs/rules.md):
   past the flag). Ground units and UAVs never block each other.
 * Combat, once after all moves, over alive ground units, on the pre-combat positions and
   survivors: for unit ``j``, ``F`` sums the strengths of friendly ground units ``i != j`` and ``E``
-  those of enemy ground units with ``dist(i, j) < attack_range[i]``. If ``E = 0`` (no enemy strength
-  in range) ``j`` survives; otherwise the territory bias is added to ``F`` when ``j`` stands on its
-  own territory or its own flag, else to ``E``; ``j`` survives with probability ``F / (F + E)``.
+  those of enemy ground units with ``dist(i, j) < attack_range[i]`` (a unit's strength includes its
+  team's strength bias). If ``E = 0`` (no enemy strength in range) ``j`` survives; otherwise ``j``'s
+  own strength bias ``own_bias[j]`` is added to ``F`` (the old simulation's rule, so a stronger
+  team's lone unit survives better; the engine passes zeros under ``GameConfig.own_bias = False``),
+  then the territory bias is added to ``F`` when ``j`` stands on its own territory or its own flag,
+  else to ``E``; ``j`` survives with probability ``F / (F + E)`` (0 when ``F <= 0``).
 * Capture: an alive enemy ground unit on a team's flag after combat. One capture wins; two at once
   is a draw. Otherwise, with ``end_on_elimination``, a team that started with ground units and has
   none alive loses (both at once: draw). Reaching ``max_steps`` truncates the game as a draw.
@@ -135,8 +138,10 @@ def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, 
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers):
-    """Eq. 3.1 for game ``i``: fills ``died[i]`` and ``killers[i]`` and clears ``alive`` of the dead."""
+def _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers,
+                 own_bias):
+    """Eq. 3.1 for game ``i``: fills ``died[i]`` and ``killers[i]`` and clears ``alive`` of the dead.
+    ``own_bias[i, j]`` is the strength bias unit ``j`` counts for itself in ``F``."""
     nu = pos.shape[1]
     for j in range(nu):
         died[i, j] = False
@@ -163,6 +168,7 @@ def _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange
                     mask |= np.uint64(1) << np.uint64(k)
         if e <= 0.0:  # no enemy strength in range: j survives
             continue
+        f += own_bias[i, j]
         own = team[j]
         home = territory[i, rj, cj] == own or (rj == flags[i, own, 0] and cj == flags[i, own, 1])
         if home:
@@ -304,7 +310,7 @@ def _clear_game(i, died, killers, agent_reward, team_reward, captured_by, termin
 def _step_games(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                 t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
                 n_ground_blue, n_ground_red, weights, status, tk, pk, stopped,
-                team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
+                team_reward, agent_reward, died, killers, captured_by, terminated, truncated, own_bias):
     """One step of every game (:data:`step_serial`: one game after the other; :data:`step_parallel`: games
     spread over numba's threads). Finished games get zero rewards."""
     for i in prange(pos.shape[0]):
@@ -313,7 +319,8 @@ def _step_games(obstacles, territory, flags, pos, alive, team, is_air, speed, pe
             continue
         _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
                    rng, status, tk, pk, stopped)
-        n_dead = _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        n_dead = _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers,
+                              own_bias)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
                   t, done, winner, reason, terminated, truncated, n_dead)
@@ -325,10 +332,11 @@ step_serial, step_parallel = serial_and_parallel(_step_games, name="step", error
 
 @njit(cache=True, error_model="numpy")
 def interact_serial(territory, flags, pos, alive, team, is_air, strength, arange, bias, rng,
-                    died, killers, captured_by):
+                    died, killers, captured_by, own_bias):
     """Combat and capture only (no moves, no clock), for states localised from outside."""
     for i in range(pos.shape[0]):
-        _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
+        _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers,
+                     own_bias)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
 
 

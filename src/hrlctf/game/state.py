@@ -3,6 +3,11 @@
 Units of both teams live in one axis ``U`` in a fixed order: blue ground, blue air, red ground,
 red air. ``team`` and ``is_air`` describe that layout and are shared by every game of a batch;
 everything else has the batch axis ``N`` first.
+
+A ground unit's combat ``strength`` is its base strength plus its team's ``strength_bias``; the bias is also
+kept on its own (:attr:`GameState.strength_bias`) because combat counts it for the unit itself as well
+(``GameConfig.own_bias``, :mod:`hrlctf.game.kernels`): a lone unit of a team with bias ``b`` fights with
+``F = b`` (plus the territory bias at home).
 """
 
 from __future__ import annotations
@@ -96,6 +101,7 @@ class GameState:
     speed: np.ndarray  # (N, U) int8: cells per acting step
     period: np.ndarray  # (N, U) int8: acts when t % period == 0
     strength: np.ndarray  # (N, U) float32: combat strength including the team's strength bias
+    strength_bias: np.ndarray  # (N, U) float32: the team's strength bias inside strength (0 for UAVs)
     vision: np.ndarray  # (N, U) float32: Euclidean vision radius (<=)
     attack_range: np.ndarray  # (N, U) float32: Euclidean attack range (<)
     t: np.ndarray  # (N,) int32: steps played in the current episode
@@ -173,6 +179,7 @@ def new_state(cfg: GameConfig, n: int) -> GameState:
     speed = np.zeros((n, u), np.int8)
     period = np.zeros((n, u), np.int8)
     strength = np.zeros((n, u), np.float32)
+    strength_bias = np.zeros((n, u), np.float32)
     vision = np.zeros((n, u), np.float32)
     arange = np.zeros((n, u), np.float32)
     for k in range(u):
@@ -180,7 +187,9 @@ def new_state(cfg: GameConfig, n: int) -> GameState:
         st = tc.air if layout.is_air[k] else tc.ground
         speed[:, k] = st.speed
         period[:, k] = st.period
-        strength[:, k] = st.strength + (0.0 if layout.is_air[k] else tc.strength_bias)
+        bias = 0.0 if layout.is_air[k] else tc.strength_bias
+        strength[:, k] = st.strength + bias
+        strength_bias[:, k] = bias
         vision[:, k] = st.vision
         arange[:, k] = st.attack_range
     return GameState(
@@ -194,6 +203,7 @@ def new_state(cfg: GameConfig, n: int) -> GameState:
         speed=speed,
         period=period,
         strength=strength,
+        strength_bias=strength_bias,
         vision=vision,
         attack_range=arange,
         t=np.zeros(n, np.int32),

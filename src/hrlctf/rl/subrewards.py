@@ -6,15 +6,18 @@ code used 0.8 / 0.2; ``TrainConfig.sub_reward_weight``). ``TrainConfig.sub_rewar
 built-ins below, or ``"package.module:function"`` for a user's own function (imported on use, so a user adds a
 sub-policy without touching library code).
 
-Built-ins (team-level: every agent of the team gets the same value):
+Built-ins (``attack`` and ``scout`` are team-level: every agent of the team gets the same value):
 
 ``attack``
     ``+1`` per enemy ground unit eliminated in the step.
 ``scout``
     ``+1`` when the team captures the enemy flag.
 ``defend``
-    at the end of an episode, ``-1`` if the team's own flag was captured, else ``+1`` (the published code's
-    form of "defend the flag").
+    at the end of an episode, ``-1`` to every agent if the team's own flag was captured; otherwise ``+1`` to each
+    agent still alive at the end and ``0`` to one eliminated (in the last step or before): a defender that dies
+    has not defended the flag (thesis Table 4.1: "Defend flag (+1)"). The published code's form paid ``+1`` to
+    the whole team whenever the flag was not captured, so in the defend partial game, which ends when the lone
+    defender is eliminated, dying paid as much as holding out.
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ class StepInfo:
 
     ``team``: 0 blue / 1 red; ``agents`` / ``enemies``: unit indices (layout order) of the controlled team and of
     the other; ``env_reward`` (N, A) the environment's agent rewards; ``terminated`` / ``truncated`` (N,);
-    ``info`` the vector env's info dict (``died`` (N, U), ``captured_by`` (N, 2), ``winner``, ...).
+    ``info`` the vector env's info dict (``died`` (N, U), ``captured_by`` (N, 2), ``winner``, and, for the games
+    that ended in the step, ``final_idx`` with their ``final_state``: :meth:`alive_at_end`).
     """
 
     team: int
@@ -52,6 +56,22 @@ class StepInfo:
     def team_value(self, per_game: np.ndarray) -> np.ndarray:
         """Broadcast a per-game value (N,) to every agent: (N, A) float32."""
         return np.repeat(np.asarray(per_game, np.float32)[:, None], self.agents.size, axis=1)
+
+    def alive_at_end(self) -> np.ndarray:
+        """(N, A) bool: for each game that ended in this step, whether each agent was alive at its end (from
+        ``info["final_idx"]`` and ``info["final_state"].alive``, the state the game ended in); False for games
+        still running. A ``ValueError`` if a game ended and ``info`` lacks them."""
+        out = np.zeros((self.terminated.shape[0], self.agents.size), np.bool_)
+        if not (np.asarray(self.terminated) | np.asarray(self.truncated)).any():
+            return out
+        idx, final = self.info.get("final_idx"), self.info.get("final_state")
+        if idx is None or (len(idx) and final is None):
+            raise ValueError("info has no 'final_idx' / 'final_state' (the state each finished game ended in, as "
+                             "the vector envs give it); a per-agent end-of-episode sub-reward needs them")
+        idx = np.asarray(idx, np.int64)
+        if idx.size:
+            out[idx] = np.asarray(final.alive)[:, self.agents]
+        return out
 
 
 SubReward = Callable[[StepInfo], np.ndarray]
@@ -69,10 +89,13 @@ def scout(step: StepInfo) -> np.ndarray:
 
 
 def defend(step: StepInfo) -> np.ndarray:
-    """At an episode's end: ``-1`` if the own flag was captured, otherwise ``+1``."""
+    """At an episode's end: ``-1`` if the own flag was captured, otherwise ``+1`` for each agent alive at the end
+    and ``0`` for each eliminated one."""
     end = step.terminated | step.truncated
     lost = step.info["captured_by"][:, step.team] >= 0
-    return step.team_value(np.where(end, np.where(lost, -1.0, 1.0), 0.0))
+    held = np.where(step.alive_at_end(), 1.0, 0.0)
+    per_agent = np.where(lost[:, None], -1.0, held)
+    return np.where(end[:, None], per_agent, 0.0).astype(np.float32)
 
 
 #: The built-in sub-rewards by name.

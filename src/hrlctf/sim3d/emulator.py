@@ -167,7 +167,7 @@ class CTFEmulator:
         if self.done:
             return []
         s = self.state
-        new, res = interact(s, float(self.cfg.territory_bias))
+        new, res = interact(s, float(self.cfg.territory_bias), self.cfg.own_bias)
         s.alive[:] = new.alive
         s.rng[:] = new.rng
         self.interactions += 1
