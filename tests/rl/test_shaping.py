@@ -131,7 +131,8 @@ def test_sub_rewards_mix_with_the_env_reward():
     assert defend(step).tolist() == [[1.0, 1.0], [1.0, 1.0]]
     red = StepInfo(1, np.array([2, 3]), np.array([0, 1]), np.array([False, False]), np.zeros((2, 2), np.float32),
                    np.array([False, True]), np.array([False, False]), info)
-    assert defend(red).tolist() == [[0.0, 0.0], [-1.0, -1.0]]  # red lost its flag in game 1
+    # red's units were eliminated in game 0 (-1 each in that step: issue 20 item 2); red lost its flag in game 1
+    assert defend(red).tolist() == [[-1.0, -1.0], [-1.0, -1.0]]
     with pytest.raises(ConfigError, match="sub_reward"):
         resolve_sub_reward("conquer")
     with pytest.raises(ConfigError, match="cannot be loaded"):

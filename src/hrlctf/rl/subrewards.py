@@ -13,11 +13,14 @@ Built-ins (``attack`` and ``scout`` are team-level: every agent of the team gets
 ``scout``
     ``+1`` when the team captures the enemy flag.
 ``defend``
-    at the end of an episode, ``-1`` to every agent if the team's own flag was captured; otherwise ``+1`` to each
-    agent still alive at the end and ``0`` to one eliminated (in the last step or before): a defender that dies
-    has not defended the flag (thesis Table 4.1: "Defend flag (+1)"). The published code's form paid ``+1`` to
-    the whole team whenever the flag was not captured, so in the defend partial game, which ends when the lone
-    defender is eliminated, dying paid as much as holding out.
+    per agent: ``-1`` in the step the agent is eliminated; at the end of an episode, to each agent alive at the
+    end, ``-1`` if the team's own flag was captured, else ``+1``. An agent's return is so ``+1`` when it held out
+    with the flag and ``-1`` when it did not (flag lost or agent eliminated, counted once): a defender that dies
+    has not defended the flag (thesis Table 4.1: "Defend flag (+1)"), and dying is no way out of a flag about to
+    fall. The penalty comes in the death step, so it reaches an agent whose sample stream ends there
+    (``ppo.after_death = "end"``). The published code's form paid ``+1`` to the whole team at the end whenever
+    the flag was not captured, so in the defend partial game, which ends when the lone defender is eliminated,
+    dying paid as much as holding out.
 """
 
 from __future__ import annotations
@@ -89,13 +92,13 @@ def scout(step: StepInfo) -> np.ndarray:
 
 
 def defend(step: StepInfo) -> np.ndarray:
-    """At an episode's end: ``-1`` if the own flag was captured, otherwise ``+1`` for each agent alive at the end
-    and ``0`` for each eliminated one."""
-    end = step.terminated | step.truncated
+    """``-1`` to an agent in the step it is eliminated; at an episode's end, to each agent alive then, ``-1`` if the
+    own flag was captured, otherwise ``+1``."""
+    died = step.info["died"][:, step.agents]
     lost = step.info["captured_by"][:, step.team] >= 0
-    held = np.where(step.alive_at_end(), 1.0, 0.0)
-    per_agent = np.where(lost[:, None], -1.0, held)
-    return np.where(end[:, None], per_agent, 0.0).astype(np.float32)
+    at_end = (step.terminated | step.truncated)[:, None] & step.alive_at_end()
+    out = np.where(at_end, np.where(lost[:, None], -1.0, 1.0), np.where(died, -1.0, 0.0))
+    return out.astype(np.float32)
 
 
 #: The built-in sub-rewards by name.
