@@ -21,20 +21,20 @@ def tol(p: float, n: int) -> float:
     return 4.0 * np.sqrt(p * (1.0 - p) / n)
 
 
-def lone_duel(red_cell: tuple[int, int], own_bias: bool, n: int, seed: int = 7) -> tuple[GameState, np.ndarray]:
+def lone_duel(red_cell: tuple[int, int], own_bias: bool | None, n: int, seed: int = 7) -> tuple[GameState, np.ndarray]:
     """``n`` games of one blue unit at (2, 2) next to one red unit at ``red_cell``; red has strength bias +1,
-    territory bias 2; columns 0-2 are blue territory, 3-4 red. Returns the state and the survival of (blue, red)."""
+    territory bias 2; columns 0-2 are blue territory, 3-4 red. Returns the state and the survival of (blue, red).
+    ``own_bias=None`` plays the defaults (the option not named anywhere)."""
+    opt = {} if own_bias is None else {"own_bias": own_bias}
     cfg = GameConfig(map=MapConfig(height=H, width=W), blue=TeamConfig(n_ground=1),
-                     red=TeamConfig(n_ground=1, strength_bias=1.0), territory_bias=2.0, own_bias=own_bias)
+                     red=TeamConfig(n_ground=1, strength_bias=1.0), territory_bias=2.0, **opt)
     terr = np.zeros((H, W), np.int8)
     terr[:, 3:] = 1
     flags = np.array([[4, 0], [0, 4]])
     pos = np.array([[2, 2], list(red_cell)])
-    one = state_from_positions(cfg, np.zeros((H, W), np.uint8), terr, flags, pos)
     state = state_from_positions(cfg, np.zeros((n, H, W), np.uint8), np.repeat(terr[None], n, 0),
                                  np.repeat(flags[None], n, 0), np.repeat(pos[None], n, 0), seeds=seed)
-    assert np.array_equal(one.strength_bias[0], [0.0, 1.0])
-    _, res = interact(state, cfg.territory_bias, cfg.own_bias)
+    _, res = interact(state, cfg.territory_bias, **opt)
     return state, 1.0 - res.died.mean(axis=0)
 
 
@@ -61,8 +61,17 @@ def test_lone_strong_raider_in_enemy_territory(own_bias, p_red):
     assert abs(surv[0] - 0.5) <= tol(0.5, N), surv  # blue at home: F = 2, E = 2
 
 
+def test_by_default_a_strong_lone_unit_survives_as_in_the_old_simulation():
+    _, home = lone_duel((2, 3), None, N, seed=1)
+    _, raid = lone_duel((2, 1), None, N, seed=2)
+    assert abs(home[1] - 3 / 4) <= tol(3 / 4, N), home
+    assert abs(raid[1] - 1 / 4) <= tol(1 / 4, N), raid
+
+
 def test_default_is_the_old_simulations_rule_and_the_option_is_checked():
     assert GameConfig().own_bias is True
+    state, _ = lone_duel((2, 3), True, 1)
+    assert state.strength_bias[0].tolist() == [0.0, 1.0] and state.strength[0].tolist() == [1.0, 2.0]
     with pytest.raises(ConfigError, match="own_bias = 1 is not allowed; expected true or false"):
         GameConfig(own_bias=1)
     state, _ = lone_duel((2, 3), True, 4)

@@ -203,7 +203,7 @@ class GameConfig:
 
     ``territory_bias`` is added in combat (thesis eq. 3.1) to a unit's friendly strength ``F`` on its own
     territory, else to the enemy strength ``E``. ``own_bias`` says whether a unit also counts its own team's
-    ``strength_bias`` in ``F`` (the old simulation's rule, the default: a lone unit of a team with bias +1 at home
+    ``strength_bias`` in ``F`` (as gym-cap's combat did; the default: a lone unit of a team with bias +1 at home
     with territory bias 2 survives one enemy with probability 3/4, a lone raider 1/4); ``False`` counts only the
     other friendly units (2/3 and 0 there). With both teams' bias 0 the two are the same game.
     """

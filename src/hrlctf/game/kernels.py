@@ -17,8 +17,8 @@ Rules implemented here (documented in docs/rules.md):
   survivors: for unit ``j``, ``F`` sums the strengths of friendly ground units ``i != j`` and ``E``
   those of enemy ground units with ``dist(i, j) < attack_range[i]`` (a unit's strength includes its
   team's strength bias). If ``E = 0`` (no enemy strength in range) ``j`` survives; otherwise ``j``'s
-  own strength bias ``own_bias[j]`` is added to ``F`` (the old simulation's rule, so a stronger
-  team's lone unit survives better; the engine passes zeros under ``GameConfig.own_bias = False``),
+  own strength bias ``own_bias[j]`` is added to ``F`` (so a stronger team's lone unit survives
+  better, as in gym-cap; the engine passes zeros under ``GameConfig.own_bias = False``),
   then the territory bias is added to ``F`` when ``j`` stands on its own territory or its own flag,
   else to ``E``; ``j`` survives with probability ``F / (F + E)`` (0 when ``F <= 0``).
 * Capture: an alive enemy ground unit on a team's flag after combat. One capture wins; two at once

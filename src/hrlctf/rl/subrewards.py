@@ -13,14 +13,12 @@ Built-ins (``attack`` and ``scout`` are team-level: every agent of the team gets
 ``scout``
     ``+1`` when the team captures the enemy flag.
 ``defend``
-    per agent: ``-1`` in the step the agent is eliminated; at the end of an episode, to each agent alive at the
-    end, ``-1`` if the team's own flag was captured, else ``+1``. An agent's return is so ``+1`` when it held out
-    with the flag and ``-1`` when it did not (flag lost or agent eliminated, counted once): a defender that dies
-    has not defended the flag (thesis Table 4.1: "Defend flag (+1)"), and dying is no way out of a flag about to
-    fall. The penalty comes in the death step, so it reaches an agent whose sample stream ends there
-    (``ppo.after_death = "end"``). The published code's form paid ``+1`` to the whole team at the end whenever
-    the flag was not captured, so in the defend partial game, which ends when the lone defender is eliminated,
-    dying paid as much as holding out.
+    per agent: ``-1`` in the step the agent is eliminated; at the end of an episode, to each agent alive then,
+    ``-1`` if the team's own flag was captured, else ``+1``. So an agent's defend return is ``+1`` if it held out
+    with the flag and ``-1`` otherwise (flag lost or agent eliminated, counted once): a defender that dies has not
+    defended the flag (thesis Table 4.1: "Defend flag (+1)"), and dying is no better than losing the flag. The
+    penalty comes in the death step, so it reaches an agent whose sample stream ends there
+    (``ppo.after_death = "end"``).
 """
 
 from __future__ import annotations
