@@ -18,7 +18,7 @@ KEEP_CHECKPOINTS = 5
 REPRODUCE_TARGETS = ("weak-fast", "fast", "strong-fast", "weak", "strong", "weak-slow", "slow", "strong-slow")
 
 #: The scales and methods of ``reproduce`` (:data:`hrlctf.experiments.reproduce.SCALES` and ``METHODS``).
-REPRODUCE_SCALES = ("tiny", "quick", "paper")
+REPRODUCE_SCALES = ("tiny", "quick", "standard", "paper")
 REPRODUCE_METHODS = ("confidence", "fixed", "ppo", "confidence-ft")
 
 #: The most local worker processes of ``sweep`` and ``reproduce``.
@@ -250,7 +250,9 @@ def add_reproduce(sub: Subparsers) -> None:
     )
     p.add_argument("--scale", choices=REPRODUCE_SCALES, default="quick",
                    help="tiny (a few minutes; the tests' scale), quick (the default: about 35-45 minutes on a "
-                        "2-core CPU, 12x12 field), paper (the thesis's budgets and network: a GPU or cluster job)")
+                        "2-core CPU, 12x12 field), standard (the thesis game itself, 20x20, 4 source and 4 adaptation "
+                        "replicates: hours; rerun the same command to resume), paper (the thesis's budgets and "
+                        "network: a GPU or cluster job)")
     p.add_argument("--out", default="runs/reproduce", help="output folder (default: runs/reproduce)")
     p.add_argument("--targets", type=opt.name_list(REPRODUCE_TARGETS, "targets"), default=None,
                    help="comma-separated subset of the 8 targets, each once (default: all): "

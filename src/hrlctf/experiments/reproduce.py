@@ -6,8 +6,9 @@ Stages, each a set of independent runs under ``<out>/``:
    (Table 4.1), then ``library.pt``, the sub-policy library;
 2. ``source/<method>-r<k>``: the source policies, for the methods ``confidence`` (HC, confidence switching),
    ``fixed`` (HC, fixed-step switching) and ``ppo`` (flat PPO), trained until their win-rate curve is steady
-   (:func:`~hrlctf.experiments.adaptation.steady_state` on blocks of ``steady_window`` episodes, tested from
-   ``source_min_steps`` on) or their step budget ends;
+   (:func:`~hrlctf.experiments.steady.steady_test`: the slope of the last ``steady_blocks`` block means of
+   ``steady_window`` episodes each lies within ``steady_tol`` per block at confidence ``steady_level``, tested
+   from ``source_min_steps`` on) or their step budget ends;
 3. ``adapt/<method>/<target>/r<k>``: every method x target x replicate, trained online in the target from
    source replicate ``k mod source_replicates`` (HRL: the controller only; PPO: the whole network);
    the optional method ``confidence-ft`` (not in the default ``methods``) adapts from the confidence HC's source
@@ -23,11 +24,12 @@ of a stage as Ray tasks (``ray.init(address=...)``), ``local`` one after another
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +44,10 @@ from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.networks import NetConfig
 from ..rl.switching import HCConfig
 from ..rl.trainer import Trainer
-from .adaptation import TARGETS, adapt_run, episode_outcomes, steady_state, win_curve
+from .adaptation import TARGETS, adapt_run, episode_outcomes, win_curve
 from .jobs import run_jobs
 from .metrics import AdaptationMetrics, adaptation_metrics, summarise
+from .steady import steady_test
 
 __all__ = ["ReproduceConfig", "SCALES", "scale_config", "source_game", "reproduce", "METHODS", "DEFAULT_METHODS",
            "source_method"]
@@ -83,8 +86,10 @@ class ReproduceConfig:
     fixed_steps: int = 4
     curve_window: int = 32
     curve_every: int = 8
-    steady_tol: float = 0.02
+    steady_tol: float = 0.01
     steady_window: int = 0
+    steady_blocks: int = 8
+    steady_level: float = 0.95
     source_min_steps: int = 0
     num_envs: int = 16
     rollout_steps: int = 64
@@ -103,6 +108,14 @@ class ReproduceConfig:
             require(isinstance(v, int) and not isinstance(v, bool) and v >= 1, name, "an integer >= 1", v)
         require(isinstance(self.steady_window, int) and self.steady_window >= 0, "steady_window",
                "an integer >= 0 (0 = 8 x curve_window)", self.steady_window)
+        require(isinstance(self.steady_blocks, int) and not isinstance(self.steady_blocks, bool)
+                and self.steady_blocks >= 3, "steady_blocks", "an integer >= 3 (block means in the slope fit)",
+                self.steady_blocks)
+        require(isinstance(self.steady_tol, int | float) and not isinstance(self.steady_tol, bool)
+                and math.isfinite(self.steady_tol) and self.steady_tol > 0, "steady_tol",
+                "a number > 0 (win rate per block of steady_window episodes)", self.steady_tol)
+        require(isinstance(self.steady_level, int | float) and not isinstance(self.steady_level, bool)
+                and 0.5 < self.steady_level < 1, "steady_level", "a number in (0.5, 1)", self.steady_level)
         require(isinstance(self.source_min_steps, int) and 0 <= self.source_min_steps <= self.source_steps,
                "source_min_steps", f"an integer in 0..source_steps = {self.source_steps}", self.source_min_steps)
         require(self.source_replicates <= self.replicates, "source_replicates", f"at most replicates = "
@@ -121,14 +134,19 @@ class ReproduceConfig:
 
 #: Named scales. ``tiny`` is the test scale (7x7, 1 v 1, seconds per run); ``quick`` the 2-core CPU scale (the thesis
 #: game's rules, 4 v 4 and its heuristic pool, on a 12x12 field with 100-step games, two worker processes: about
-#: 3.5x cheaper per step than 20x20, see docs/hierarchy.md); ``paper`` the thesis's budgets and network (a GPU or
-#: cluster job).
+#: 3.5x cheaper per step than 20x20, see docs/hierarchy.md); ``standard`` the thesis game itself (the ``thesis``
+#: preset: 20x20, 200 steps, bias 2, 4 v 4) with 4 source and 4 adaptation replicates, sources trained to steady
+#: state, adaptation curves long and smooth enough to measure tau and sigma (a CPU job of hours, resumable);
+#: ``paper`` the thesis's budgets and network (a GPU or cluster job).
 SCALES: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(game="tiny", frame_stack=1, sub_steps=1024, source_steps=2048, adapt_episodes=24,
                             replicates=2, curve_window=8, curve_every=4, steady_window=16, num_envs=8),
     "quick": ReproduceConfig(game_overrides=("map.height=12", "map.width=12", "max_steps=100"), sub_steps=150_000,
                              source_steps=600_000, source_min_steps=250_000, steady_window=1024, adapt_episodes=384,
                              rollout_steps=32, workers=2),
+    "standard": ReproduceConfig(sub_steps=1_000_000, source_steps=8_000_000, source_min_steps=2_000_000,
+                                steady_window=1024, adapt_episodes=3072, replicates=4, source_replicates=4,
+                                curve_window=256, curve_every=64, workers=2),
     "paper": ReproduceConfig(net="thesis", sub_steps=5_000_000, source_steps=30_000_000, adapt_episodes=50_000,
                              replicates=4, source_replicates=4, curve_window=256, curve_every=1024,
                              steady_window=8192, num_envs=64),
@@ -139,6 +157,10 @@ def scale_config(scale: str, **overrides: Any) -> ReproduceConfig:
     """The named scale with field overrides, validated."""
     if scale not in SCALES:
         raise ConfigError(f"scale = {scale!r} is not allowed; expected one of {', '.join(SCALES)}")
+    unknown = sorted(set(overrides) - {f.name for f in fields(ReproduceConfig)})
+    if unknown:
+        raise ConfigError(f"{unknown[0]} is not a reproduce setting; expected one of "
+                          f"{', '.join(f.name for f in fields(ReproduceConfig))}")
     cfg = replace(SCALES[scale], **overrides)
     cfg.validate()
     return cfg
@@ -187,18 +209,42 @@ def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: boo
     if (out / "done.json").exists():
         return out
     tr = Trainer.resume(out) if has_checkpoint(out) else Trainer(tcfg, out)
-    reason = "budget"
-    while tr.global_step < tcfg.total_steps:  # whole iterations, at least the budget (as Trainer.train)
-        tr.train(progress=False, max_iterations=tcfg.checkpoint_every)
-        block = cfg.steady_window or 8 * cfg.curve_window
-        if steady and tr.global_step >= cfg.source_min_steps and tr.episodes >= 2 * block:
-            if steady_state(episode_outcomes(out / "progress.csv"), block, cfg.steady_tol):
+    reason, test, block = "budget", None, cfg.steady_window or 8 * cfg.curve_window
+    while True:  # whole iterations, at least the budget (as Trainer.train); a resumed run first tests where it is
+        if steady and tr.iteration and _steady_due(out / "progress.csv", cfg, block, tcfg.checkpoint_every):
+            test = steady_test(episode_outcomes(out / "progress.csv"), block, cfg.steady_blocks, cfg.steady_tol,
+                               cfg.steady_level)
+            if test is not None and test.steady:
                 reason = "steady state"
                 break
+        if tr.global_step >= tcfg.total_steps:
+            break
+        tr.train(progress=False, max_iterations=tcfg.checkpoint_every)
     tr.save()
-    (out / "done.json").write_text(json.dumps({"global_step": tr.global_step, "episodes": tr.episodes,
-                                               "stopped": reason}, indent=2))
+    done: dict[str, Any] = {"global_step": tr.global_step, "episodes": tr.episodes, "stopped": reason}
+    if test is not None:  # the last check's slope (win rate per block) and its confidence bounds
+        done["steady"] = {"block": block, "blocks": cfg.steady_blocks, "tol": cfg.steady_tol,
+                          "slope": test.slope, "lower": test.lower, "upper": test.upper, "mean": test.mean}
+    (out / "done.json").write_text(json.dumps(done, indent=2))
     return out
+
+
+def _steady_due(progress_csv: Path, cfg: ReproduceConfig, block: int, every: int) -> bool:
+    """Whether the steady-state test is due at the run's last logged iteration: the run has ``source_min_steps``
+    steps and ``steady_blocks`` blocks of episodes, and ``every`` iterations before it had not, or had fewer whole
+    blocks of episodes (one test per new block, not per checkpoint: fewer tests of a still-rising curve, fewer
+    chances to stop it by chance). A function of the log alone, so a resumed run tests where the first run did."""
+    with open(progress_csv, newline="") as f:
+        rows = [(int(r["global_step"]), int(r["episodes"])) for r in csv.DictReader(f)]
+
+    def ready(row: tuple[int, int]) -> bool:
+        return row[0] >= cfg.source_min_steps and row[1] >= cfg.steady_blocks * block
+
+    if not rows or not ready(rows[-1]):
+        return False
+    if len(rows) <= every or not ready(rows[-1 - every]):
+        return True
+    return rows[-1 - every][1] // block < rows[-1][1] // block
 
 
 def _run_job(job: dict[str, Any]) -> str:
