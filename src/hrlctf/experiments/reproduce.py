@@ -222,7 +222,11 @@ def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: boo
         tr.train(progress=False, max_iterations=tcfg.checkpoint_every)
     tr.save()
     done: dict[str, Any] = {"global_step": tr.global_step, "episodes": tr.episodes, "stopped": reason}
-    if test is not None:  # the last check's slope (win rate per block) and its confidence bounds
+    if steady and reason == "budget" and tr.episodes >= cfg.steady_blocks * block:  # the final curve's test, a
+        # function of the log alone: the same after a resume
+        test = steady_test(episode_outcomes(out / "progress.csv"), block, cfg.steady_blocks, cfg.steady_tol,
+                           cfg.steady_level)
+    if test is not None:  # the final curve's slope (win rate per block) and its confidence bounds
         done["steady"] = {"block": block, "blocks": cfg.steady_blocks, "tol": cfg.steady_tol,
                           "slope": test.slope, "lower": test.lower, "upper": test.upper, "mean": test.mean}
     (out / "done.json").write_text(json.dumps(done, indent=2))
