@@ -36,10 +36,14 @@ __all__ = [
     "dump_toml",
     "apply_overrides",
     "MAX_UNITS",
+    "MAX_DECISIONS",
 ]
 
 #: Upper bound on the total number of units in one game (kill attribution uses a 64-bit mask).
 MAX_UNITS = 64
+
+#: Upper bound on ``UnitStats.decisions`` (actions a unit takes per game step).
+MAX_DECISIONS = 4
 
 
 class ConfigError(ValueError):
@@ -57,7 +61,10 @@ class UnitStats:
     """Capabilities of one unit type of one team.
 
     ``speed`` is the number of cells moved per acting step (a unit walks straight and stops before a
-    blocked cell); ``period`` makes a unit act only every ``period``-th step (slower units).
+    blocked cell); ``period`` makes a unit act only every ``period``-th step (slower units);
+    ``decisions`` is the number of independent actions a unit takes per game step (faster units: after each
+    of its moves combat, capture and the game end are resolved and its team's policy decides again on the
+    new state, so it can turn or stop between them; :meth:`hrlctf.game.engine.Engine.step`).
     ``vision`` is a Euclidean radius (a cell is seen when its distance is ``<= vision``) and
     ``attack_range`` is a strict Euclidean bound (``< attack_range``; 2 covers the 8 neighbours).
     """
@@ -67,6 +74,7 @@ class UnitStats:
     strength: float = 1.0
     vision: float = 5.0
     attack_range: float = 2.0
+    decisions: int = 1
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type (integral floats
@@ -77,6 +85,8 @@ class UnitStats:
         require(0.0 <= self.strength <= 1e6, f"{name}.strength", "a number >= 0", self.strength)
         require(0.0 <= self.vision <= 1e4, f"{name}.vision", "a number >= 0", self.vision)
         require(0.0 <= self.attack_range <= 1e4, f"{name}.attack_range", "a number >= 0", self.attack_range)
+        require(1 <= self.decisions <= MAX_DECISIONS, f"{name}.decisions", f"an integer in 1..{MAX_DECISIONS}",
+                self.decisions)
 
 
 def _default_air() -> UnitStats:

@@ -7,6 +7,7 @@ place (like EnvPool) so that a step allocates nothing. ``GameState.copy()`` give
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,7 +20,7 @@ from .state import GameState, StepResult, UnitLayout, new_state
 
 __all__ = [
     "MapPool", "Engine", "min_spawn_cells", "state_from_positions", "interact", "finish_step", "check_actions",
-    "seed_array", "PARALLEL_THRESHOLD",
+    "seed_array", "PARALLEL_THRESHOLD", "phase_movers",
 ]
 
 #: Batches at least this large use the ``prange`` kernel (numba ``parallel=True``) by default.
@@ -117,6 +118,8 @@ class Engine:
         self.parallel = parallel
         self._scratch: dict[int, tuple[np.ndarray, ...]] = {}
         self._reset_scratch: np.ndarray | None = None
+        self._phase_out: dict[tuple[int, int], StepResult] = {}
+        self.movers = phase_movers(cfg)
 
     # ---------------------------------------------------------------- map pool
     def set_pool(self, pool: MapPool | MapBank) -> None:
@@ -211,13 +214,33 @@ class Engine:
             self._scratch[(n, u)] = self.new_scratch(n, u)
         return self._scratch[(n, u)]
 
+    @property
+    def n_phases(self) -> int:
+        """Decision phases of one game step: the largest ``decisions`` of a unit type with units (1: plain steps)."""
+        return len(self.movers)
+
+    def phase_teams(self, phase: int) -> tuple[int, ...]:
+        """The teams (0 blue, 1 red) with units that move in decision phase ``phase`` (0 = every team)."""
+        team = UnitLayout.from_config(self.cfg).team
+        return tuple(t for t in (0, 1) if bool(self.movers[phase][team == t].any()))
+
     def step_args(self, state: GameState, actions: np.ndarray, out: StepResult,
                   scratch: tuple[np.ndarray, ...] | None = None) -> tuple:
-        """The argument tuple of :func:`kernels.step_serial` / ``step_parallel`` for these arrays.
+        """The argument tuple of :func:`kernels.step_serial` / ``step_parallel`` for these arrays (one whole step;
+        a :class:`~hrlctf.game.config.ConfigError` if a unit type takes more than one decision per step: such a
+        step needs :meth:`step` with ``redecide``).
 
         Arrays are bound by reference, so a caller stepping one state many times (the single
         Gymnasium env) can bind once and call ``kernels.step_serial(*args)`` each step.
         """
+        if self.n_phases > 1:
+            raise ConfigError(f"{_fast_field(self.cfg)} > 1 needs a step that asks the team's policy again after "
+                              "each decision (Engine.step with redecide=, as CTFVectorEnv and play_match do); "
+                              "this caller takes one decision per step")
+        return self._phase_args(state, actions, out, scratch, 0)
+
+    def _phase_args(self, state: GameState, actions: np.ndarray, out: StepResult,
+                    scratch: tuple[np.ndarray, ...] | None, phase: int) -> tuple:
         n, u = state.n_games, state.layout.n_units
         status, tk, pk, stopped = scratch if scratch is not None else self._buffers(n, u)
         c = self.cfg
@@ -227,25 +250,82 @@ class Engine:
             state.done, state.winner, state.reason, state.rng, actions, float(c.territory_bias), c.max_steps,
             c.end_on_elimination, c.move_conflict == "random", c.blue.n_ground, c.red.n_ground, self.weights,
             status, tk, pk, stopped, out.team_reward, out.agent_reward, out.died, out.killers, out.captured_by,
-            out.terminated, out.truncated,
+            out.terminated, out.truncated, self.movers[phase], phase == len(self.movers) - 1,
         )
 
     def step(self, state: GameState, actions: np.ndarray, out: StepResult | None = None,
-             validate: bool = True) -> StepResult:
+             validate: bool = True, redecide: Callable[[GameState, int], np.ndarray] | None = None) -> StepResult:
         """Advance every running game one step with world-frame ``actions`` of shape (N, U).
 
         Finished games are left untouched (zero rewards) until :meth:`reset`. Returns ``out``
         (allocated if None) filled with this step's rewards and events.
+
+        Where a unit type takes ``decisions = k > 1`` actions per step (:attr:`n_phases` > 1), the step has
+        phases: in phase 0 every unit moves with ``actions``; in phase ``p`` = 1 .. k-1 (for games still running)
+        ``redecide(state, p)`` gives new (N, U) world-frame actions decided on the state after the phase before,
+        and only the units with more than ``p`` decisions move (:attr:`movers`; the other entries are ignored).
+        Each phase resolves moves, combat, capture and the game end; the clock ``t`` and the step limit count one
+        game step; ``out`` holds the events of all phases (deaths, kills, the first capture of each flag) and the
+        sum of their rewards, with the step reward paid once. Without ``redecide`` such a step is a ValueError.
         """
         n, u = state.n_games, state.layout.n_units
         if validate:
             actions = check_actions(actions, (n, u))
         if out is None:
             out = StepResult.empty(n, u)
+        if len(self.movers) > 1 and redecide is None:
+            raise ValueError(f"{_fast_field(self.cfg)} > 1: Engine.step needs redecide= (the team's policy, asked "
+                             "again on the state after each decision)")
         par = self.parallel if self.parallel is not None else n >= PARALLEL_THRESHOLD
         fn = kernels.step_parallel if par else kernels.step_serial
-        fn(*self.step_args(state, actions, out))
+        fn(*self._phase_args(state, actions, out, None, 0))
+        for phase in range(1, len(self.movers)):
+            running = ~state.done
+            if not running.any():
+                break
+            again = np.asarray(redecide(state, phase))
+            again = check_actions(again, (n, u), "redecide's actions") if validate else again.astype(np.int8)
+            part = self._phase_out.get((n, u))
+            if part is None:
+                part = self._phase_out[(n, u)] = StepResult.empty(n, u)
+            fn(*self._phase_args(state, again, part, None, phase))
+            _add_phase(out, part, running, self.weights)
         return out
+
+
+def phase_movers(cfg: GameConfig) -> list[np.ndarray]:
+    """Per decision phase of a step, the (U,) mask of the units that move in it: the units whose type takes more
+    decisions than the phase's index (phase 0: every unit). Its length is the largest ``decisions`` in play."""
+    layout = UnitLayout.from_config(cfg)
+    k = np.array([(cfg.team(int(t)).air if a else cfg.team(int(t)).ground).decisions
+                  for t, a in zip(layout.team, layout.is_air, strict=True)], np.int64)
+    n = int(k.max()) if k.size else 1
+    return [k > p for p in range(n)]
+
+
+def _fast_field(cfg: GameConfig) -> str:
+    """``"red.ground.decisions = 2"``: the first unit type (with units) taking more than one decision per step."""
+    for team in ("blue", "red"):
+        tc = getattr(cfg, team)
+        for kind, n in (("ground", tc.n_ground), ("air", tc.n_air)):
+            k = getattr(tc, kind).decisions
+            if n and k > 1:
+                return f"{team}.{kind}.decisions = {k}"
+    return "decisions"
+
+
+def _add_phase(out: StepResult, part: StepResult, running: np.ndarray, weights: np.ndarray) -> None:
+    """Add a later decision phase's result ``part`` into ``out`` (the step so far), for the games ``running`` at
+    the phase's start: rewards add up less the step reward (paid once per step), deaths and kills are or-ed, a
+    flag's first capture stays, and the game ends if either ended it."""
+    r = np.where(running, np.float32(weights[kernels.W_STEP]), np.float32(0.0))
+    out.team_reward += part.team_reward - r[:, None]
+    out.agent_reward += part.agent_reward - np.float32(weights[kernels.W_TEAM]) * r[:, None]
+    out.died |= part.died
+    out.killers |= part.killers
+    np.copyto(out.captured_by, part.captured_by, where=out.captured_by < 0)
+    out.terminated |= part.terminated
+    out.truncated |= part.truncated
 
 
 def interact(state: GameState, territory_bias: float) -> tuple[GameState, StepResult]:
@@ -327,7 +407,7 @@ def finish_step(state: GameState, result: StepResult, cfg: GameConfig, *,
         n_dead = int(out.died[i].sum())
         kernels._end_game(i, s.alive, lay.team, lay.is_air, cfg.blue.n_ground, cfg.red.n_ground, out.captured_by,
                           cfg.end_on_elimination, max_steps, t, s.done, s.winner, s.reason, out.terminated,
-                          out.truncated, n_dead)
+                          out.truncated, n_dead, True)
         kernels._reward_game(i, lay.team, lay.is_air, out.died, out.killers, out.captured_by, weights,
                              out.team_reward, out.agent_reward, n_dead)
     return s, out

@@ -41,8 +41,8 @@ _PENDING, _IDLE, _MOVED, _FAILED = 1, 0, 2, 3
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random, rng,
-               status, tk, pk, stopped):
+def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, movers, conflict_random,
+               rng, status, tk, pk, stopped):
     # Cells are compared by one integer key per layer: r * w + c, plus h * w for UAVs; -1 = dead.
     # pk holds each unit's current key, tk its target key in this sub-step.
     h = obstacles.shape[1]
@@ -51,7 +51,8 @@ def _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, 
     nu = pos.shape[1]
     maxs = 0
     for u in range(nu):
-        st = (not alive[i, u]) or actions[i, u] == 0 or (period[i, u] > 1 and t[i] % period[i, u] != 0)
+        st = ((not alive[i, u]) or actions[i, u] == 0 or not movers[u]
+              or (period[i, u] > 1 and t[i] % period[i, u] != 0))
         stopped[i, u] = st
         if not st and speed[i, u] > maxs:
             maxs = speed[i, u]
@@ -197,7 +198,9 @@ def _capture_game(i, flags, pos, alive, team, is_air, captured_by):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
-              t, done, winner, reason, terminated, truncated, n_dead):
+              t, done, winner, reason, terminated, truncated, n_dead, clock):
+    # clock: this call ends the game step (the clock advances, the step limit is checked); otherwise (an earlier
+    # decision phase of the step) the clock advances only if the game ended
     cap_blue = captured_by[i, 1] >= 0  # blue took red's flag
     cap_red = captured_by[i, 0] >= 0
     term = False
@@ -230,8 +233,9 @@ def _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, 
                 winner[i] = 0
             else:
                 winner[i] = 1
-    t[i] += 1
-    trunc = (not term) and t[i] >= max_steps
+    if clock or term:
+        t[i] += 1
+    trunc = clock and (not term) and t[i] >= max_steps
     if trunc:
         winner[i] = 2
         reason[i] = 3
@@ -304,19 +308,20 @@ def _clear_game(i, died, killers, agent_reward, team_reward, captured_by, termin
 def _step_games(obstacles, territory, flags, pos, alive, team, is_air, speed, period, strength, arange,
                 t, done, winner, reason, rng, actions, bias, max_steps, end_on_elim, conflict_random,
                 n_ground_blue, n_ground_red, weights, status, tk, pk, stopped,
-                team_reward, agent_reward, died, killers, captured_by, terminated, truncated):
+                team_reward, agent_reward, died, killers, captured_by, terminated, truncated, movers, clock):
     """One step of every game (:data:`step_serial`: one game after the other; :data:`step_parallel`: games
-    spread over numba's threads). Finished games get zero rewards."""
+    spread over numba's threads), or one decision phase of it: only the units of ``movers`` (U,) move, and
+    ``clock`` says whether the phase ends the step (see ``_end_game``). Finished games get zero rewards."""
     for i in prange(pos.shape[0]):
         if done[i]:
             _clear_game(i, died, killers, agent_reward, team_reward, captured_by, terminated, truncated)
             continue
-        _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, conflict_random,
-                   rng, status, tk, pk, stopped)
+        _move_game(i, obstacles, flags, pos, alive, team, is_air, speed, period, t, actions, movers,
+                   conflict_random, rng, status, tk, pk, stopped)
         n_dead = _combat_game(i, territory, flags, pos, alive, team, is_air, strength, arange, bias, rng, died, killers)
         _capture_game(i, flags, pos, alive, team, is_air, captured_by)
         _end_game(i, alive, team, is_air, n_ground_blue, n_ground_red, captured_by, end_on_elim, max_steps,
-                  t, done, winner, reason, terminated, truncated, n_dead)
+                  t, done, winner, reason, terminated, truncated, n_dead, clock)
         _reward_game(i, team, is_air, died, killers, captured_by, weights, team_reward, agent_reward, n_dead)
 
 
