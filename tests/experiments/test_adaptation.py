@@ -20,14 +20,16 @@ from hrlctf.rl.trainer import Trainer  # noqa: E402
 def test_eight_targets_change_the_enemy_as_the_thesis_defines():
     src = preset("thesis")
     assert len(TARGETS) == 8
-    want = {  # (red speed, red period, red bias, blue bias)
+    want = {  # (red decisions per step, red period, red bias, blue bias); speed stays 1 (issue 20 item 4)
         "weak-fast": (2, 1, 0.0, 1.0), "fast": (2, 1, 0.0, 0.0), "strong-fast": (2, 1, 1.0, 0.0),
         "weak": (1, 1, 0.0, 1.0), "strong": (1, 1, 1.0, 0.0),
         "weak-slow": (1, 2, 0.0, 1.0), "slow": (1, 2, 0.0, 0.0), "strong-slow": (1, 2, 1.0, 0.0),
     }
-    for name, (sp, per, rb, bb) in want.items():
+    for name, (dec, per, rb, bb) in want.items():
         g = target_game(src, name)
-        assert (g.red.ground.speed, g.red.ground.period, g.red.strength_bias, g.blue.strength_bias) == (sp, per, rb, bb)
+        assert (g.red.ground.decisions, g.red.ground.period, g.red.strength_bias, g.blue.strength_bias) == (
+            dec, per, rb, bb)
+        assert g.red.ground.speed == 1
         assert g.blue.ground == src.blue.ground and g.map == src.map
     with pytest.raises(ConfigError, match="target"):
         target_game(src, "same")

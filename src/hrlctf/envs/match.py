@@ -67,6 +67,18 @@ def _options(policies: tuple[Any, Any], sides: tuple[slice, slice]) -> dict[int,
     return out or None
 
 
+def _decide(policies: tuple[Any, Any], sides: tuple[slice, slice], actions: np.ndarray, state: Any,
+            teams: tuple[int, ...]) -> np.ndarray:
+    """Ask the players of ``teams`` for their actions on ``state`` and write them into ``actions`` (returned)."""
+    for t in teams:
+        a = np.asarray(policies[t].act(state))
+        n_side = sides[t].stop - sides[t].start
+        if a.shape != (1, n_side):
+            raise ValueError(f"the {TEAMS[t]} policy returned actions of shape {a.shape}; expected (1, {n_side})")
+        actions[:, sides[t]] = a
+    return actions
+
+
 def play_match(cfg: GameConfig, blue: Any, red: Any, seed: int = 0, render: bool = True, team_view: int | None = 0,
                cell: int = 24) -> MatchResult:
     """Play one game of ``blue`` against ``red`` on an :class:`~hrlctf.game.engine.Engine` (N = 1).
@@ -74,7 +86,9 @@ def play_match(cfg: GameConfig, blue: Any, red: Any, seed: int = 0, render: bool
     With ``render``, every state (the initial one and one per step) is drawn with
     :func:`~hrlctf.game.render.render_frame` (``team_view``'s observation beside the map). A player with
     ``current_options()`` (a hierarchical controller, :class:`~hrlctf.rl.policy.PolicyPlayer`) has the
-    sub-policy each of its units ran in the step drawn as a coloured ring and letter on the unit.
+    sub-policy each of its units ran in the step drawn as a coloured ring and letter on the unit. A team with a
+    unit type taking several decisions per step (``decisions``) is asked again after each of its decisions, on
+    the new state.
     """
     if seed < 0:
         raise ValueError(f"seed = {seed} is not allowed; expected an integer >= 0")
@@ -93,13 +107,9 @@ def play_match(cfg: GameConfig, blue: Any, red: Any, seed: int = 0, render: bool
     for _ in range(cfg.max_steps + 1):
         if state.done[0]:
             break
-        for t, p in enumerate(policies):
-            a = np.asarray(p.act(state))
-            n_side = sides[t].stop - sides[t].start
-            if a.shape != (1, n_side):
-                raise ValueError(f"the {TEAMS[t]} policy returned actions of shape {a.shape}; expected (1, {n_side})")
-            actions[:, sides[t]] = a
-        res = engine.step(state, actions)
+        _decide(policies, sides, actions, state, (0, 1))
+        res = engine.step(state, actions, redecide=lambda st, phase: _decide(policies, sides, actions, st,
+                                                                             engine.phase_teams(phase)))
         kills[0] += int(res.died[0, sides[1]].sum())
         kills[1] += int(res.died[0, sides[0]].sum())
         if render:

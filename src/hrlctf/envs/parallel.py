@@ -33,6 +33,7 @@ from ..game.observe import N_CHANNELS, Observer, team_frames
 from ..game.rng import game_seeds
 from ..game.state import REASONS, GameState, StepResult
 from .config import TEAMS, resolve_config
+from .decisions import check_decisions
 from .gym_env import ENV_VERSION, SEED_MAX, check_options, check_seed, reset_map_ids
 
 __all__ = ["CTFParallelEnv", "parallel_env", "agent_names"]
@@ -94,6 +95,7 @@ class CTFParallelEnv(ParallelEnv):
         self.render_mode = render_mode
         cfg = self.config
         self.engine = Engine(cfg, pool, parallel=False)
+        check_decisions(self.engine, (0, 1), "CTFParallelEnv (every unit is an agent)")
         self.game: GameState = self.engine.new_state(1, seeds=0)
         layout = self.game.layout
         self.possible_agents: list[str] = agent_names(cfg)

@@ -24,6 +24,7 @@ from ..game.observe import Observer, to_world_actions
 from ..game.rng import check_seed, game_seeds
 from ..game.state import REASONS, GameState, UnitLayout, check_memory, new_state
 from .config import TEAMS, resolve_config, team_index
+from .decisions import check_decisions
 from .env_state import (
     check_array,
     check_state_header,
@@ -109,6 +110,7 @@ class CTFVectorEnv:
         self.parallel = parallel
         self._opponent_spec = opponent
         self.engine = Engine(self.config, pool, parallel=parallel)
+        check_decisions(self.engine, (self.team,), f"the controlled team {TEAMS[self.team]!r} of CTFVectorEnv")
         self._pending: list[dict[str, Any]] = []
         self._scheduled: list[tuple[np.ndarray, dict[str, Any]]] = []
         self._composition: GameConfig | None = None
@@ -163,6 +165,7 @@ class CTFVectorEnv:
                              "{'map_ids': [...]}")
         if self._composition is not None:
             engine = Engine(self._composition, self.engine.pool, self.parallel)
+            check_decisions(engine, (self.team,), f"the controlled team {TEAMS[self.team]!r} of CTFVectorEnv")
             self.config, self._composition, self.engine = self._composition, None, engine
             self._build()
         if seed is None:
@@ -199,7 +202,7 @@ class CTFVectorEnv:
         acts = self._actions
         acts[:, self.agents] = to_world_actions(a, self.team)
         acts[:, self.enemy_units] = self.opponent.act(self.state)
-        res = self.engine.step(self.state, acts, self._result, validate=False)
+        res = self.engine.step(self.state, acts, self._result, validate=False, redecide=self._redecide)
         self._result = res
         self.total_steps += 1
         done = res.terminated | res.truncated
@@ -232,6 +235,11 @@ class CTFVectorEnv:
         info["reason"] = np.where(info_done, reason, 0).astype(np.int8)
         info["episode_length"] = np.where(info_done, length, 0)
         return (self._out(obs), rewards.copy(), res.terminated.copy(), res.truncated.copy(), info)
+
+    def _redecide(self, state: GameState, phase: int) -> np.ndarray:
+        """A later decision phase of a step (a faster opponent): the opponent decides again on the new state."""
+        self._actions[:, self.enemy_units] = self.opponent.act(state)
+        return self._actions
 
     def _out(self, obs: np.ndarray) -> np.ndarray:
         return obs.copy() if self.copy else obs

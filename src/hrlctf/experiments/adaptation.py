@@ -3,7 +3,10 @@
 **Targets.** The enemy (red) changes: strength {weaker, same, stronger} x speed {slower, same, faster} minus
 (same, same), eight targets named as the rows of Table 4.2: ``weak-fast``, ``fast``, ``strong-fast``, ``weak``,
 ``strong``, ``weak-slow``, ``slow``, ``strong-slow``. Built with the engine's knobs on any source game:
-"faster" = red ground units move 2 cells per step, "slower" = they act every 2nd step, "weaker" = +1 strength
+"faster" = red ground units take 2 independent decisions per step (``ground.decisions``: after its first move the
+red policy decides again on the new state, so a unit can turn or stop; gym-cap's ``RED_STEP = 2``), or with
+``fast_mode="straight"`` move 2 cells in one straight line per action (``ground.speed``), "slower" = they act
+every 2nd step, "weaker" = +1 strength
 bias to blue, "stronger" = +1 strength bias to red (the thesis's definitions).
 
 **Curves.** A run's ``progress.csv`` gives, per iteration, the episodes that ended and the win rate among
@@ -35,7 +38,7 @@ from ..rl.config import TrainConfig
 from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.trainer import Trainer
 
-__all__ = ["TARGETS", "target_game", "win_curve", "episode_outcomes", "steady_state", "adapt_config", "adapt_run"]
+__all__ = ["TARGETS", "FAST_MODES", "target_game", "win_curve", "episode_outcomes", "steady_state", "adapt_config", "adapt_run"]
 
 #: Target name -> (strength change, speed change) of the enemy.
 TARGETS: dict[str, tuple[str, str]] = {
@@ -50,16 +53,26 @@ TARGETS: dict[str, tuple[str, str]] = {
 }
 
 
-def target_game(source: GameConfig, target: str, enemy: str = "red") -> GameConfig:
-    """The game ``source`` with the enemy changed as ``target`` names (module docstring)."""
+#: How "faster" is made: ``decisions`` (two independent actions per step, the thesis's) or ``straight`` (two cells
+#: in one straight line per action).
+FAST_MODES = ("decisions", "straight")
+
+
+def target_game(source: GameConfig, target: str, enemy: str = "red", fast_mode: str = "decisions") -> GameConfig:
+    """The game ``source`` with the enemy changed as ``target`` names (module docstring); ``fast_mode`` (one of
+    :data:`FAST_MODES`) says how a "faster" enemy is made."""
     if target not in TARGETS:
         raise ConfigError(f"target = {target!r} is not allowed; expected one of {', '.join(TARGETS)}")
     if enemy not in ("red", "blue"):
         raise ConfigError(f"enemy = {enemy!r} is not allowed; expected 'red' or 'blue'")
+    if fast_mode not in FAST_MODES:
+        raise ConfigError(f"fast_mode = {fast_mode!r} is not allowed; expected one of {', '.join(FAST_MODES)}")
     strength, speed = TARGETS[target]
     own = "blue" if enemy == "red" else "red"
     foe, mine = getattr(source, enemy), getattr(source, own)
-    if speed == "faster":
+    if speed == "faster" and fast_mode == "decisions":
+        foe = replace(foe, ground=replace(foe.ground, decisions=foe.ground.decisions * 2))
+    elif speed == "faster":
         foe = replace(foe, ground=replace(foe.ground, speed=foe.ground.speed * 2))
     elif speed == "slower":
         foe = replace(foe, ground=replace(foe.ground, period=foe.ground.period * 2))
