@@ -38,7 +38,8 @@ from ..rl.config import TrainConfig
 from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.trainer import Trainer
 
-__all__ = ["TARGETS", "FAST_MODES", "target_game", "win_curve", "episode_outcomes", "steady_state", "adapt_config", "adapt_run"]
+__all__ = ["TARGETS", "target_game", "win_curve", "episode_outcomes", "steady_state", "adapt_config", "adapt_run"]
+__all__ += ["FAST_MODES"]
 
 #: Target name -> (strength change, speed change) of the enemy.
 TARGETS: dict[str, tuple[str, str]] = {
