@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from hrlctf.envs.gym_env import CTFEnv
 from hrlctf.envs.match import play_match
 from hrlctf.envs.opponents import make_opponent
 from hrlctf.envs.parallel import CTFParallelEnv
@@ -124,4 +125,6 @@ def test_faces_that_ask_an_agent_once_per_step_refuse_a_fast_team():
         CTFVectorEnv(fast_red, num_envs=2, team="red")
     with pytest.raises(ConfigError, match=r"red\.ground\.decisions = 2 is not allowed for CTFParallelEnv"):
         CTFParallelEnv(fast_red)
+    with pytest.raises(ConfigError, match=r"red\.ground\.decisions = 2 > 1 needs a step that asks"):
+        CTFEnv(fast_red)  # the single-game env binds one-decision kernel arguments
     CTFVectorEnv(fast_red, num_envs=2, team="blue")  # a fast opponent is fine

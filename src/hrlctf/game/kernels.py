@@ -21,6 +21,9 @@ Rules implemented here (documented in docs/rules.md):
 * Capture: an alive enemy ground unit on a team's flag after combat. One capture wins; two at once
   is a draw. Otherwise, with ``end_on_elimination``, a team that started with ground units and has
   none alive loses (both at once: draw). Reaching ``max_steps`` truncates the game as a draw.
+* Decision phases (``decisions`` > 1): a step driver call can be one phase of a step, in which only the units
+  of ``movers`` move; combat, capture and the end check run in every phase, the clock and the step limit only
+  in the last (or when the game ends). ``Engine.step`` chains the phases.
 """
 
 from __future__ import annotations
