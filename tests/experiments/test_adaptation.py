@@ -10,7 +10,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from hrlctf.experiments.adaptation import TARGETS, adapt_run, steady_state, target_game, win_curve  # noqa: E402
+from hrlctf.experiments.adaptation import TARGETS, adapt_run, target_game, win_curve  # noqa: E402
 from hrlctf.game.config import ConfigError, apply_overrides, preset  # noqa: E402
 from hrlctf.rl.checkpoint import load_checkpoint  # noqa: E402
 from hrlctf.rl.config import train_preset  # noqa: E402
@@ -20,14 +20,16 @@ from hrlctf.rl.trainer import Trainer  # noqa: E402
 def test_eight_targets_change_the_enemy_as_the_thesis_defines():
     src = preset("thesis")
     assert len(TARGETS) == 8
-    want = {  # (red speed, red period, red bias, blue bias)
+    want = {  # (red decisions per step, red period, red bias, blue bias); speed stays 1 (issue 20 item 4)
         "weak-fast": (2, 1, 0.0, 1.0), "fast": (2, 1, 0.0, 0.0), "strong-fast": (2, 1, 1.0, 0.0),
         "weak": (1, 1, 0.0, 1.0), "strong": (1, 1, 1.0, 0.0),
         "weak-slow": (1, 2, 0.0, 1.0), "slow": (1, 2, 0.0, 0.0), "strong-slow": (1, 2, 1.0, 0.0),
     }
-    for name, (sp, per, rb, bb) in want.items():
+    for name, (dec, per, rb, bb) in want.items():
         g = target_game(src, name)
-        assert (g.red.ground.speed, g.red.ground.period, g.red.strength_bias, g.blue.strength_bias) == (sp, per, rb, bb)
+        assert (g.red.ground.decisions, g.red.ground.period, g.red.strength_bias, g.blue.strength_bias) == (
+            dec, per, rb, bb)
+        assert g.red.ground.speed == 1
         assert g.blue.ground == src.blue.ground and g.map == src.map
     with pytest.raises(ConfigError, match="target"):
         target_game(src, "same")
@@ -50,22 +52,6 @@ def test_win_curve_is_a_moving_window_over_episodes(tmp_path):
     np.testing.assert_allclose(y, [4 / 8, 6 / 8, 6 / 8])
     with pytest.raises(ValueError, match="at least window"):
         win_curve(p, window=100)
-
-
-def test_steady_state_tells_a_flat_noisy_curve_from_a_rising_one():
-    rng = np.random.default_rng(0)
-    flat = (rng.random(4000) < 0.4).astype(float)
-    assert steady_state(flat, block=1000)
-    rising = (rng.random(4000) < np.linspace(0.2, 0.8, 4000)).astype(float)  # +0.15 per 1000 episodes
-    assert not steady_state(rising, block=1000)
-    assert not steady_state(flat[:2400], block=1000)  # two blocks and a half-block shift are needed
-    # the noise allowance: 2 * sqrt(2 * 0.25 / 100) = 0.14 with blocks of 100 episodes, so a step of 0.1 passes
-    # there but not with blocks of 2000 episodes (allowance 0.032)
-    step = np.r_[np.full(3000, 0.4), np.full(3000, 0.5)]
-    assert steady_state(step[:3100], block=100, checks=1)
-    assert not steady_state(step, block=2000, checks=1)
-    with pytest.raises(ValueError):
-        steady_state(flat, block=0)
 
 
 def test_adaptation_run_starts_from_the_source_and_skips_when_done(tmp_path):

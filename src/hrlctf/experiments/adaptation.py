@@ -3,17 +3,18 @@
 **Targets.** The enemy (red) changes: strength {weaker, same, stronger} x speed {slower, same, faster} minus
 (same, same), eight targets named as the rows of Table 4.2: ``weak-fast``, ``fast``, ``strong-fast``, ``weak``,
 ``strong``, ``weak-slow``, ``slow``, ``strong-slow``. Built with the engine's knobs on any source game:
-"faster" = red ground units move 2 cells per step, "slower" = they act every 2nd step, "weaker" = +1 strength
+"faster" = red ground units take 2 independent decisions per step (``ground.decisions``: after its first move the
+red policy decides again on the new state, so a unit can turn or stop; gym-cap's ``RED_STEP = 2``), or with
+``fast_mode="straight"`` move 2 cells in one straight line per action (``ground.speed``), "slower" = they act
+every 2nd step, "weaker" = +1 strength
 bias to blue, "stronger" = +1 strength bias to red (the thesis's definitions).
 
 **Curves.** A run's ``progress.csv`` gives, per iteration, the episodes that ended and the win rate among
 them; :func:`win_curve` turns that into a moving-average win rate over the last ``window`` episodes, sampled
 every ``every`` episodes (the published code: 256 and 1024).
 
-**Convergence.** :func:`steady_state` says whether a curve has reached steady state: the win rates of its last
-two disjoint blocks of episodes differ by no more than ``tol`` or than twice the noise of that difference,
-whichever is larger, at two ends half a block apart. Source runs train until it holds (or their budget
-ends, which ``done.json`` states).
+**Convergence** is :mod:`hrlctf.experiments.steady` (the slope of the last block means, with a stated false-stop
+rate); source runs train until it holds or their budget ends, which ``done.json`` states.
 
 **Adaptation.** :func:`adapt_run` continues a trained run (flat PPO or HC; for an HC only the controller
 learns, its sub-policies stay frozen, unless ``finetune``: then they learn too, ``hc.finetune``) in a target game,
@@ -35,7 +36,8 @@ from ..rl.config import TrainConfig
 from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.trainer import Trainer
 
-__all__ = ["TARGETS", "target_game", "win_curve", "episode_outcomes", "steady_state", "adapt_config", "adapt_run"]
+__all__ = ["TARGETS", "target_game", "win_curve", "episode_outcomes", "adapt_config", "adapt_run"]
+__all__ += ["FAST_MODES"]
 
 #: Target name -> (strength change, speed change) of the enemy.
 TARGETS: dict[str, tuple[str, str]] = {
@@ -50,16 +52,26 @@ TARGETS: dict[str, tuple[str, str]] = {
 }
 
 
-def target_game(source: GameConfig, target: str, enemy: str = "red") -> GameConfig:
-    """The game ``source`` with the enemy changed as ``target`` names (module docstring)."""
+#: How "faster" is made: ``decisions`` (two independent actions per step, the thesis's) or ``straight`` (two cells
+#: in one straight line per action).
+FAST_MODES = ("decisions", "straight")
+
+
+def target_game(source: GameConfig, target: str, enemy: str = "red", fast_mode: str = "decisions") -> GameConfig:
+    """The game ``source`` with the enemy changed as ``target`` names (module docstring); ``fast_mode`` (one of
+    :data:`FAST_MODES`) says how a "faster" enemy is made."""
     if target not in TARGETS:
         raise ConfigError(f"target = {target!r} is not allowed; expected one of {', '.join(TARGETS)}")
     if enemy not in ("red", "blue"):
         raise ConfigError(f"enemy = {enemy!r} is not allowed; expected 'red' or 'blue'")
+    if fast_mode not in FAST_MODES:
+        raise ConfigError(f"fast_mode = {fast_mode!r} is not allowed; expected one of {', '.join(FAST_MODES)}")
     strength, speed = TARGETS[target]
     own = "blue" if enemy == "red" else "red"
     foe, mine = getattr(source, enemy), getattr(source, own)
-    if speed == "faster":
+    if speed == "faster" and fast_mode == "decisions":
+        foe = replace(foe, ground=replace(foe.ground, decisions=foe.ground.decisions * 2))
+    elif speed == "faster":
         foe = replace(foe, ground=replace(foe.ground, speed=foe.ground.speed * 2))
     elif speed == "slower":
         foe = replace(foe, ground=replace(foe.ground, period=foe.ground.period * 2))
@@ -97,31 +109,6 @@ def win_curve(progress_csv: str | Path, window: int = 256, every: int = 64) -> t
 def episode_outcomes(progress_csv: str | Path) -> np.ndarray:
     """Per-episode win outcomes of a run (an iteration's wins spread evenly over its episodes)."""
     return win_curve(progress_csv, 1, 1)[1]
-
-
-def steady_state(outcomes: np.ndarray, block: int, tol: float = 0.02, z: float = 2.0, checks: int = 2) -> bool:
-    """Steady state of a learning curve, from its per-episode win outcomes.
-
-    The mean of the last ``block`` episodes and of the ``block`` before must differ by at most
-    ``max(tol, z * se)``, where ``se = sqrt(2 p (1 - p) / block)`` is the standard error of that difference for a
-    win rate ``p`` that does not move; and this must hold at ``checks`` ends, ``block // 2`` episodes apart. So a
-    curve still rising by more than the noise of two ``block``-episode means (or than ``tol``, once blocks are
-    long enough to resolve it) is not steady, and a flat but noisy curve is, whatever the scale.
-    """
-    y = np.asarray(outcomes, np.float64)
-    if block < 1 or checks < 1:
-        raise ValueError("block and checks must be >= 1")
-    step = max(1, block // 2)
-    if y.size < 2 * block + (checks - 1) * step:
-        return False
-    for k in range(checks):
-        end = y.size - k * step
-        a, b = y[end - block:end].mean(), y[end - 2 * block:end - block].mean()
-        p = 0.5 * (a + b)
-        se = np.sqrt(2.0 * p * (1.0 - p) / block)
-        if abs(a - b) > max(tol, z * se):
-            return False
-    return True
 
 
 def adapt_config(source_cfg: TrainConfig, target: str) -> TrainConfig:
