@@ -214,3 +214,32 @@ def test_write_report_files_agree(tmp_path: Path) -> None:
         assert float(cells[5]) == pytest.approx(row["mean_length"], abs=0.05)
     other = write_report(rows, tmp_path, stem="eval-deterministic")
     assert [p.name for p in other] == ["eval-deterministic.md", "eval-deterministic.json"]
+
+
+def test_play_games_asks_a_fast_team_again_after_each_decision():
+    from hrlctf.envs.opponents import make_opponent
+    from hrlctf.experiments.adaptation import target_game
+    from hrlctf.game.config import preset
+
+    cfg = target_game(preset("thesis"), "fast")  # red ground units: two decisions per step
+    calls = [0, 0]
+
+    class Counting:
+        def __init__(self, team):
+            self.inner, self.team = make_opponent("random", cfg, team), team
+
+        def seed(self, seeds):
+            self.inner.seed(seeds)
+
+        def reset(self, state, mask):
+            self.inner.reset(state, mask)
+
+        def act(self, state):
+            calls[self.team] += 1
+            return self.inner.act(state)
+
+    res = play_games(cfg, (Counting(0), Counting(1)), games=4, batch=4)
+    steps = calls[0]  # blue decides once per step of the batch
+    assert steps == int(res["length"].max())
+    # red decides in phase 0 of every step, and again in every step whose phase 0 left a game running
+    assert steps < calls[1] <= 2 * steps

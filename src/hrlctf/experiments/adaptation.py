@@ -36,8 +36,7 @@ from ..rl.config import TrainConfig
 from ..rl.hierarchy import SubPolicyLibrary
 from ..rl.trainer import Trainer
 
-__all__ = ["TARGETS", "target_game", "win_curve", "episode_outcomes", "adapt_config", "adapt_run"]
-__all__ += ["FAST_MODES"]
+__all__ = ["TARGETS", "FAST_MODES", "target_game", "win_curve", "episode_outcomes", "adapt_config", "adapt_run"]
 
 #: Target name -> (strength change, speed change) of the enemy.
 TARGETS: dict[str, tuple[str, str]] = {

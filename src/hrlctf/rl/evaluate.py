@@ -38,7 +38,8 @@ def play_games(cfg: GameConfig, players: tuple[Any, Any], games: int, seed: int 
                engine: Engine | None = None, on_batch: Callable[[int, np.ndarray], None] | None = None
                ) -> dict[str, np.ndarray]:
     """Play ``games`` games (game ``i`` seeded ``seed + i`` mod 2**64) between ``players = (blue, red)``; each has the
-    ``seed / reset / act(state)`` interface. Returns per-game ``winner``, ``reason`` and ``length``.
+    ``seed / reset / act(state)`` interface; a team whose units take several decisions per step (``decisions``) is
+    asked again after each. Returns per-game ``winner``, ``reason`` and ``length``.
     ``on_batch(games_done, winners)`` is called after each batch with the winners of all games so far."""
     eng = engine if engine is not None else Engine(cfg)
     winners, reasons, lengths = [], [], []
@@ -52,10 +53,15 @@ def play_games(cfg: GameConfig, players: tuple[Any, Any], games: int, seed: int 
             p.seed(seeds + np.uint64(1_000_003 * (t + 1)))  # modulo 2**64
             p.reset(state, mask)
         acts = np.zeros((m, state.layout.n_units), np.int8)
+
+        def decide(st: GameState, teams: tuple[int, ...], acts: np.ndarray = acts,
+                   units: list[np.ndarray] = units) -> np.ndarray:
+            for t in teams:  # a team taking several decisions per step is asked again on the new state
+                acts[:, units[t]] = players[t].act(st)
+            return acts
+
         while not state.done.all():
-            for t, p in enumerate(players):
-                acts[:, units[t]] = p.act(state)
-            eng.step(state, acts)
+            eng.step(state, decide(state, (0, 1)), redecide=lambda st, phase: decide(st, eng.phase_teams(phase)))
         winners.append(state.winner.copy())
         reasons.append(state.reason.copy())
         lengths.append(state.t.copy())
