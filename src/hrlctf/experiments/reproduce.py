@@ -159,13 +159,15 @@ def _base_train(cfg: ReproduceConfig, seed: int) -> TrainConfig:
 
 
 def sub_policy_config(cfg: ReproduceConfig, name: str) -> TrainConfig:
-    """Training config of sub-policy ``name`` at this scale (Table 4.1's partial game, clipped to the game)."""
+    """Training config of sub-policy ``name`` at this scale (Table 4.1's partial game, clipped to the game), on the
+    source game's maps with the preset's share of asymmetric ones (``map.asymmetric``, thesis §4.3.2)."""
     n_blue, n_red, red, _ = SUB_POLICY_GAMES[name]
     sub = train_preset(f"sub-{name}")
     base = _base_train(cfg, cfg.seed + 101 * (1 + list(SUB_POLICY_GAMES).index(name)))
     g = base.game
     g = g.replace(blue=replace(g.blue, n_ground=min(n_blue, g.blue.n_ground)),
-                  red=replace(g.red, n_ground=min(n_red, g.red.n_ground)))
+                  red=replace(g.red, n_ground=min(n_red, g.red.n_ground)),
+                  map=replace(g.map, asymmetric=sub.game.map.asymmetric))
     return replace(base, game=g, opponents=red, sub_reward=sub.sub_reward, shaping=sub.shaping,
                    total_steps=cfg.sub_steps)
 

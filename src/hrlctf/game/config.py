@@ -119,7 +119,9 @@ class MapConfig:
     With ``files`` empty, maps are drawn from a bank of ``bank_size`` random fair maps generated from
     ``bank_seed`` (cached on disk under ``cache_dir``; ``""`` means the user cache folder). Otherwise
     the listed plain-text map files form the pool. ``symmetry`` is the fairness transform mapping the
-    blue half onto the red half: ``"rotate"`` (180 degrees) or ``"mirror"`` (left-right).
+    blue half onto the red half: ``"rotate"`` (180 degrees) or ``"mirror"`` (left-right). ``asymmetric`` is the
+    share (0..1) of the random maps drawn without symmetry (connected, every other map rule kept; see
+    :mod:`hrlctf.game.maps.generate`); 0, the default, gives fair maps only.
     """
 
     height: int = 20
@@ -130,6 +132,7 @@ class MapConfig:
     bank_seed: int = 0
     files: tuple[str, ...] = ()
     cache_dir: str = ""
+    asymmetric: float = 0.0
 
     def validate(self, name: str) -> None:
         """Raise :class:`ConfigError` naming ``name.<field>`` for the first field of a wrong type (integral floats
@@ -143,6 +146,7 @@ class MapConfig:
         )
         require(1 <= self.bank_size <= 1_000_000, f"{name}.bank_size", "an integer in 1..1000000", self.bank_size)
         require(0 <= self.bank_seed < 2**63, f"{name}.bank_seed", "an integer in 0..2**63-1", self.bank_seed)
+        require(0.0 <= self.asymmetric <= 1.0, f"{name}.asymmetric", "a number in 0..1", self.asymmetric)
 
 
 @dataclass(frozen=True)

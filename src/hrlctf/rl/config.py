@@ -287,10 +287,18 @@ SUB_POLICY_GAMES = {
 }
 
 
+#: The share of asymmetric maps in the partial games' banks (``map.asymmetric``): thesis §4.3.2 trained the
+#: sub-policies "with randomized maps (including asymmetric ones)" without a share; half keeps the fair maps the
+#: source and target games are played on as common as the asymmetric ones, which teach a sub-policy that the two
+#: halves of a map need not look alike.
+SUB_POLICY_ASYMMETRIC = 0.5
+
+
 def _sub_policy(name: str) -> TrainConfig:
     n_blue, n_red, red, sub = SUB_POLICY_GAMES[name]
     g = _agent_game()
-    g = g.replace(blue=replace(g.blue, n_ground=n_blue), red=replace(g.red, n_ground=n_red))
+    g = g.replace(blue=replace(g.blue, n_ground=n_blue), red=replace(g.red, n_ground=n_red),
+                  map=replace(g.map, asymmetric=SUB_POLICY_ASYMMETRIC))
     # scouting is navigation to the enemy flag: the attack potential speeds it up without changing its optimum
     shaping = ShapingConfig(attack=1.0) if name == "scout" else ShapingConfig()
     return TrainConfig(game=g, opponents=red, sub_reward=sub, ppo=FAST_PPO, shaping=shaping, total_steps=1_000_000)

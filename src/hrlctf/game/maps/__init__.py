@@ -25,7 +25,8 @@ team, and, unless ``symmetry == "none"``, ``obstacles[image] == obstacles``,
 ``territory[image] == swap(territory)``, red flag = image of blue flag and red spawn = image of
 blue spawn.
 
-Random maps are described in :mod:`hrlctf.game.maps.generate`.
+Random maps are described in :mod:`hrlctf.game.maps.generate`; ``map.asymmetric`` mixes asymmetric ones
+(symmetry ``"none"``, still connected) into a bank.
 
 Text format
 -----------
@@ -78,7 +79,7 @@ from ...atomic_file import atomic_file
 from .bank import SYMMETRIES, MapBank, MapError, default_spawn, default_territory
 from .checks import check_map, check_pool, map_stats
 from .generate import _LOW_COVER as _LOW_COVER  # re-exported: tests read it here
-from .generate import MAX_TRIES, _Plan, generate_bank, generate_map
+from .generate import MAX_TRIES, _Plan, asymmetric_maps, generate_bank, generate_map
 from .text import format_map, parse_map, read_map_file
 
 __all__ = [
@@ -92,6 +93,7 @@ __all__ = [
     "default_spawn",
     "generate_map",
     "generate_bank",
+    "asymmetric_maps",
     "load_bank",
     "bank_bytes",
     "cache_path",
@@ -115,8 +117,10 @@ SHIPPED_MAPS_DIR = Path(__file__).resolve().parent.parent.parent / "maps"
 
 
 def _cache_key(cfg: MapConfig, min_spawn: int) -> str:
+    extra = {"asymmetric": float(cfg.asymmetric).hex()} if cfg.asymmetric else {}  # old keys stay valid
     return json.dumps(
         {
+            **extra,
             "generator_version": GENERATOR_VERSION,
             "height": cfg.height,
             "width": cfg.width,
@@ -194,7 +198,7 @@ def _load_cache(path: Path, key: str, cfg: MapConfig) -> MapBank:
         cfg.bank_size,
         cfg.height,
         cfg.width,
-        cfg.symmetry,
+        "none" if asymmetric_maps(cfg).any() else cfg.symmetry,
     ):
         raise ValueError("bank shape mismatch")
     return bank

@@ -1,4 +1,5 @@
-"""Random fair maps: :func:`generate_map` and :func:`generate_bank`, deterministic from seeds.
+"""Random maps, fair (symmetric) or asymmetric: :func:`generate_map` and :func:`generate_bank`, deterministic from
+seeds.
 
 :func:`generate_map` places random axis-aligned rectangles of varied sizes (clipped to the map and
 to the blue half, never dropped at an edge) and copies each onto the red half with the symmetry.
@@ -12,9 +13,12 @@ cells of the leftmost columns (the back), red's is its image, and the spawn zone
 free cell of its territory except its flag (all of them reach both flags). A layout that fails is
 resampled with a derived seed, at most :data:`MAX_TRIES` times, then :class:`MapError` says why;
 requests that can never succeed (``min_spawn`` larger than a territory can hold) fail before any
-sampling. Map ``i`` of a bank uses ``SeedSequence([bank_seed, i])`` (retry ``k``:
-``[bank_seed, i, k]``), so a bank of ``n`` maps is a prefix of a bank of ``n + k``; no global random
-state is used.
+sampling. An asymmetric map (``map.asymmetric``, the share of a bank's maps drawn so) places its rectangles
+anywhere, without an image, keeps the largest free component holding both a blue and a red cell, and draws each
+flag among the free cells of its own territory's back columns (blue: the leftmost, red: the rightmost); the
+territory is the halves rule of symmetry ``"none"``. Map ``i`` of a bank uses ``SeedSequence([bank_seed, i])``
+(retry ``k``: ``[bank_seed, i, k]``), so a bank of ``n`` maps is a prefix of a bank of ``n + k``; no global
+random state is used.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from hrlctf.game.paths import label_components
 
 from .bank import MapBank, MapError, _image, _image_rc, default_territory
 
-__all__ = ["MAX_TRIES", "generate_map", "generate_bank"]
+__all__ = ["MAX_TRIES", "asymmetric_maps", "generate_map", "generate_bank"]
 
 #: How many layouts a random map may sample before :class:`MapError` is raised.
 MAX_TRIES = 50
@@ -62,15 +66,19 @@ def _sample_layout(
     mark: np.ndarray,
     flag: np.ndarray,
 ) -> int:
-    """Sample one symmetric obstacle layout and the blue flag from the uniform numbers ``u``.
+    """Sample one obstacle layout and the flags from the uniform numbers ``u``: symmetric (``sym`` 0 rotate,
+    1 mirror; the red flag is then the image of the blue one) or, with ``sym == 2``, asymmetric (rectangles
+    anywhere, the kept component one holding both a blue and a red cell, each flag drawn at its own back).
 
-    Writes ``obs`` (H, W) and ``flag`` (row, col); returns a status code (``_OK``, ``_NEED_MORE``
-    when ``u`` ran out, ``_LOW_COVER``, ``_NO_FLAG``).
+    Writes ``obs`` (H, W) and ``flag`` (blue row, col, red row, col; the red pair only when asymmetric); returns
+    a status code (``_OK``, ``_NEED_MORE`` when ``u`` ran out, ``_LOW_COVER``, ``_NO_FLAG``).
     """
     h, w = obs.shape
     nu = u.shape[0]
     k = 0
-    lw = (w + 1) // 2
+    asym = sym == 2
+    lw = w if asym else (w + 1) // 2
+    copies = 1 if asym else 2
     hmax = max(1, h // 3)
     wmax = max(1, w // 4)
     for r in range(h):
@@ -88,7 +96,7 @@ def _sample_layout(
         cc = min(int(u[k + 3] * lw), lw - 1)
         k += 4
         room = target - count + 1  # size the rectangle to the remaining need; pocket filling may add more
-        while 2 * rh * rw > room and (rh > 1 or rw > 1):
+        while copies * rh * rw > room and (rh > 1 or rw > 1):
             if rh >= rw:
                 rh = (rh + 1) // 2
             else:
@@ -103,12 +111,15 @@ def _sample_layout(
         changed = False
         for r in range(r0, r1):
             for c in range(c0, c1):
-                ir = h - 1 - r if sym == 0 else r
-                ic = w - 1 - c
-                if tmp[r, c] == 0 or tmp[ir, ic] == 0:
+                if tmp[r, c] == 0:
                     changed = True
                 tmp[r, c] = 1
-                tmp[ir, ic] = 1
+                if not asym:
+                    ir = h - 1 - r if sym == 0 else r
+                    ic = w - 1 - c
+                    if tmp[ir, ic] == 0:
+                        changed = True
+                    tmp[ir, ic] = 1
         if not changed:
             continue
         for r in range(h):
@@ -121,27 +132,35 @@ def _sample_layout(
             for c in range(w):
                 j = labels[r, c]
                 if j >= 0 and terr[r, c] == 0:
-                    ir = h - 1 - r if sym == 0 else r
-                    ic = w - 1 - c
-                    if labels[ir, ic] == j:
-                        mark[j] = 1
+                    if asym:
+                        mark[j] |= 1
+                    else:
+                        ir = h - 1 - r if sym == 0 else r
+                        ic = w - 1 - c
+                        if labels[ir, ic] == j:
+                            mark[j] = 3
+                elif j >= 0 and terr[r, c] == 1 and asym:
+                    mark[j] |= 2
         best = -1
         best_size = 0
         for j in range(n):
-            if mark[j] == 1 and sizes[j] > best_size:
+            if mark[j] == 3 and sizes[j] > best_size:
                 best = j
                 best_size = sizes[j]
         if best < 0:
             continue
         new_count = 0
         blue = 0
+        red = 0
         for r in range(h):
             for c in range(w):
                 if labels[r, c] != best:
                     new_count += 1
                 elif terr[r, c] == 0:
                     blue += 1
-        if new_count > hi or blue < need_blue:
+                elif terr[r, c] == 1:
+                    red += 1
+        if new_count > hi or blue < need_blue or (asym and red < need_blue):
             continue
         for r in range(h):
             for c in range(w):
@@ -149,37 +168,54 @@ def _sample_layout(
         count = new_count
     if count < lo:
         return _LOW_COVER
-    cmin = w
+    for team in range(2 if asym else 1):
+        status = _draw_flag(terr, obs, team, u, k, flag)
+        if status != _OK:
+            return status
+        k += 1
+    return _OK
+
+
+@njit(cache=True)
+def _draw_flag(terr: np.ndarray, obs: np.ndarray, team: int, u: np.ndarray, k: int, flag: np.ndarray) -> int:
+    """Draw ``team``'s flag with ``u[k]`` among the free cells of its territory in the back band (the columns
+    nearest its own edge: left for blue, right for red) into ``flag[2 * team : 2 * team + 2]``."""
+    h, w = obs.shape
+    edge = w
     for r in range(h):
         for c in range(w):
-            if terr[r, c] == 0 and obs[r, c] == 0 and c < cmin:
-                cmin = c
-    if cmin == w:
+            if terr[r, c] == team and obs[r, c] == 0:
+                d = c if team == 0 else w - 1 - c
+                if d < edge:
+                    edge = d
+    if edge == w:
         return _NO_FLAG
     band = max(1, (w // 2) // 3)
     cnt = 0
     for r in range(h):
         for c in range(w):
-            if terr[r, c] == 0 and obs[r, c] == 0 and c < cmin + band:
+            d = c if team == 0 else w - 1 - c
+            if terr[r, c] == team and obs[r, c] == 0 and d < edge + band:
                 cnt += 1
-    if k + 1 > nu:
+    if k + 1 > u.shape[0]:
         return _NEED_MORE
     pick = min(int(u[k] * cnt), cnt - 1)
     for r in range(h):
         for c in range(w):
-            if terr[r, c] == 0 and obs[r, c] == 0 and c < cmin + band:
+            d = c if team == 0 else w - 1 - c
+            if terr[r, c] == team and obs[r, c] == 0 and d < edge + band:
                 if pick == 0:
-                    flag[0] = r
-                    flag[1] = c
+                    flag[2 * team] = r
+                    flag[2 * team + 1] = c
                     return _OK
                 pick -= 1
     return _NO_FLAG  # pragma: no cover - unreachable
 
 
 class _Plan:
-    """Everything derived from (cfg, min_spawn) that is shared by the maps of one request."""
+    """Everything derived from (cfg, min_spawn, asymmetric) that is shared by the maps of one request."""
 
-    def __init__(self, cfg: MapConfig, min_spawn: int) -> None:
+    def __init__(self, cfg: MapConfig, min_spawn: int, asymmetric: bool = False) -> None:
         cfg.validate("map")
         if isinstance(min_spawn, bool) or not isinstance(min_spawn, (int, np.integer)) or min_spawn < 0:
             raise MapError(f"min_spawn = {min_spawn!r} is not allowed; expected an integer >= 0")
@@ -187,8 +223,9 @@ class _Plan:
         self.min_spawn = int(min_spawn)
         h, w = cfg.height, cfg.width
         n = h * w
-        self.terr = default_territory(h, w, cfg.symmetry)
-        self.sym_code = _SYM_CODE[cfg.symmetry]
+        self.symmetry = "none" if asymmetric else cfg.symmetry
+        self.terr = default_territory(h, w, self.symmetry)
+        self.sym_code = _SYM_CODE[self.symmetry]
         self.target = int(round(cfg.obstacle_density * n))
         self.tol = max(1, int(round(0.02 * n)))
         self.hi = min(n, self.target + self.tol)
@@ -196,7 +233,7 @@ class _Plan:
         self.need_blue = self.min_spawn + 1
         self.max_attempts = 64 + 2 * n
         blue_cells = int((self.terr == 0).sum())
-        where = f"on a {h}x{w} {cfg.symmetry} map"
+        where = f"on a {h}x{w} {'asymmetric' if asymmetric else cfg.symmetry} map"
         if self.need_blue > blue_cells:
             raise MapError(
                 f"min_spawn={min_spawn} is impossible {where}: blue territory has {blue_cells} cells, one of "
@@ -216,7 +253,7 @@ class _Plan:
         self.queue = np.zeros(n, dtype=np.int32)
         self.sizes = np.zeros(n, dtype=np.int32)
         self.mark = np.zeros(n, dtype=np.int8)
-        self.flag = np.zeros(2, dtype=np.int64)
+        self.flag = np.zeros(4, dtype=np.int64)
 
     def sample(self, entropy: Sequence[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One map from ``entropy``: ``(obstacles (H, W), flags (2, 2), spawn (2, H, W))``.
@@ -244,7 +281,7 @@ class _Plan:
         why = "; ".join(f"{_FAIL_REASONS[s]} ({k} of {MAX_TRIES} tries)" for s, k in sorted(reasons.items()))
         raise MapError(
             f"map.obstacle_density={cfg.obstacle_density} with min_spawn={self.min_spawn} leaves no "
-            f"connected layout on a {cfg.height}x{cfg.width} {cfg.symmetry} map after {MAX_TRIES} tries: "
+            f"connected layout on a {cfg.height}x{cfg.width} {self.symmetry} map after {MAX_TRIES} tries: "
             f"{why}"
         )
 
@@ -252,12 +289,17 @@ class _Plan:
         h, w = self.cfg.height, self.cfg.width
         obs = self.obs.copy()
         br, bc = int(self.flag[0]), int(self.flag[1])
-        flags = np.array([[br, bc], _image_rc(br, bc, h, w, self.cfg.symmetry)], dtype=np.int16)
         spawn = np.zeros((2, h, w), dtype=np.uint8)
         spawn[0] = (obs == 0) & (self.terr == 0)
         spawn[0, br, bc] = 0
-        spawn[1] = _image(spawn[0], self.cfg.symmetry)
-        return obs, flags, spawn
+        if self.symmetry == "none":
+            rr, rc = int(self.flag[2]), int(self.flag[3])
+            spawn[1] = (obs == 0) & (self.terr == 1)
+            spawn[1, rr, rc] = 0
+        else:
+            rr, rc = _image_rc(br, bc, h, w, self.symmetry)
+            spawn[1] = _image(spawn[0], self.symmetry)
+        return obs, np.array([[br, bc], [rr, rc]], dtype=np.int16), spawn
 
 
 def _check_seed(seed: Any, name: str) -> int:
@@ -266,15 +308,26 @@ def _check_seed(seed: Any, name: str) -> int:
     return int(seed)
 
 
-def generate_map(cfg: MapConfig, seed: int, min_spawn: int = 1) -> MapBank:
-    """One random fair map (a bank of 1, named ``random-<seed>``), deterministic from ``(cfg, seed)``.
+def asymmetric_maps(cfg: MapConfig) -> np.ndarray:
+    """Which maps of the bank of ``cfg`` are asymmetric: a boolean ``(bank_size,)`` array, map ``i`` when
+    ``floor((i + 1) * a) > floor(i * a)`` for ``a = cfg.asymmetric``, so the share is spread evenly through the bank
+    (and through each of its prefixes) rather than put at one end."""
+    a = float(cfg.asymmetric)
+    i = np.arange(cfg.bank_size, dtype=np.float64)
+    return np.floor((i + 1) * a + 1e-9) > np.floor(i * a + 1e-9)
+
+
+def generate_map(cfg: MapConfig, seed: int, min_spawn: int = 1, *, asymmetric: bool = False) -> MapBank:
+    """One random map (a bank of 1, named ``random-<seed>``), deterministic from ``(cfg, seed, asymmetric)``.
 
     Uses ``cfg.height``, ``cfg.width``, ``cfg.symmetry`` and ``cfg.obstacle_density``; each team
-    gets at least ``min_spawn`` spawn cells. Raises :class:`MapError` when no layout is found (after
+    gets at least ``min_spawn`` spawn cells. ``asymmetric`` draws a map with no symmetry (bank symmetry
+    ``"none"``) that still passes every other rule of :func:`~hrlctf.game.maps.check_map`: one connected free
+    area holding both flags and every spawn cell. Raises :class:`MapError` when no layout is found (after
     :data:`MAX_TRIES` samples) or at once when the request is impossible.
     """
     seed = _check_seed(seed, "seed")
-    plan = _Plan(cfg, min_spawn)
+    plan = _Plan(cfg, min_spawn, asymmetric=bool(asymmetric))
     obs, flags, spawn = plan.sample([seed])
     return MapBank(
         obstacles=obs[None],
@@ -282,28 +335,36 @@ def generate_map(cfg: MapConfig, seed: int, min_spawn: int = 1) -> MapBank:
         flags=flags[None],
         spawn=spawn[None],
         names=(f"random-{seed}",),
-        symmetry=cfg.symmetry,
+        symmetry=plan.symmetry,
     )
 
 
 def generate_bank(cfg: MapConfig, min_spawn: int = 1) -> MapBank:
-    """``cfg.bank_size`` random fair maps; map ``i``, ``random-<bank_seed>-<i>``, from ``(bank_seed, i)``.
+    """``cfg.bank_size`` random maps; map ``i``, ``random-<bank_seed>-<i>``, from ``(bank_seed, i)``.
 
-    A bank of ``n`` maps is therefore a prefix of a bank of ``n + k`` with the same config.
+    The maps :func:`asymmetric_maps` picks (a share ``cfg.asymmetric`` of them) are asymmetric (see
+    :func:`generate_map`), the others fair (symmetric); a bank with any asymmetric map has symmetry ``"none"``.
+    A bank of ``n`` maps is a prefix of a bank of ``n + k`` with the same config.
     """
-    plan = _Plan(cfg, min_spawn)
+    asym = asymmetric_maps(cfg)
+    plans = {False: _Plan(cfg, min_spawn)}
+    if asym.any():
+        plans[True] = _Plan(cfg, min_spawn, asymmetric=True)
     m, h, w = cfg.bank_size, cfg.height, cfg.width
     seed = _check_seed(cfg.bank_seed, "map.bank_seed")
     obstacles = np.empty((m, h, w), dtype=np.uint8)
+    territory = np.empty((m, h, w), dtype=np.int8)
     flags = np.empty((m, 2, 2), dtype=np.int16)
     spawn = np.empty((m, 2, h, w), dtype=np.uint8)
     for i in range(m):
+        plan = plans[bool(asym[i])]
         obstacles[i], flags[i], spawn[i] = plan.sample([seed, i])
+        territory[i] = plan.terr
     return MapBank(
         obstacles=obstacles,
-        territory=np.broadcast_to(plan.terr, (m, h, w)),
+        territory=territory,
         flags=flags,
         spawn=spawn,
         names=tuple(f"random-{seed}-{i}" for i in range(m)),
-        symmetry=cfg.symmetry,
+        symmetry="none" if asym.any() else cfg.symmetry,
     )
