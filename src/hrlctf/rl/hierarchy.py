@@ -7,6 +7,11 @@ its training steps and frame stack. Written atomically, read with ``torch.load(w
 ``sub_reward = "attack"`` and a partial-game config). Every sub-policy must see the same observations (shape
 and frame stack) as the controller; a mismatch is refused with a message naming it.
 
+**Shared encoder** (thesis §4.1): sub-policies trained by :mod:`hrlctf.rl.shared_encoder` hold one encoder
+(:func:`~hrlctf.rl.networks.tie_encoders`) and their own heads; the library keeps them tied (its file says
+``shared_encoder`` and each policy's model holds the same encoder weights), and :meth:`SubPolicyLibrary.act`
+encodes a step's observations once for all heads.
+
 **Hierarchical actor.** Per agent the controller (HC) picks an option ``k`` (which sub-policy acts) whenever
 its switching rule (:mod:`hrlctf.rl.switching`) says so; in between, the running sub-policy keeps acting.
 The chosen sub-policy maps the agent's observation to a primitive action. The actor keeps the current
@@ -31,7 +36,7 @@ from .. import __version__
 from ..game.config import ConfigError, from_dict, to_dict
 from ..registration import ENV_VERSION
 from .checkpoint import CheckpointError, Run, load_checkpoint, open_run, save_checkpoint
-from .networks import ActorCritic, NetConfig, build_network
+from .networks import ActorCritic, NetConfig, build_network, encoders_equal, encoders_tied, tie_encoders
 from .switching import SwitchRule, uncertainty
 
 __all__ = ["SubPolicyLibrary", "HierarchicalActor", "LIBRARY_FORMAT"]
@@ -54,6 +59,9 @@ class SubPolicyLibrary:
                                  f"actions; the library needs {tuple(obs_shape)} and 5")
         self.names = list(names)
         self.nets = [n.eval().requires_grad_(False) for n in nets]
+        #: Whether the sub-policies share one encoder (:func:`~hrlctf.rl.networks.tie_encoders`): then
+        #: :meth:`act` runs it once per step for all of them, and the file says so.
+        self.shared_encoder = len(self.nets) > 1 and encoders_tied(self.nets)
         self.meta = meta
         self.obs_shape = tuple(int(x) for x in obs_shape)
         self.frame_stack = int(frame_stack)
@@ -68,8 +76,10 @@ class SubPolicyLibrary:
 
     # ------------------------------------------------------------------ building and files
     @classmethod
-    def from_runs(cls, runs: dict[str, str | Path]) -> SubPolicyLibrary:
-        """Build from training run folders (or checkpoint files), e.g. ``{"attack": "runs/attack", ...}``."""
+    def from_runs(cls, runs: dict[str, str | Path], shared_encoder: bool = False) -> SubPolicyLibrary:
+        """Build from training run folders (or checkpoint files), e.g. ``{"attack": "runs/attack", ...}``.
+        ``shared_encoder``: the runs were trained with one encoder (:mod:`hrlctf.rl.shared_encoder`); their
+        encoder weights must be equal, and the library's networks hold them once (tied)."""
         names, nets, meta, shapes, stacks = [], [], [], set(), set()
         for name, path in runs.items():
             run = open_run(path)
@@ -87,6 +97,11 @@ class SubPolicyLibrary:
         if len(shapes) != 1 or len(stacks) != 1:
             raise CheckpointError(f"the sub-policies see different observations (shapes {sorted(shapes)}, frame "
                                   f"stacks {sorted(stacks)}); train them all on one map size and frame stack")
+        if shared_encoder:
+            if not encoders_equal(nets):
+                raise CheckpointError(f"the runs {', '.join(str(p) for p in runs.values())} have different encoder "
+                                      "weights: they were not trained with one shared encoder")
+            tie_encoders(nets)
         return cls(names, nets, meta, shapes.pop(), stacks.pop())
 
     @classmethod
@@ -107,6 +122,7 @@ class SubPolicyLibrary:
         return {
             "format": LIBRARY_FORMAT, "format_version": 1, "hrlctf": __version__, "env_version": ENV_VERSION,
             "names": list(self.names), "obs_shape": list(self.obs_shape), "frame_stack": self.frame_stack,
+            "shared_encoder": self.shared_encoder,
             "policies": [{"net": to_dict(n.cfg), "model": n.state_dict(), "meta": m}
                          for n, m in zip(self.nets, self.meta, strict=True)],
         }
@@ -138,6 +154,11 @@ class SubPolicyLibrary:
             except (ConfigError, RuntimeError, KeyError) as e:
                 raise CheckpointError(f"{where}: sub-policy {name!r} does not load: {e}") from None
             nets.append(net)
+        if data.get("shared_encoder", False):  # each policy's model holds the encoder; tie them back into one
+            if not encoders_equal(nets):
+                raise CheckpointError(f"{where} says its sub-policies share an encoder but their encoder weights "
+                                      "differ")
+            tie_encoders(nets)
         return cls(list(data["names"]), nets, [p["meta"] for p in data["policies"]], shape, int(data["frame_stack"]))
 
     @classmethod
@@ -173,12 +194,7 @@ class SubPolicyLibrary:
         out = torch.zeros(obs.shape[0], dtype=torch.int64)
         logp = torch.zeros(obs.shape[0]) if stats else None
         values = torch.zeros(obs.shape[0]) if stats else None
-        for k, net in enumerate(self.nets):
-            idx = torch.nonzero(options == k).squeeze(1)
-            if idx.numel() == 0:
-                continue
-            device = next(net.parameters()).device
-            logits, value = net(obs[idx].to(device))
+        for _, idx, logits, value in self._heads(obs, options):
             logits = logits.float().cpu()
             if deterministic:
                 out[idx] = logits.argmax(-1)
@@ -193,19 +209,37 @@ class SubPolicyLibrary:
     def values(self, obs: torch.Tensor, options: torch.Tensor) -> torch.Tensor:
         """The critic value ``(B,)`` of sub-policy ``options[b]`` for each observation ``obs[b]``."""
         out = torch.zeros(obs.shape[0])
-        for k, net in enumerate(self.nets):
-            idx = torch.nonzero(options == k).squeeze(1)
-            if idx.numel():
-                out[idx] = net(obs[idx].to(next(net.parameters()).device))[1].float().cpu()
+        for _, idx, _, value in self._heads(obs, options):
+            out[idx] = value.float().cpu()
         return out
+
+    def _heads(self, obs: torch.Tensor, options: torch.Tensor
+               ) -> list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """``(k, idx, logits, value)`` for each sub-policy ``k`` acting on the samples ``idx`` (those with
+        ``options == k``). With a shared encoder, it encodes all of ``obs`` once and each head reads its rows."""
+        groups = [(k, torch.nonzero(options == k).squeeze(1)) for k in range(len(self.nets))]
+        groups = [(k, idx) for k, idx in groups if idx.numel()]
+        if not groups:
+            return []
+        device = next(self.nets[0].parameters()).device
+        if not self.shared_encoder:
+            return [(k, idx, *self.nets[k](obs[idx].to(device))) for k, idx in groups]
+        feat = self.nets[0].encode(obs.to(device))
+        res = []
+        for k, idx in groups:
+            f = feat[idx.to(device)]
+            res.append((k, idx, self.nets[k].actor(f).float(), self.nets[k].critic(f).float().reshape(-1)))
+        return res
 
     def unfreeze(self) -> list[torch.nn.Parameter]:
         """Make every sub-policy's parameters trainable (for fine-tuning); returns them, sub-policy by sub-policy.
         The networks stay in eval mode (they have no dropout or batch norm) and :meth:`act` stays gradient-free."""
         params: list[torch.nn.Parameter] = []
-        for net in self.nets:
+        seen: set[int] = set()
+        for net in self.nets:  # a shared encoder's parameters once
             net.requires_grad_(True)
-            params += list(net.parameters())
+            params += [p for p in net.parameters() if id(p) not in seen]
+            seen.update(id(p) for p in net.parameters())
         return params
 
 

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -53,7 +54,8 @@ from torch import nn
 
 from ..game.config import ConfigError, require
 
-__all__ = ["NetConfig", "NonLocalBlock", "ActorCritic", "build_network", "param_count", "PRESETS"]
+__all__ = ["NetConfig", "NonLocalBlock", "ActorCritic", "build_network", "param_count", "PRESETS", "ENCODER_PARTS",
+           "tie_encoders", "encoders_tied", "encoders_equal"]
 
 #: The network presets.
 PRESETS = ("compact", "thesis")
@@ -282,3 +284,50 @@ def build_network(cfg: NetConfig, obs_shape: tuple[int, int, int], n_actions: in
 def param_count(model: nn.Module) -> int:
     """Number of parameters (scalars) of ``model``."""
     return sum(p.numel() for p in model.parameters())
+
+
+# ---------------------------------------------------------------------------------------------- shared encoders
+#: The submodules of an :class:`~hrlctf.rl.networks.ActorCritic` that form its encoder (shared); the rest
+#: (``actor``, ``critic``) are a sub-policy's own heads.
+ENCODER_PARTS = ("pre", "attention", "post", "dense")
+
+
+def _check_shapes(nets: Sequence[nn.Module]) -> None:
+    first = nets[0]
+    for i, net in enumerate(nets[1:], 1):
+        for part in ENCODER_PARTS:
+            a = [tuple(p.shape) for p in getattr(first, part).parameters()]
+            b = [tuple(p.shape) for p in getattr(net, part).parameters()]
+            if a != b:
+                raise ConfigError(f"network {i}'s encoder part {part!r} has shapes {b}, network 0's {a}: a shared "
+                                  "encoder needs one net config and one observation shape for every sub-policy")
+
+
+def tie_encoders(nets: Sequence[nn.Module]) -> None:
+    """Make every network of ``nets`` use the encoder modules of ``nets[0]`` (:data:`ENCODER_PARTS`): afterwards
+    their encoder parameters are the same tensors. The heads are untouched. Refuses encoders of other shapes."""
+    if not nets:
+        raise ValueError("tie_encoders needs at least one network")
+    _check_shapes(nets)
+    for net in nets[1:]:
+        for part in ENCODER_PARTS:
+            setattr(net, part, getattr(nets[0], part))
+
+
+def encoders_tied(nets: Sequence[nn.Module]) -> bool:
+    """Whether every network of ``nets`` holds the encoder modules of ``nets[0]`` (the same objects)."""
+    return all(getattr(n, part) is getattr(nets[0], part) for n in nets[1:] for part in ENCODER_PARTS)
+
+
+def encoders_equal(nets: Sequence[nn.Module]) -> bool:
+    """Whether every network of ``nets`` has encoder weights equal to those of ``nets[0]`` (bit for bit)."""
+    try:
+        _check_shapes(nets)
+    except ConfigError:
+        return False
+    for net in nets[1:]:
+        for part in ENCODER_PARTS:
+            mine, first = getattr(net, part).state_dict(), getattr(nets[0], part).state_dict()
+            if any(not torch.equal(mine[k], first[k]) for k in first):
+                return False
+    return True
