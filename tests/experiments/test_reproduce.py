@@ -59,12 +59,12 @@ def test_tiny_reproduction_writes_the_table_and_resumes(tmp_path):
     again = reproduce(replace(cfg, workers=1), out, log=again_log.append)
     assert again["rows"] == rows
     # the plain log: every run finished once, with the stage's count and an ETA; a rerun skips each, saying so
-    done = [line for line in logs if ": finished in " in line]
-    assert len(done) == 3 + 3 + 12 and all(re.search(r" \| ETA (\d+s|\d+m\d\ds|\?)$", line) for line in done)
-    assert sum(line.startswith("[3/3 runs] ") for line in done) == 2 and done[-1].startswith("[12/12 runs] adapt/")
+    done = [line for line in logs if ": finished in " in line]  # the sub-policies: one shared-encoder job
+    assert len(done) == 1 + 3 + 12 and all(re.search(r" \| ETA (\d+s|\d+m\d\ds|\?)$", line) for line in done)
+    assert sum(line.startswith("[3/3 runs] ") for line in done) == 1 and done[-1].startswith("[12/12 runs] adapt/")
     assert any(line.startswith("stage 3: adaptation") for line in logs)
     skipped = [line for line in again_log if line.endswith("skipped (finished)", 0, line.rfind(" | ETA"))]
-    assert len(skipped) == 18 and not any(": started" in line or ": finished" in line for line in again_log)
+    assert len(skipped) == 16 and not any(": started" in line or ": finished" in line for line in again_log)
     assert "[12/12 runs] adapt/ppo/slow/r1: skipped (finished) | ETA 0s" in again_log
     assert {p: p.stat().st_mtime_ns for p in out.rglob("checkpoint.pt")} == stamps
 

@@ -154,3 +154,20 @@ def test_short_tiny_training_improves_every_subreward(tmp_path):
         first, last = v[: window * 4], v[-window * 4 :]
         se = np.sqrt(first.var(ddof=1) / first.size + last.var(ddof=1) / last.size)
         assert last.mean() - first.mean() > 3 * se, (n, first.mean(), last.mean(), se)
+
+
+def test_reproduction_trains_its_subpolicies_on_one_encoder_by_default(tmp_path):
+    from hrlctf.experiments.reproduce import _train_shared, scale_config
+
+    assert scale_config("quick").shared_encoder and scale_config("tiny").shared_encoder
+    with pytest.raises(ConfigError, match="shared_encoder"):
+        scale_config("tiny", shared_encoder="yes")
+    cfg = scale_config("tiny", sub_steps=64)
+    _train_shared(cfg, tmp_path)
+    names = ("attack", "scout", "defend")
+    assert all((tmp_path / n / "done.json").exists() for n in names)
+    lib = SubPolicyLibrary.from_runs({n: tmp_path / n for n in names}, shared_encoder=True)
+    assert lib.shared_encoder
+    stamp = (tmp_path / GROUP_FILE).stat().st_mtime_ns
+    _train_shared(cfg, tmp_path)  # finished: not rebuilt
+    assert (tmp_path / GROUP_FILE).stat().st_mtime_ns == stamp

@@ -3,7 +3,8 @@
 Stages, each a set of independent runs under ``<out>/``:
 
 1. ``sub/<name>``: the sub-policies (attack, scout, defend), each trained in its partial game on its sub-reward
-   (Table 4.1), then ``library.pt``, the sub-policy library;
+   (Table 4.1), by default with one shared encoder (``shared_encoder``, thesis §4.1: round-robin multi-task PPO,
+   :mod:`hrlctf.rl.shared_encoder`), then ``library.pt``, the sub-policy library;
 2. ``source/<method>-r<k>``: the source policies, for the methods ``confidence`` (HC, confidence switching),
    ``fixed`` (HC, fixed-step switching) and ``ppo`` (flat PPO), trained until their win-rate curve is steady
    (:func:`~hrlctf.experiments.adaptation.steady_state` on blocks of ``steady_window`` episodes, tested from
@@ -73,6 +74,7 @@ class ReproduceConfig:
     game_overrides: tuple[str, ...] = ()
     net: str = "compact"
     frame_stack: int = 4
+    shared_encoder: bool = True
     sub_steps: int = 100_000
     source_steps: int = 250_000
     adapt_episodes: int = 160
@@ -96,6 +98,7 @@ class ReproduceConfig:
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the first bad field."""
         require(self.net in ("compact", "thesis"), "net", "compact or thesis", self.net)
+        require(isinstance(self.shared_encoder, bool), "shared_encoder", "true or false", self.shared_encoder)
         for name in ("sub_steps", "source_steps", "adapt_episodes", "replicates", "source_replicates",
                      "curve_window", "curve_every", "num_envs", "rollout_steps", "frame_stack",
                      "fixed_steps", "workers"):
@@ -203,11 +206,28 @@ def _train_until(tcfg: TrainConfig, out: Path, cfg: ReproduceConfig, steady: boo
     return out
 
 
+def _train_shared(cfg: ReproduceConfig, root: Path) -> None:
+    """Train (or resume) the sub-policies with one shared encoder (:mod:`hrlctf.rl.shared_encoder`) in
+    ``root/<name>``, unless every ``root/<name>/done.json`` says they are finished."""
+    from ..rl.shared_encoder import SharedEncoderTraining
+
+    if all((root / n / "done.json").exists() for n in SUB_POLICY_GAMES):
+        return
+    group = SharedEncoderTraining({n: sub_policy_config(cfg, n) for n in SUB_POLICY_GAMES}, root)
+    group.train()
+    for n, tr in reversed(list(group.trainers.items())):  # the first's last: the job is finished once it is there
+        (root / n / "done.json").write_text(json.dumps({"global_step": tr.global_step, "episodes": tr.episodes,
+                                                        "stopped": "budget", "shared_encoder": True,
+                                                        "rounds": group.round}, indent=2))
+
+
 def _run_job(job: dict[str, Any]) -> str:
     """One independent run (a picklable job description), for either backend."""
     cfg: ReproduceConfig = job["cfg"]
     out = Path(job["out"])
-    if job["kind"] == "train":
+    if job["kind"] == "shared":  # the sub-policies with one encoder, in out/<name> (shown: the first's progress)
+        _train_shared(cfg, Path(job["sub_root"]))
+    elif job["kind"] == "train":
         _train_until(job["train"], out, cfg, job["steady"])
     else:
         adapt_run(job["source"], job["target"], out, cfg.adapt_episodes, seed=job["seed"],
@@ -218,7 +238,7 @@ def _run_job(job: dict[str, Any]) -> str:
 def _map(cfg: ReproduceConfig, jobs: list[dict[str, Any]], log: Callable[[str], None], title: str,
          options: ProgressOptions | None) -> list[str]:
     for j in jobs:  # how far each run goes, for its progress
-        j["total"], j["unit"] = (j["train"].total_steps, "steps") if j["kind"] == "train" else \
+        j["total"], j["unit"] = (j["train"].total_steps, "steps") if j["kind"] in ("train", "shared") else \
             (cfg.adapt_episodes, "episodes")
     return run_jobs(_run_job, jobs, backend=cfg.backend, workers=cfg.workers, address=cfg.ray_address, log=log,
                     title=title, options=options)
@@ -245,10 +265,16 @@ def reproduce(cfg: ReproduceConfig, out: str | Path, log: Callable[[str], None] 
     if any(m != "ppo" for m in cfg.methods):  # flat PPO alone needs no sub-policies
         log(stage("sub-policies"))
         names = list(SUB_POLICY_GAMES)
-        _map(cfg, [{**common, "kind": "train", "train": sub_policy_config(cfg, n), "out": str(out / "sub" / n),
-                    "steady": False} for n in names], log, "sub-policies", options)
+        if cfg.shared_encoder:  # one job: the three train in turn on one encoder
+            jobs = [{**common, "kind": "shared", "train": sub_policy_config(cfg, names[0]),
+                     "out": str(out / "sub" / names[0]), "sub_root": str(out / "sub")}]
+        else:
+            jobs = [{**common, "kind": "train", "train": sub_policy_config(cfg, n), "out": str(out / "sub" / n),
+                     "steady": False} for n in names]
+        _map(cfg, jobs, log, "sub-policies", options)
         if not library.exists():
-            SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names}).save(library)
+            SubPolicyLibrary.from_runs({n: out / "sub" / n for n in names},
+                                       shared_encoder=cfg.shared_encoder).save(library)
     log(stage("source policies"))
     jobs = []
     sources = {source_method(m) for m in cfg.methods}
