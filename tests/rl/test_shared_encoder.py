@@ -130,12 +130,12 @@ def test_library_round_trips_and_encodes_once(tmp_path):
 def test_short_tiny_training_improves_every_subreward(tmp_path):
     """Round-robin training of the three tiny partial games raises each sub-reward over its random start.
 
-    A sub-reward's samples are its per-game, per-step values; the first and the last 4 of 40 rounds give 512 each
-    (4 games x 32 steps x 4 rounds). The last window's mean must beat the first's by 3 standard errors of the
-    difference (Welch: sqrt(var_first / 512 + var_last / 512)), a one-sided 0.13 % false-pass rate if training
+    A sub-reward's samples are its per-game, per-step values; the first and the last 6 of 48 rounds give 1536 each
+    (8 games x 32 steps x 6 rounds). The last window's mean must beat the first's by 3 standard errors of the
+    difference (Welch: sqrt(var_first / 1536 + var_last / 1536)), a one-sided 0.13 % false-pass rate if training
     did nothing."""
     base = _cfgs(total_steps=10**9)
-    cfgs = {n: apply_overrides(c, ["ppo.rollout_steps=32", "ppo.lr=2e-3"]) for n, c in base.items()}
+    cfgs = {n: apply_overrides(c, ["ppo.num_envs=8", "ppo.rollout_steps=32", "ppo.lr=2e-3"]) for n, c in base.items()}
     g = SharedEncoderTraining(cfgs, tmp_path)
     vals: dict[str, list[np.ndarray]] = {n: [] for n in cfgs}
     for n, tr in g.trainers.items():
@@ -147,13 +147,16 @@ def test_short_tiny_training_improves_every_subreward(tmp_path):
             return r
 
         tr._sub_reward = counting
-    rounds, window = 40, 4 * 32
+    rounds, window = 48, 8 * 32 * 6
     g.train(max_rounds=rounds)
+    gains = {}
     for n in cfgs:
         v = np.concatenate(vals[n])
-        first, last = v[: window * 4], v[-window * 4 :]
+        first, last = v[:window], v[-window:]
         se = np.sqrt(first.var(ddof=1) / first.size + last.var(ddof=1) / last.size)
-        assert last.mean() - first.mean() > 3 * se, (n, first.mean(), last.mean(), se)
+        print(n, first.mean(), last.mean(), se)
+        gains[n] = (last.mean() - first.mean()) / se
+    assert all(z > 3 for z in gains.values()), gains
 
 
 def test_reproduction_trains_its_subpolicies_on_one_encoder_by_default(tmp_path):
