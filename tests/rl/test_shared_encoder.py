@@ -154,7 +154,6 @@ def test_short_tiny_training_improves_every_subreward(tmp_path):
         v = np.concatenate(vals[n])
         first, last = v[:window], v[-window:]
         se = np.sqrt(first.var(ddof=1) / first.size + last.var(ddof=1) / last.size)
-        print(n, first.mean(), last.mean(), se)
         gains[n] = (last.mean() - first.mean()) / se
     assert all(z > 3 for z in gains.values()), gains
 

@@ -299,7 +299,8 @@ def _sub_policy(name: str) -> TrainConfig:
     g = _agent_game()
     g = g.replace(blue=replace(g.blue, n_ground=n_blue), red=replace(g.red, n_ground=n_red),
                   map=replace(g.map, asymmetric=SUB_POLICY_ASYMMETRIC))
-    # scouting is navigation to the enemy flag: the attack potential speeds it up without changing its optimum
+    # scouting is navigation to the enemy flag: the attack potential (path length to the enemy flag, not in Table
+    # 4.1) speeds it up without changing its optimum (potential-based); its measured effect is in docs/hierarchy.md
     shaping = ShapingConfig(attack=1.0) if name == "scout" else ShapingConfig()
     return TrainConfig(game=g, opponents=red, sub_reward=sub, ppo=FAST_PPO, shaping=shaping, total_steps=1_000_000)
 
