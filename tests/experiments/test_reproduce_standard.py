@@ -87,7 +87,8 @@ def test_a_reproduction_cut_off_mid_run_resumes_to_the_uninterrupted_report(tmp_
     log: list[str] = []
     again = rp.reproduce(cfg, out, log=log.append)
     assert resumed == ["source/confidence-r0"]  # the cut run went on from its checkpoint, the others did not rerun
-    assert sum("skipped (finished)" in line for line in log) == 4
+    # finished and skipped: the one shared-encoder sub-policy job and the PPO source
+    assert sum("skipped (finished)" in line for line in log) == 2
     assert {p: p.stat().st_mtime_ns for p in finished} == finished
     assert all(p.stat().st_mtime_ns == t for p, t in stamps.items() if "confidence-r0" not in str(p))
     assert calls["source/confidence-r0"] == 3  # the cut chunk, then the rest after the resume

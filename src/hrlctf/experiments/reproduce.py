@@ -139,7 +139,8 @@ class ReproduceConfig:
 #: game's rules, 4 v 4 and its heuristic pool, on a 12x12 field with 100-step games, two worker processes: about
 #: 3.5x cheaper per step than 20x20, see docs/hierarchy.md); ``standard`` the thesis game itself (the ``thesis``
 #: preset: 20x20, 200 steps, bias 2, 4 v 4) with 4 source and 4 adaptation replicates, sources trained to steady
-#: state, adaptation curves long and smooth enough to measure tau and sigma (a CPU job of hours, resumable);
+#: state, adaptation curves long and smooth enough to measure tau and sigma (a CPU job of days on 2 cores, resumable;
+#: docs/hierarchy.md gives the estimate);
 #: ``paper`` the thesis's budgets and network (a GPU or cluster job).
 SCALES: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(game="tiny", frame_stack=1, sub_steps=1024, source_steps=2048, adapt_episodes=24,
@@ -426,7 +427,10 @@ def _figures(cfg: ReproduceConfig, out: Path, rows: list[dict[str, Any]]) -> lis
                if "ppo" in cfg.methods else None)
         made.append(fg.plot_usage(out / "source" / f"{hcs[0]}-r0" / "progress.csv",
                                   out / "adapt" / hcs[0] / t0 / "r0" / "progress.csv", rep / "fig4_7_usage.png",
-                                  f"{_TITLE[hcs[0]]}: sub-policy usage, target {t0}", ppo=ppo))
+                                  f"{_TITLE[hcs[0]]}: sub-policy usage, target {t0}", ppo=ppo,
+                                  hc_runs={_TITLE[m]: (out / "source" / f"{m}-r0" / "progress.csv",
+                                                       out / "adapt" / m / t0 / "r0" / "progress.csv")
+                                           for m in hcs[1:]}))
     return [f for f in made if f is not None]
 
 
