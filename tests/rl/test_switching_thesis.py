@@ -101,14 +101,14 @@ CONFIDENT = (float(np.log(0.96 * 2 / 0.04)), 0.0, 0.0)  # p = (0.96, 0.02, 0.02)
 
 
 def test_an_untrained_hc_holds_its_option_for_long_segments_on_the_thesis_game():
-    # the default rule (confidence, c_max 0.5, constant threshold): an untrained HC's confidence is ~0, far
+    # the default rule (confidence, c_max 0.6, constant threshold): an untrained HC's confidence is ~0, far
     # below c_max, so it decides only at its episode's first step; today's code switched every ~1.5 steps
     rec = _segments(HCConfig())
     assert rec.segment_length() >= 10.0
 
 
 def test_a_confident_hc_decides_every_step():
-    assert confidence(np.array([0.96, 0.02, 0.02])) == pytest.approx(0.822, abs=1e-3)  # >= c_max = 0.5
+    assert confidence(np.array([0.96, 0.02, 0.02])) == pytest.approx(0.822, abs=1e-3)  # >= c_max = 0.6
     rec = _segments(HCConfig(), CONFIDENT)
     assert rec.segment_length() == 1.0  # today's code: every second step (u stays at the floor-adjusted bar)
 

@@ -146,7 +146,7 @@ SCALES: dict[str, ReproduceConfig] = {
     "tiny": ReproduceConfig(game="tiny", frame_stack=1, sub_steps=1024, source_steps=2048, adapt_episodes=24,
                             replicates=2, curve_window=8, curve_every=4, steady_window=16, num_envs=8),
     "quick": ReproduceConfig(game_overrides=("map.height=12", "map.width=12", "max_steps=100"), sub_steps=150_000,
-                             source_steps=600_000, source_min_steps=250_000, steady_window=1024, adapt_episodes=384,
+                             source_steps=500_000, source_min_steps=250_000, steady_window=512, adapt_episodes=384,
                              rollout_steps=32, workers=2),
     "standard": ReproduceConfig(sub_steps=500_000, source_steps=5_000_000, source_min_steps=1_000_000,
                                 steady_window=1024, adapt_episodes=2560, replicates=4, source_replicates=4,

@@ -167,7 +167,7 @@ class Confidence(SwitchRule):
 
     name = "confidence"
 
-    def __init__(self, c_max: float = 0.5, c_delta: float = 0.0) -> None:
+    def __init__(self, c_max: float = 0.6, c_delta: float = 0.0) -> None:
         self.c_max = _check_unit("c_max", c_max)
         self.c_delta = _check_unit("c_delta", c_delta)
 
@@ -244,7 +244,7 @@ def make_rule(name: str, **kwargs: Any) -> SwitchRule:
 #: Each rule's own ``HCConfig`` parameters and their defaults: a parameter of one rule set away from its default
 #: under another rule is refused (it would be silently ignored).
 _RULE_FIELDS: dict[str, dict[str, float]] = {
-    "confidence": {"c_max": 0.5, "c_delta": 0.0},
+    "confidence": {"c_max": 0.6, "c_delta": 0.0},
     "confidence-code": {"code_c_delta": 0.01, "c_floor": 0.10},
 }
 #: ``hc.c_delta`` of configs written before the ``confidence-code`` rule existed (then the default of every rule):
@@ -276,7 +276,7 @@ class HCConfig:
     library: str = ""
     switching: str = "confidence"
     fixed_steps: int = 4
-    c_max: float = 0.5
+    c_max: float = 0.6
     c_delta: float = 0.0
     code_c_delta: float = 0.01
     c_floor: float = 0.10
