@@ -16,7 +16,8 @@ from hrlctf.experiments import reproduce as rp  # noqa: E402
 from hrlctf.game.config import ConfigError  # noqa: E402
 from hrlctf.rl.trainer import Trainer  # noqa: E402
 
-QUICK_TOML = Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "reproduce-quick" / "reproduce.toml"
+QUICK_TOML = (Path(__file__).resolve().parents[2] / "benchmarks" / "results" / "reproduce-quick-2026-12-14"
+              / "reproduce.toml")
 
 
 def test_the_standard_scale_is_the_thesis_game_with_four_replicates_of_everything():

@@ -23,7 +23,7 @@ __all__ = ["PRETRAINED", "export_policy", "pretrained_path"]
 
 #: Shipped policy name -> (file in ``hrlctf/pretrained``, description).
 PRETRAINED: dict[str, tuple[str, str]] = {
-    "hrl": ("quick-confidence-hc.pt", "confidence-switching HC over attack / scout / defend sub-policies"),
+    "hrl": ("quick-confidence-hc.pt", "HC over attack / scout / defend sub-policies, confidence-code switching"),
     "hrl-fixed": ("quick-fixed-hc.pt", "fixed-step (4) HC over the same sub-policies"),
     "ppo": ("quick-ppo.pt", "flat PPO"),
 }
