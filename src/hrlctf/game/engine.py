@@ -120,6 +120,8 @@ class Engine:
         self._reset_scratch: np.ndarray | None = None
         self._phase_out: dict[tuple[int, int], StepResult] = {}
         self.movers = phase_movers(cfg)
+        team = UnitLayout.from_config(cfg).team
+        self._phase_teams = [tuple(t for t in (0, 1) if bool(m[team == t].any())) for m in self.movers]
 
     # ---------------------------------------------------------------- map pool
     def set_pool(self, pool: MapPool | MapBank) -> None:
@@ -221,8 +223,7 @@ class Engine:
 
     def phase_teams(self, phase: int) -> tuple[int, ...]:
         """The teams (0 blue, 1 red) with units that move in decision phase ``phase`` (0 = every team)."""
-        team = UnitLayout.from_config(self.cfg).team
-        return tuple(t for t in (0, 1) if bool(self.movers[phase][team == t].any()))
+        return self._phase_teams[phase]
 
     def step_args(self, state: GameState, actions: np.ndarray, out: StepResult,
                   scratch: tuple[np.ndarray, ...] | None = None) -> tuple:
