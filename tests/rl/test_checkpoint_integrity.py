@@ -39,13 +39,19 @@ FLIPS = 200
 
 #: The shipped policies before they were re-saved with their digest: the SHA-256 of the old file (no zip comment)
 #: and a fingerprint of every tensor and value they hold (:func:`fingerprint`).
+# The shipped files as sealed: (SHA-256 of the file without its digest, fingerprint of the whole checkpoint,
+# fingerprint of everything but its config and provenance). quick-confidence-hc.pt's config was re-saved on
+# 2026-12-21 to name the rule it was trained under (confidence-code); its weights are the 2026-12-14 ones.
 PRETRAINED_BEFORE = {
-    "quick-confidence-hc.pt": ("bc4fc7822ad5d4389015c584e0b459abfae53b25344f6ece3884b01bdc5ffad4",
-                               "f4c1f96e2c1ef9f7c3655b8a2c6957358262d42f814671c0658ebf08e62fdb05"),
+    "quick-confidence-hc.pt": ("df0b3c5cc2ca55e043b2a51c4bf86cfadf1edc3714d925d2287488945a966336",
+                               "b67b60ee598c983cc3ddd1d157b529bd3cb1de0c5991888d4841a8b01aef967f",
+                               "dfdeabf733a2c33e4523afe635d16b40c0ee3ec1fcb83db338e1bffc7065ceec"),
     "quick-fixed-hc.pt": ("f5520d1b33ab2a4378a69bc380778e2b590f42d6668ea769e29e260aeb3aca1f",
-                          "65f1115012b5bc94cce20279d16fbdeef13f04978ebe1f1f5ae2f769a8830481"),
+                          "65f1115012b5bc94cce20279d16fbdeef13f04978ebe1f1f5ae2f769a8830481",
+                          "ddff302d6cd773d98ff68f9a4eca5223e801a8c069220f946f443aca348bb873"),
     "quick-ppo.pt": ("df28523cfffa97814c91402337ededc2d5f7030f9773c3bf7c8d0c20e302d0b4",
-                     "b39028cf628a5d44d016538d714376fef74fbd454fb795a76cbab8388b848eb1"),
+                     "b39028cf628a5d44d016538d714376fef74fbd454fb795a76cbab8388b848eb1",
+                     "3c1e64299e9b5b28bcecb4e8da4fde34fd9be14856c3adbf288f3fc662b0574f"),
 }
 
 
@@ -225,8 +231,9 @@ def test_the_shipped_policies_are_sealed_and_hold_the_same_tensors_bit_for_bit(n
     assert is_sealed(data) and verify(data)
     comment = len(PREFIX) + 64
     before = data[:-comment - 2] + struct.pack("<H", 0)  # the file as it was, without the digest
-    file_hash, tensors = PRETRAINED_BEFORE[name]
+    file_hash, whole, weights = PRETRAINED_BEFORE[name]
     assert hashlib.sha256(before).hexdigest() == file_hash
     ck = load_checkpoint(path, kind=torch.load(path, weights_only=True)["format"])
-    assert fingerprint(ck) == tensors
+    assert fingerprint(ck) == whole
+    assert fingerprint({k: v for k, v in ck.items() if k not in ("config", "provenance")}) == weights
     assert re.fullmatch(rb"hrlctf-sha256:[0-9a-f]{64}", data[-comment:])
