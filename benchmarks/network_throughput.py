@@ -38,6 +38,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from _common import cpu_features, matmul_rate
 from hrlctf.rl.networks import ActorCritic, NetConfig, build_network, param_count
 
 OBS_SHAPE = (36, 39, 39)
@@ -45,28 +46,6 @@ N_ACTIONS = 5
 PRESETS = ("compact", "thesis")
 METRICS = {"fwd64": 64, "fwd1024": 1024, "train256": 256}
 MODES = {"fp32": (False, False), "bf16": (False, True), "compile-fp32": (True, False), "compile-bf16": (True, True)}
-
-
-def _cpu_features() -> dict[str, bool | str]:
-    feats: dict[str, bool | str] = {"capability": torch.backends.cpu.get_cpu_capability()}
-    for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"):
-        fn = getattr(torch.cpu, name, None)
-        if fn is not None:
-            feats[name.strip("_").removeprefix("is_").removesuffix("_supported")] = bool(fn())
-    return feats
-
-
-def matmul_ceiling(n: int, dtype: torch.dtype, seconds: float) -> float:
-    """FLOP/s of an ``n x n`` matmul in ``dtype`` (at least one timed product after a warm-up)."""
-    a, b = torch.randn(n, n).to(dtype), torch.randn(n, n).to(dtype)
-    torch.mm(a[:256, :256], b[:256, :256])
-    reps, t0 = 0, time.perf_counter()
-    while True:
-        torch.mm(a, b)
-        reps += 1
-        dt = time.perf_counter() - t0
-        if dt >= seconds:
-            return 2.0 * n**3 * reps / dt
 
 
 def _make_runner(net: ActorCritic, model: Callable, metric: str, bf16: bool) -> Callable[[], None]:
@@ -193,9 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     do_compile = (not args.quick) if args.compile is None else args.compile
     t_start = time.perf_counter()
 
-    feats = _cpu_features()
-    fp32_peak = matmul_ceiling(n_ceil, torch.float32, 1.0)
-    bf16_peak = matmul_ceiling(n_ceil, torch.bfloat16, 1.0)
+    feats = cpu_features()
+    fp32_peak = matmul_rate(n_ceil, torch.float32, 1.0, tries=1)
+    bf16_peak = matmul_rate(n_ceil, torch.bfloat16, 1.0, tries=1)
     print(f"CPU: {feats}; threads {torch.get_num_threads()}")
     print(f"matmul {n_ceil}^2 ceilings: fp32 {fp32_peak / 1e9:,.0f} GFLOP/s, bf16 {bf16_peak / 1e9:,.0f} GFLOP/s")
 
@@ -237,8 +216,8 @@ def main(argv: list[str] | None = None) -> int:
             samples[mode, p, m].append(_burst(fn, METRICS[m], seconds))
     for (mode, p, m), v in samples.items():
         results[mode][p][m] = {"best": max(v), "median": statistics.median(v), "all": v}
-    fp32_peak = max(fp32_peak, matmul_ceiling(n_ceil, torch.float32, 1.0))
-    bf16_peak = max(bf16_peak, matmul_ceiling(n_ceil, torch.bfloat16, 1.0))
+    fp32_peak = max(fp32_peak, matmul_rate(n_ceil, torch.float32, 1.0, tries=1))
+    bf16_peak = max(bf16_peak, matmul_rate(n_ceil, torch.bfloat16, 1.0, tries=1))
     print(
         f"matmul {n_ceil}^2 ceilings (best of start and end): fp32 {fp32_peak / 1e9:,.0f} GFLOP/s, "
         f"bf16 {bf16_peak / 1e9:,.0f} GFLOP/s"

@@ -8,6 +8,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from torch.nn.attention import SDPBackend, sdpa_kernel  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from hrlctf.game.config import ConfigError  # noqa: E402
@@ -145,7 +146,8 @@ def test_flops_hand_counted():
 @pytest.mark.parametrize("shape", [(36, 39, 39), (36, 13, 13)])
 def test_flops_match_torch_flop_counter(preset, shape):
     net = build_network(NetConfig(preset=preset), shape, 5)
-    with FlopCounterMode(display=False) as counter, torch.no_grad():
+    # the fused CPU attention kernel has no FLOP formula in torch's counter; its math form is counted
+    with sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter, torch.no_grad():
         net(_obs(2, shape))
     assert counter.get_total_flops() == 2 * net.flops_per_sample()
 

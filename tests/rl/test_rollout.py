@@ -48,12 +48,18 @@ def check_rollout(tr: Trainer, seen: list[torch.Tensor]) -> None:
     buf = tr.buf_obs
     t_n, b_n = tr.cfg.ppo.rollout_steps, tr.cfg.ppo.num_envs * tr.n_agents
     assert len(seen) == t_n
-    for t in range(t_n):
-        assert torch.equal(buf.step_obs(t), seen[t]), t
-    want = torch.stack(seen).reshape(t_n * b_n, *tr.obs_shape)
+    for t in range(t_n):  # the policy saw them as float32 (from the buffer) on the CPU
+        assert torch.equal(buf.step_obs(t).to(seen[t].dtype), seen[t]), t
+    want = torch.stack(seen).reshape(t_n * b_n, *tr.obs_shape).to(torch.uint8)
     order = torch.from_numpy(np.random.default_rng(0).permutation(t_n * b_n))
     assert torch.equal(buf.gather(order), want[order])
     assert torch.equal(buf.gather(order[:7]), want[order[:7]])  # a minibatch
+    out = torch.full((t_n * b_n * want[0].numel(),), -1.0)
+    for take in (order, order[:7]):  # straight into a reused float buffer, channels last
+        got = buf.gather_float(take, out)
+        assert got.dtype == torch.float32 and got.is_contiguous(memory_format=torch.channels_last)
+        assert torch.equal(got, want[take].float())
+    assert all(x.dtype == torch.float32 and x.is_contiguous(memory_format=torch.channels_last) for x in seen)
 
 
 @settings(max_examples=5, deadline=None)
@@ -92,7 +98,8 @@ def test_frame_stack_one_is_one_slot_per_step():
     assert sum(resets) > 0
     check_rollout(tr, seen)
     t_n, b_n = tr.cfg.ppo.rollout_steps, tr.cfg.ppo.num_envs * tr.n_agents
-    assert tuple(tr.buf_obs.frames.shape) == (t_n, b_n, *tr.obs_shape)
+    c, h, w = tr.obs_shape
+    assert tuple(tr.buf_obs.frames.shape) == (t_n, b_n, h, w, c)  # channels last
     assert (tr.buf_obs.slots[..., 0] == torch.arange(t_n)[:, None]).all()
 
 
@@ -102,7 +109,7 @@ def test_the_buffer_holds_k_minus_one_plus_t_frames_per_stream(k):
     t_n, b_n = 12, tr.cfg.ppo.num_envs * tr.n_agents
     kc, h, w = tr.obs_shape
     frames = tr.buf_obs.frames
-    assert tuple(frames.shape) == (k - 1 + t_n, b_n, kc // k, h, w)
+    assert tuple(frames.shape) == (k - 1 + t_n, b_n, h, w, kc // k)
     assert frames.dtype == torch.uint8
     assert frames.nbytes == (k - 1 + t_n) * b_n * (kc // k) * h * w  # a stacked buffer: k * t_n frames per stream
     assert tr.buf_obs.nbytes == frames.nbytes + t_n * b_n * k * 8  # plus the int64 slot indices
@@ -133,6 +140,21 @@ def test_frame_rollout_matches_a_reference_frame_stack(k, steps, streams, data):
         assert torch.equal(buf.step_obs(t), want_t[t])
     idx = np.arange(steps * streams)[::-1].copy()
     assert torch.equal(buf.gather(idx), want_t.reshape(-1, k * c, h, w)[torch.from_numpy(idx)])
+    before = torch.get_num_threads()
+    for threads in (1, 2):  # numba's serial and parallel copies
+        torch.set_num_threads(threads)
+        try:
+            got = buf.gather_float(idx, torch.empty(idx.size * k * c * h * w + 5))
+        finally:
+            torch.set_num_threads(before)
+        assert torch.equal(got, want_t.reshape(-1, k * c, h, w)[torch.from_numpy(idx)].float())
+
+
+def test_gather_float_refuses_a_buffer_it_cannot_fill():
+    buf = FrameRollout(2, 2, 2, (4, 3, 3))
+    for bad in (torch.empty(10), torch.empty(8 * 36, dtype=torch.float64), torch.empty(16 * 36)[::2]):
+        with pytest.raises(ValueError, match="contiguous float32 tensor of at least 144 elements"):
+            buf.gather_float(np.arange(4), bad)
 
 
 def test_rejects_channels_that_do_not_stack():

@@ -8,6 +8,10 @@ thesis-sized observations in fp32 and under bf16 autocast, and bf16 is chosen on
 :data:`BF16_MIN_SPEEDUP` times faster. The result is cached per machine in ``precision.json`` (key: the device's
 name and the torch version) in ``$HRLCTF_CACHE`` or ``~/.cache/hrlctf``, written atomically; an unreadable or
 corrupt cache is measured again and rewritten.
+
+:func:`keep_freed_memory` makes glibc's allocator keep the memory torch frees for reuse instead of handing each
+large block back to the kernel and faulting it in again on the next allocation (the trainer calls it when it
+runs on the CPU; ``HRLCTF_MALLOC=system`` leaves the allocator as it is).
 """
 
 from __future__ import annotations
@@ -25,8 +29,8 @@ import torch
 
 from ..atomic_file import atomic_file
 
-__all__ = ["resolve_device", "use_bf16", "bf16_supported", "measure_bf16_speed", "auto_precision", "device_key",
-           "precision_cache_path", "BF16_MIN_SPEEDUP"]
+__all__ = ["keep_freed_memory", "resolve_device", "use_bf16", "bf16_supported", "measure_bf16_speed",
+           "auto_precision", "device_key", "precision_cache_path", "BF16_MIN_SPEEDUP"]
 
 #: How much faster (steps/s ratio) bf16 autocast must measure than fp32 for ``precision = "auto"`` to pick it.
 BF16_MIN_SPEEDUP = 1.3
@@ -37,6 +41,29 @@ _OBS = (36, 39, 39)
 _BATCH = 8
 #: Measuring stops once this many seconds have passed (after one warm-up and one timed step of each).
 _BUDGET_S = 0.4
+
+
+_KEPT = False
+
+
+def keep_freed_memory() -> bool:
+    """Under glibc, serve every allocation from the heap (``M_MMAP_MAX = 0``) and never trim the heap's top
+    (``M_TRIM_THRESHOLD`` at its maximum), so the large tensors a training step allocates and frees are reused
+    rather than mapped and zero-filled anew each time; the process keeps its peak memory. Once per process; a
+    no-op (False) off glibc or with ``HRLCTF_MALLOC=system``. Returns whether the settings are in force."""
+    global _KEPT
+    if _KEPT or os.environ.get("HRLCTF_MALLOC", "") == "system" or platform.system() != "Linux" \
+            or platform.libc_ver()[0] != "glibc":
+        return _KEPT
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    m_trim_threshold, m_mmap_max = -1, -4  # <malloc.h>
+    _KEPT = bool(libc.mallopt(m_mmap_max, 0)) and bool(libc.mallopt(m_trim_threshold, ctypes.c_int(2**31 - 1)))
+    return _KEPT
 
 
 def resolve_device(name: str) -> torch.device:

@@ -112,9 +112,9 @@ class NonLocalBlock(nn.Module):
     For a feature map ``x`` of ``channels`` channels at N = H*W positions: ``q, k, v`` are 1x1 convolutions of
     ``x`` (``hidden`` channels each), ``y = softmax(q k^T / sqrt(hidden)) v`` and ``z = x + W_z y``, with ``W_z``
     a 1x1 convolution back to ``channels`` (residual). The 1x1 convolutions are applied as linear layers over
-    the positions: ``qkv`` (query, key and value fused) and ``out`` (``W_z``). On CUDA the attention uses
-    :func:`torch.nn.functional.scaled_dot_product_attention` (fused kernels); elsewhere, and whenever the map is
-    requested, it is computed explicitly (measured faster than the fused CPU kernel at these sizes).
+    the positions: ``qkv`` (query, key and value fused) and ``out`` (``W_z``). The attention runs in
+    :func:`torch.nn.functional.scaled_dot_product_attention` (fused kernels on CPU and CUDA, which never hold the
+    ``N x N`` map); only when the map is requested is it computed explicitly. The two agree to float rounding.
     """
 
     def __init__(self, channels: int, hidden: int) -> None:
@@ -134,7 +134,7 @@ class NonLocalBlock(nn.Module):
         q, k, v = self.qkv(tokens).split(self.hidden, dim=-1)
         scale = 1.0 / math.sqrt(self.hidden)
         attn = None
-        if return_attention or not x.is_cuda:
+        if return_attention:
             attn = torch.softmax((q * scale) @ k.transpose(1, 2), dim=-1)
             y = attn @ v
         else:

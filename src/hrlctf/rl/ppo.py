@@ -8,6 +8,7 @@ step's reward before calling :func:`gae` (bootstrap on truncation, not on termin
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -146,24 +147,40 @@ def action_log_probs(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch
 
 
 def ppo_epochs(valid: np.ndarray, loss_of: Callable[[torch.Tensor], PPOLoss], opt: torch.optim.Optimizer,
-               clip: Callable[[], None], ppo: PPOConfig, rng: np.random.Generator) -> dict[str, list[float]]:
+               clip: Callable[[], None], ppo: PPOConfig, rng: np.random.Generator,
+               times: dict[str, float] | None = None) -> dict[str, list[float]]:
     """``ppo.epochs`` passes over the sample indices ``valid`` in minibatches shuffled by ``rng``: ``loss_of(mb)``,
     backward, ``clip()``, an optimiser step; stops early past ``ppo.target_kl``. Returns the loss statistics
-    (``policy``, ``value``, ``entropy``, ``approx_kl``, ``clip_fraction``: one entry per minibatch)."""
+    (``policy``, ``value``, ``entropy``, ``approx_kl``, ``clip_fraction``: one entry per minibatch). ``times``, when
+    given, gets the seconds spent in the loss (``forward``), in ``backward`` and in clipping and the optimiser step
+    (``optimizer``) added to its entries."""
     stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
-    for _ in range(ppo.epochs):
-        order = rng.permutation(valid)
-        for start in range(0, len(order), ppo.minibatch):
-            loss = loss_of(torch.from_numpy(order[start:start + ppo.minibatch]))
-            opt.zero_grad(set_to_none=True)
-            loss.total.backward()
-            clip()
-            opt.step()
-            for k in stats:
-                stats[k].append(getattr(loss, k))
-            if ppo.target_kl and loss.approx_kl > ppo.target_kl:
-                return stats
-    return stats
+    clock = time.perf_counter
+    spent = {"forward": 0.0, "backward": 0.0, "optimizer": 0.0}
+    try:
+        for _ in range(ppo.epochs):
+            order = rng.permutation(valid)
+            for start in range(0, len(order), ppo.minibatch):
+                t0 = clock()
+                loss = loss_of(torch.from_numpy(order[start:start + ppo.minibatch]))
+                t1 = clock()
+                opt.zero_grad(set_to_none=True)
+                loss.total.backward()
+                t2 = clock()
+                clip()
+                opt.step()
+                spent["forward"] += t1 - t0
+                spent["backward"] += t2 - t1
+                spent["optimizer"] += clock() - t2
+                for k in stats:
+                    stats[k].append(getattr(loss, k))
+                if ppo.target_kl and loss.approx_kl > ppo.target_kl:
+                    return stats
+        return stats
+    finally:
+        if times is not None:
+            for k, v in spent.items():
+                times[k] = times.get(k, 0.0) + v
 
 
 def schedule_lr(opt: torch.optim.Optimizer, base_lr: float, schedule: str, global_step: int,

@@ -20,15 +20,15 @@ Run folder layout: ``config.toml`` (resolved config), ``meta.json`` (package and
 ``keep_checkpoints`` periodic checkpoints, to evaluate the run at several points). ``total_steps`` is rounded up
 to whole iterations (:attr:`Trainer.planned_steps`).
 
-The rollout buffer stores each observation frame once (:class:`~hrlctf.rl.rollout.FrameRollout`: ``k - 1 + T``
-frames per stream and per step the slots of its ``k`` stacked frames) and rebuilds the stacked observations for
-the PPO minibatches, bit for bit what the policy saw. Rollouts start fresh every iteration (the first step's
-stack comes whole from the current observation), so the buffer is not part of the checkpoint.
+The rollout buffer stores each frame once (:class:`~hrlctf.rl.rollout.FrameRollout`) and rebuilds the stacks, bit
+for bit what the policy saw; on the CPU both the policy's step input and the minibatches come from it as float32
+in reused buffers. Rollouts start fresh every iteration, so the buffer is not part of the checkpoint.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import platform
 import time
 from pathlib import Path
@@ -46,7 +46,7 @@ from .after_death import dead_take_team_values, stream_ends
 from .checkpoint import CHECKPOINT_FILE, CheckpointError, keep_history, open_run, remove_leftovers, save_checkpoint
 from .checkpoint_state import check_trainer_state, restoring
 from .config import KEEP_CHECKPOINTS, TrainConfig
-from .device import resolve_device, use_bf16
+from .device import keep_freed_memory, resolve_device, use_bf16
 from .hierarchy import HierarchicalActor, SubPolicyLibrary
 from .kickstart import Kickstart
 from .networks import ActorCritic, build_network
@@ -82,12 +82,6 @@ CSV_FIELDS = (
 )
 
 
-
-def _buffer(name: str) -> property:
-    """The trainer's name ``buf_<name>`` for the rollout buffer :attr:`RolloutBuffers.<name>`."""
-    return property(lambda self: getattr(self.rollout, name), doc=f"The rollout's ``{name}`` buffer.")
-
-
 class Trainer:
     """PPO on a :class:`TrainConfig`. ``out`` is the run folder (None: no files written).
 
@@ -110,21 +104,14 @@ class Trainer:
     and that optimiser's state). :attr:`stats` (:class:`~hrlctf.rl.rollout_stats.RolloutStats`) is always there.
     """
 
-    buf_obs = _buffer("obs")
-    buf_act = _buffer("act")
-    buf_logp = _buffer("logp")
-    buf_val = _buffer("val")
-    buf_rew = _buffer("rew")
-    buf_done = _buffer("done")
-    buf_mask = _buffer("mask")
-    buf_start = _buffer("start")
-
     def __init__(self, cfg: TrainConfig, out: str | Path | None = None, *, env: Any | None = None,
                  _resuming: bool = False, _library: SubPolicyLibrary | None = None):
         self.cfg = cfg
         self.out = Path(out) if out is not None else None
         torch.manual_seed(cfg.seed)
         self.device = resolve_device(cfg.device)
+        if self.device.type == "cpu":
+            keep_freed_memory()
         self.bf16 = use_bf16(cfg.precision, self.device)
         p = cfg.ppo
         #: Whether the sub-policies are fine-tuned (``hc.finetune``; implies an HC run).
@@ -265,11 +252,14 @@ class Trainer:
         buf = self.rollout
         self.stats.begin()
         reset = None  # the streams whose game the previous step reset (their stack restarts)
+        step_in = torch.empty(n * a_n * math.prod(self.obs_shape)) if self.device.type == "cpu" else None
         for t in range(p.rollout_steps):
             alive = self._alive_now()
             phi0 = self._potential(self.base.state, self.cfg.shaping) if self.cfg.shaping.enabled else None
             obs_t = torch.from_numpy(self.obs).reshape(n * a_n, *self.obs_shape)
             buf.obs.store(t, obs_t, reset)
+            if step_in is not None:  # the stacks as float32 from the stored frames, in one reused buffer
+                obs_t = buf.obs.gather_float(torch.arange(t * n * a_n, (t + 1) * n * a_n), step_in)
             t0 = time.perf_counter()
             act, logp, val, env_act = self._act(t, obs_t, alive)
             if self.kickstart is not None:  # its advice in the state the policy acts in
@@ -405,8 +395,10 @@ class Trainer:
         t0 = time.perf_counter()
         if self.kickstart is not None:
             self.kickstart.begin_update(self.global_step)
-        stats = ppo_epochs(valid, self._loss_fn(adv.reshape(-1), b_ret), self.opt, self._clip_grads, p, self.np_rng)
-        out = mean_stats(stats)
+        times: dict[str, float] = {}  # the update's split: loss forward, backward, clipping and optimiser
+        stats = ppo_epochs(valid, self._loss_fn(adv.reshape(-1), b_ret), self.opt, self._clip_grads, p, self.np_rng,
+                           times)
+        out = mean_stats(stats) | {f"time_update_{k}_s": v for k, v in times.items()}
         out["explained_variance"] = explained_variance(b_val[m], b_ret[m]) if m.any() else float("nan")
         out["lr"] = self.opt.param_groups[0]["lr"]
         if self.kickstart is not None:
@@ -424,9 +416,13 @@ class Trainer:
         p, buf, dev = self.cfg.ppo, self.rollout, self.device
         b_act, b_logp = buf.act.reshape(-1), buf.logp.reshape(-1)
 
+        cpu = dev.type == "cpu"  # then every minibatch's stacks go straight into one reused float buffer
+        mb_obs = torch.empty(min(p.minibatch, buf.act.numel()) * math.prod(self.obs_shape)) if cpu else None
+
         def loss_of(mb: torch.Tensor) -> PPOLoss:
+            x = buf.obs.gather(mb).to(dev, non_blocking=True) if mb_obs is None else buf.obs.gather_float(mb, mb_obs)
             with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=self.bf16):
-                logits, value = self.forward(buf.obs.gather(mb).to(dev, non_blocking=True))
+                logits, value = self.forward(x)
             logits, value = logits.float(), value.float()
             logp_all, new_logp, entropy = action_log_probs(logits, b_act[mb].to(dev))
             loss = ppo_loss(new_logp, b_logp[mb].to(dev), b_adv[mb].to(dev), value, b_ret[mb].to(dev), entropy,
@@ -595,3 +591,8 @@ class Trainer:
         else:
             tr.run_id = run_id
         return tr
+
+
+for _name in ("obs", "act", "logp", "val", "rew", "done", "mask", "start"):  # buf_obs, ...: RolloutBuffers.<name>
+    setattr(Trainer, f"buf_{_name}", property(lambda self, n=_name: getattr(self.rollout, n),
+                                              doc=f"The rollout's ``{_name}`` buffer."))
