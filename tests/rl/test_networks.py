@@ -146,6 +146,7 @@ def test_flops_hand_counted():
 @pytest.mark.parametrize("shape", [(36, 39, 39), (36, 13, 13)])
 def test_flops_match_torch_flop_counter(preset, shape):
     net = build_network(NetConfig(preset=preset), shape, 5)
+    net._pre = net.pre.forward  # the layers as the count defines them (not the dense convolution the thesis net runs)
     # the fused CPU attention kernel has no FLOP formula in torch's counter; its math form is counted
     with sdpa_kernel(SDPBackend.MATH), FlopCounterMode(display=False) as counter, torch.no_grad():
         net(_obs(2, shape))
@@ -239,3 +240,23 @@ def test_state_dict_round_trip():
     b.load_state_dict(a.state_dict())
     obs = _obs(2, shape)
     torch.testing.assert_close(a(obs), b(obs))
+
+
+@pytest.mark.parametrize("shape", [(36, 39, 39), (9, 3, 3)])  # the thesis game, and a map padded for one output
+def test_the_thesis_separable_convolution_runs_as_the_dense_one_it_equals(shape):
+    torch.manual_seed(3)
+    net = build_network(NetConfig(preset="thesis"), shape, 5)
+    for m in (net.pre.conv1_depthwise, net.pre.conv1_pointwise):
+        torch.nn.init.normal_(m.bias)  # non-zero biases, so the composed bias is checked too
+    x = net._input(_obs(6, shape))
+    grads = []
+    for layers in (net.pre, net._pre):  # the two layers in turn, then the composed convolution
+        net.zero_grad()
+        y = layers(x)
+        (y * torch.linspace(-1, 1, y.numel()).view_as(y)).sum().backward()
+        grads.append([p.grad.clone() for p in net.pre.parameters()])
+        if layers is net.pre:
+            want = y.detach()
+    torch.testing.assert_close(y.detach(), want, rtol=1e-5, atol=1e-5)
+    for a, b in zip(*grads, strict=True):  # sums over many positions: float rounding relative to their scale
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-4 * float(a.abs().max()))

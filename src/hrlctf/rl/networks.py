@@ -137,8 +137,12 @@ class NonLocalBlock(nn.Module):
         if return_attention:
             attn = torch.softmax((q * scale) @ k.transpose(1, 2), dim=-1)
             y = attn @ v
-        else:
+        elif x.is_cuda or not torch.is_autocast_enabled("cpu"):
             y = F.scaled_dot_product_attention(q[:, None], k[:, None], v[:, None], scale=scale)[:, 0]
+        else:  # under CPU autocast the fused kernel runs in float32 (its bf16 backward is the slow one there)
+            with torch.autocast("cpu", enabled=False):
+                y = F.scaled_dot_product_attention(q[:, None].float(), k[:, None].float(), v[:, None].float(),
+                                                   scale=scale)[:, 0]
         z = (tokens + self.out(y)).reshape(b, h, w, c).permute(0, 3, 1, 2)  # channels-last (B, C, H, W)
         if return_attention:
             return z, attn  # type: ignore[return-value]
@@ -241,9 +245,25 @@ class ActorCritic(nn.Module):
             )
         return obs.reshape(-1, *self.obs_shape).contiguous(memory_format=torch.channels_last).float()
 
+    def _pre(self, x: torch.Tensor) -> torch.Tensor:
+        """``pre``. For the thesis preset the separable convolution runs as the one dense convolution it equals:
+        kernel ``W[o, c] = sum_m P[o, 4c + m] D[4c + m]`` (D the depthwise, P the pointwise weights) and bias
+        ``b_P + P b_D``, composed from the two layers' parameters at every call, so gradients reach both (the
+        same function, to float rounding, in one well-vectorised convolution instead of a memory-bound depthwise
+        pass and a 1x1 one)."""
+        if self.cfg.preset != "thesis":
+            return self.pre(x)
+        dw, pw = self.pre.conv1_depthwise, self.pre.conv1_pointwise
+        c = dw.in_channels
+        d = dw.weight.view(c, dw.out_channels // c, *dw.kernel_size)
+        p = pw.weight.view(pw.out_channels, c, dw.out_channels // c)
+        weight = torch.einsum("ocm,cmhw->ochw", p, d).contiguous(memory_format=torch.channels_last)
+        bias = pw.bias + pw.weight.flatten(1) @ dw.bias
+        return F.relu(F.conv2d(x, weight, bias, dw.stride, dw.padding))
+
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
         """The shared features ``(N, hidden)`` after the dense layer and its ReLU, for ``N`` flattened samples."""
-        x = self.post(self.attention(self.pre(self._input(obs))))
+        x = self.post(self.attention(self._pre(self._input(obs))))
         return F.relu(self.dense(x.flatten(1)))
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -258,7 +278,7 @@ class ActorCritic(nn.Module):
     def attention_map(self, obs: torch.Tensor) -> torch.Tensor:
         """The non-local block's attention ``(N, P, P)`` over its ``P = attention_hw[0] * attention_hw[1]``
         positions (row-major), for ``N`` flattened samples; every row sums to 1."""
-        _, attn = self.attention(self.pre(self._input(obs)), return_attention=True)
+        _, attn = self.attention(self._pre(self._input(obs)), return_attention=True)
         return attn.float()
 
     def flops_per_sample(self) -> int:
