@@ -25,9 +25,8 @@ thesis preset's: ``benchmarks/network_throughput.py``, docs/performance.md)::
     conv width -> 2*width k3 s2, ReLU                                  7x7 -> 3x3
     flatten -> dense hidden, ReLU -> actor (n_actions), critic (1)
 
-On a 39x39 crop every compact feature map stays centred on the agent (13, 7, 3 cells). Where the time goes
-on a CPU: the uint8-to-float conversion of the 55k-value input and the first convolution are about two thirds of
-a compact training step; the 324-position attention dominates the thesis preset.
+On a 39x39 crop every compact feature map stays centred on the agent (13, 7, 3 cells). Where a training step's
+time goes, and what was done about it: docs/performance.md ("PPO iteration").
 
 Convolutions use no padding (as the reference's "valid" convolutions; compact's second one pads 1) unless an
 input is smaller than the kernel, in which case just enough zero padding is added for one output: small maps
