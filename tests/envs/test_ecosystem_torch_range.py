@@ -22,7 +22,8 @@ SRC = ROOT / "src" / "hrlctf"
 # torch release that introduced each name the code uses (the stable API; 1.0 for the original core)
 SINCE: dict[str, tuple[int, int]] = {
     **{f"torch.{n}": (1, 0) for n in (
-        "Tensor", "arange", "bool", "cat", "device", "equal", "from_numpy", "full_like", "get_rng_state", "int64",
+        "Tensor", "arange", "bool", "cat", "einsum", "empty", "float32",
+        "device", "equal", "from_numpy", "full_like", "get_rng_state", "int64",
         "load",
         "log_softmax", "manual_seed", "min", "multinomial", "no_grad", "nonzero", "ones", "ones_like", "save",
         "set_num_threads", "set_rng_state", "softmax", "sqrt", "uint8", "where", "zeros", "zeros_like", "cuda",

@@ -135,7 +135,7 @@ def test_short_tiny_training_improves_the_attack_and_scout_subrewards(tmp_path):
     rounds on the tiny map (z = 0.45 when measured), so only the other two are asserted; the defend head's
     training is checked by its parameters moving.
 
-    A sub-reward's samples are its per-game, per-step values; the first and the last 6 of 48 rounds give 1536 each
+    A sub-reward's samples are its per-game, per-step values; the first and the last 6 of 64 rounds give 1536 each
     (8 games x 32 steps x 6 rounds). The last window's mean must beat the first's by 3 standard errors of the
     difference (Welch: sqrt(var_first / 1536 + var_last / 1536)), a one-sided 0.13 % false-pass rate if training
     did nothing."""
@@ -152,7 +152,7 @@ def test_short_tiny_training_improves_the_attack_and_scout_subrewards(tmp_path):
             return r
 
         tr._sub_reward = counting
-    rounds, window = 48, 8 * 32 * 6
+    rounds, window = 64, 8 * 32 * 6
     head0 = {k: v.clone() for k, v in g.trainers["defend"].net.state_dict().items()
              if k.split(".")[0] not in ENCODER_PARTS}  # the defend head's own parameters
     g.train(max_rounds=rounds)

@@ -136,9 +136,9 @@ class NonLocalBlock(nn.Module):
         if return_attention:
             attn = torch.softmax((q * scale) @ k.transpose(1, 2), dim=-1)
             y = attn @ v
-        elif x.is_cuda or not torch.is_autocast_enabled("cpu"):
+        elif x.is_cuda or q.dtype == torch.float32:
             y = F.scaled_dot_product_attention(q[:, None], k[:, None], v[:, None], scale=scale)[:, 0]
-        else:  # under CPU autocast the fused kernel runs in float32 (its bf16 backward is the slow one there)
+        else:  # under CPU autocast (bf16 q, k, v) the fused kernel runs in float32: its bf16 backward is slow there
             with torch.autocast("cpu", enabled=False):
                 y = F.scaled_dot_product_attention(q[:, None].float(), k[:, None].float(), v[:, None].float(),
                                                    scale=scale)[:, 0]
