@@ -71,3 +71,19 @@ def machine_ceiling(sizes: tuple[int, ...] = (1024, 2048, 4096), seconds: float 
     fastest = max(best, key=best.__getitem__)
     return {"rates": rates, "fp32": best["fp32"], "bf16": best["bf16"], "ceiling": best[fastest],
             "ceiling_precision": fastest, "threads": torch.get_num_threads(), "cpu": cpu_features()}
+
+
+def thesis_shapes_config(net: str, precision: str = "fp32", num_envs: int | None = None,
+                         rollout: int | None = None) -> Any:
+    """The ``thesis`` training preset with network preset ``net`` and ``precision``, the KL early stop off (every
+    iteration runs its full epochs), optionally fewer games or rollout steps: what the training benchmarks time."""
+    from dataclasses import replace
+
+    from hrlctf.rl.config import train_preset
+    from hrlctf.rl.networks import NetConfig
+
+    cfg = train_preset("thesis")
+    ppo = replace(cfg.ppo, target_kl=0.0, num_envs=num_envs or cfg.ppo.num_envs,
+                  rollout_steps=rollout or cfg.ppo.rollout_steps)
+    return replace(cfg, net=NetConfig(preset=net), precision=precision, total_steps=10**12, tensorboard=False,
+                   ppo=ppo)

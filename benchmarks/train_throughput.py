@@ -21,14 +21,11 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import torch
 
-from _common import machine_ceiling, machine_info, write_report
-from hrlctf.rl.config import train_preset
-from hrlctf.rl.networks import NetConfig
+from _common import machine_ceiling, machine_info, thesis_shapes_config, write_report
 from hrlctf.rl.trainer import Trainer
 
 PARTS = ("env", "rollout_forward", "update_forward", "update_backward", "update_optimizer", "other")
@@ -36,11 +33,8 @@ PARTS = ("env", "rollout_forward", "update_forward", "update_backward", "update_
 
 def run(preset: str, precision: str, iterations: int, num_envs: int | None, rollout: int | None) -> dict:
     """Time ``iterations`` PPO iterations (after one warm-up) for one network preset and precision."""
-    cfg = train_preset("thesis")
-    ppo = replace(cfg.ppo, target_kl=0.0, num_envs=num_envs or cfg.ppo.num_envs,
-                  rollout_steps=rollout or cfg.ppo.rollout_steps)
-    cfg = replace(cfg, net=NetConfig(preset=preset), precision=precision, total_steps=10**12, tensorboard=False,
-                  ppo=ppo)
+    cfg = thesis_shapes_config(preset, precision, num_envs, rollout)
+    ppo = cfg.ppo
     tr = Trainer(cfg, None)
     tr.collect()
     tr.update()

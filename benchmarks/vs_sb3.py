@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -29,10 +28,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from _common import machine_info, write_report
+from _common import machine_info, thesis_shapes_config, write_report
 from hrlctf.envs.vector import CTFVectorEnv
 from hrlctf.envs.wrappers import FrameStack
-from hrlctf.rl.config import train_preset
 from hrlctf.rl.networks import NetConfig, build_network
 from hrlctf.rl.trainer import Trainer
 
@@ -98,16 +96,9 @@ class Encoder(BaseFeaturesExtractor):
         return self.body.encode(obs)
 
 
-def config(net: str) -> Any:
-    """The thesis training preset with ``net``, no KL early stop (every iteration runs its full epochs)."""
-    cfg = train_preset("thesis")
-    return replace(cfg, net=NetConfig(preset=net), precision="fp32", total_steps=10**12, tensorboard=False,
-                   ppo=replace(cfg.ppo, target_kl=0.0))
-
-
 def time_hrlctf(net: str, iterations: int) -> float:
     """Agent samples/s of hrlctf's PPO (one warm-up iteration, then ``iterations``)."""
-    tr = Trainer(config(net), None)
+    tr = Trainer(thesis_shapes_config(net), None)
     tr.iterate()
     t0 = time.perf_counter()
     for _ in range(iterations):
@@ -117,7 +108,7 @@ def time_hrlctf(net: str, iterations: int) -> float:
 
 def time_sb3(net: str, iterations: int) -> float:
     """Agent samples/s of SB3's PPO on the same game and network (one warm-up iteration, then ``iterations``)."""
-    cfg = config(net)
+    cfg = thesis_shapes_config(net)
     p = cfg.ppo
     base = CTFVectorEnv(cfg.game, num_envs=p.num_envs, team=cfg.team, opponent=list(cfg.opponents), seed=cfg.seed)
     env = AgentStreams(FrameStack(base, cfg.frame_stack))

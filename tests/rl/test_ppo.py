@@ -93,3 +93,34 @@ def test_explained_variance():
     t = torch.tensor([1.0, 2.0, 3.0])
     assert explained_variance(t, t) == pytest.approx(1.0)
     assert explained_variance(torch.zeros(3), t) == pytest.approx(0.0)
+
+
+def test_ppo_epochs_adds_its_time_split_and_the_trainer_reports_it():
+    from dataclasses import replace
+
+    import numpy as np
+
+    from hrlctf.game.config import apply_overrides
+    from hrlctf.rl.config import PPOConfig, train_preset
+    from hrlctf.rl.ppo import PPOLoss, ppo_epochs
+    from hrlctf.rl.trainer import Trainer
+
+    w = torch.nn.Parameter(torch.ones(3))
+    opt = torch.optim.SGD([w], lr=0.1)
+    calls = []
+
+    def loss_of(mb):
+        calls.append(len(mb))
+        return PPOLoss((w[0] * len(mb)) ** 2, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    times = {"forward": 5.0}  # entries are added to, not replaced
+    ppo = replace(PPOConfig(), epochs=2, minibatch=4)
+    ppo_epochs(np.arange(10), loss_of, opt, lambda: None, ppo, np.random.default_rng(0), times)
+    assert calls == [4, 4, 2, 4, 4, 2]
+    assert set(times) == {"forward", "backward", "optimizer"} and times["forward"] > 5.0
+    assert all(v > 0 for v in times.values())
+    tr = Trainer(apply_overrides(train_preset("tiny"), ["ppo.num_envs=2", "ppo.rollout_steps=8"]), None)
+    tr.collect()
+    out = tr.update()
+    split = [out[f"time_update_{k}_s"] for k in ("forward", "backward", "optimizer")]
+    assert all(v > 0 for v in split) and sum(split) <= out["time_update_s"]

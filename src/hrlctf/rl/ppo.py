@@ -156,31 +156,28 @@ def ppo_epochs(valid: np.ndarray, loss_of: Callable[[torch.Tensor], PPOLoss], op
     (``optimizer``) added to its entries."""
     stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clip_fraction")}
     clock = time.perf_counter
-    spent = {"forward": 0.0, "backward": 0.0, "optimizer": 0.0}
-    try:
-        for _ in range(ppo.epochs):
-            order = rng.permutation(valid)
-            for start in range(0, len(order), ppo.minibatch):
-                t0 = clock()
-                loss = loss_of(torch.from_numpy(order[start:start + ppo.minibatch]))
-                t1 = clock()
-                opt.zero_grad(set_to_none=True)
-                loss.total.backward()
-                t2 = clock()
-                clip()
-                opt.step()
-                spent["forward"] += t1 - t0
-                spent["backward"] += t2 - t1
-                spent["optimizer"] += clock() - t2
-                for k in stats:
-                    stats[k].append(getattr(loss, k))
-                if ppo.target_kl and loss.approx_kl > ppo.target_kl:
-                    return stats
-        return stats
-    finally:
-        if times is not None:
-            for k, v in spent.items():
-                times[k] = times.get(k, 0.0) + v
+    spent = times if times is not None else {}
+    for k in ("forward", "backward", "optimizer"):
+        spent.setdefault(k, 0.0)
+    for _ in range(ppo.epochs):
+        order = rng.permutation(valid)
+        for start in range(0, len(order), ppo.minibatch):
+            t0 = clock()
+            loss = loss_of(torch.from_numpy(order[start:start + ppo.minibatch]))
+            t1 = clock()
+            opt.zero_grad(set_to_none=True)
+            loss.total.backward()
+            t2 = clock()
+            clip()
+            opt.step()
+            spent["forward"] += t1 - t0
+            spent["backward"] += t2 - t1
+            spent["optimizer"] += clock() - t2
+            for k in stats:
+                stats[k].append(getattr(loss, k))
+            if ppo.target_kl and loss.approx_kl > ppo.target_kl:
+                return stats
+    return stats
 
 
 def schedule_lr(opt: torch.optim.Optimizer, base_lr: float, schedule: str, global_step: int,
