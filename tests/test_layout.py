@@ -17,7 +17,8 @@ ALLOWED: dict[str, set[str]] = {
     "players": {"game", "envs", "rl"},
     "experiments": {"game", "envs", "rl", "players"},
     "sim3d": {"game", "envs", "rl", "players"},
-    "cli": {"game", "envs", "rl", "players", "experiments", "sim3d"},
+    "nodes": {"game", "envs", "rl", "players", "sim3d"},
+    "cli": {"game", "envs", "rl", "players", "experiments", "sim3d", "nodes"},
 }
 LEAVES = {"", "registration", "progress", "atomic_file"}  # hrlctf/__init__.py (the version), the Gymnasium
 # registration, progress, atomic_file (files written whole or not at all)

@@ -1,0 +1,5 @@
+# ROS 2 geometry_msgs/msg/Quaternion (the standard definition).
+float64 x 0
+float64 y 0
+float64 z 0
+float64 w 1

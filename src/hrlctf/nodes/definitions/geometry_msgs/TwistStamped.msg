@@ -1,0 +1,3 @@
+# ROS 2 geometry_msgs/msg/TwistStamped (the standard definition).
+std_msgs/Header header
+Twist twist
