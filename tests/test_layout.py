@@ -16,8 +16,8 @@ ALLOWED: dict[str, set[str]] = {
     "rl": {"game", "envs"},
     "players": {"game", "envs", "rl"},
     "experiments": {"game", "envs", "rl", "players"},
-    "sim3d": {"game", "envs", "rl", "players"},
-    "nodes": {"game", "envs", "rl", "players", "sim3d"},
+    "nodes": {"game"},
+    "sim3d": {"game", "envs", "rl", "players", "nodes"},
     "cli": {"game", "envs", "rl", "players", "experiments", "sim3d", "nodes"},
 }
 LEAVES = {"", "registration", "progress", "atomic_file"}  # hrlctf/__init__.py (the version), the Gymnasium

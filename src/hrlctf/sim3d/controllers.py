@@ -60,6 +60,9 @@ class _Base:
         self._progress_t = np.zeros(n)
         self._last_t = 0.0
         self._est: np.ndarray | None = None
+        #: (n, 3) where the controller believes its robots are (its last position estimate; the spawn point
+        #: before its first control period)
+        self.estimate = world.positions()[self.units].reshape(n, 3)
         self.rejected = 0
 
     def __len__(self) -> int:
@@ -134,9 +137,10 @@ class _Base:
         self.stalled = active & (t - self._progress_t > self.sim.stall_time)
 
     def statuses(self) -> list[RobotStatus]:
-        """The :class:`RobotStatus` of every robot of this controller."""
+        """The :class:`RobotStatus` of every robot of this controller: its estimate of where the robot is (not
+        the ground truth), the IMU's heading, and how its waypoint goes."""
         w = self.world
-        p = w.positions()[self.units]
+        p = self.estimate
         yaw = w.yaws()[self.units]
         t = w.time
         return [
@@ -178,6 +182,7 @@ class GroundController(_Base):
         yaw = w.yaws()[self.units]
         vel = np.stack([speed * np.cos(yaw), speed * np.sin(yaw), np.zeros_like(speed)], 1)  # dead reckoning
         p = self._estimate(w.gps_xy()[self.units], vel, dt)
+        self.estimate = p.copy()
         has = ~np.isnan(self.target[:, 0])
         dx = np.where(has, self.target[:, 0] - p[:, 0], 0.0)
         dy = np.where(has, self.target[:, 1] - p[:, 1], 0.0)
@@ -240,6 +245,7 @@ class QuadController(_Base):
         t, dt = self._tick()
         vel = w.velocities()[self.units]
         p = self._estimate(w.gps_xy()[self.units], vel, dt)
+        self.estimate = p.copy()
         self.odometry += np.linalg.norm(vel, axis=1) * max(dt, 0.0)
         has = ~np.isnan(self.target[:, 0]) & self.enabled
         e = np.where(has[:, None], self.target - p, 0.0)

@@ -34,10 +34,13 @@ from ..game.config import GameConfig
 from ..game.engine import Engine
 from ..game.maps import MapBank
 from ..game.state import GameState, StepResult
+from ..nodes.bus import InprocBus
+from ..nodes.node import Clock, Lockstep, Node, Timer
 from .config import SimConfig
 from .controllers import GroundController, QuadController
 from .emulator import CTFEmulator
-from .messages import Disable, Fault, GameEvent, Outcome
+from .graph import PHASES, ControllerNode, EmulatorNode, PlannerNode, WorldNode
+from .messages import Fault, GameEvent, Outcome
 from .planner import Planner, mount_policy
 from .world import World
 
@@ -108,39 +111,32 @@ class Sim3DMatch:
         self.quads = QuadController(w)
         policies = [mount_policy(blue, cfg, 0), mount_policy(red, cfg, 1)]
         self.planner = Planner(self.engine, policies, w.grid, w.names, self.sim)
-        self.planner.mount(self.emulator.state, seeds if seeds is not None else policy_seeds(self.seed))
-        self.results: list[StepResult] = []
+        # the node graph on the in-process bus (graph.py): the components talk only in messages
+        self.bus = InprocBus()
+        self.clock = Clock(self.sim.physics_dt)
+        bus, clock = self.bus, self.clock
+        self.world_node = WorldNode(bus, clock, w)
+        link = lambda c, wp: self.link(c, wp)  # noqa: E731 - looked up per call, so a test may replace it
+        self.nodes: list[Node] = [self.world_node]
+        self.nodes += [ControllerNode(bus, clock, c, name, link) for c, name in
+                       ((self.ground, "ground_controllers"), (self.quads, "uav_controllers")) if len(c)]
+        self.emulator_node = EmulatorNode(bus, clock, self.emulator)
+        self.planner_node = PlannerNode(bus, clock, self.planner,
+                                        seeds if seeds is not None else policy_seeds(self.seed))
+        self.nodes += [self.emulator_node, self.planner_node]
+        bus.spin()  # the planner gets the map and the first snapshot and mounts the policies
+        self.results: list[StepResult] = self.emulator_node.results
         self.on_decision: Callable[[Sim3DMatch], np.ndarray | None] | None = None
-        self._controllers = {**{n: self.ground for n in self.ground.names}, **{n: self.quads for n in self.quads.names}}
-        s = self.sim
-        self._periods = {
-            "gps": s.period_steps(s.gps_rate_hz),
-            "planner": s.period_steps(s.planner_rate_hz),
-            "ground": s.period_steps(s.ground_rate_hz),
-            "uav_pos": s.period_steps(s.uav_position_rate_hz),
-            "uav_att": s.period_steps(s.uav_rate_hz),
-        }
-        if not len(self.quads):
-            del self._periods["uav_pos"], self._periods["uav_att"]
-        if not len(self.ground):
-            del self._periods["ground"]
-        self.step_count = 0
+        self.lockstep = Lockstep(bus, clock, self.nodes, self.world_node.step)
         self._started = False
-        self.max_sim_time = cfg.max_steps * s.decision_timeout + 60.0
+        self.max_sim_time = cfg.max_steps * self.sim.decision_timeout + 60.0
+
+    @property
+    def step_count(self) -> int:
+        """Physics steps taken."""
+        return self.clock.ticks
 
     # ---------------------------------------------------------------- messaging
-    def _deliver(self, msgs: Sequence[Any]) -> None:
-        for m in msgs:
-            if isinstance(m, Disable):
-                self._controllers[m.robot].disable(m)
-
-    def _send(self, waypoints: Sequence[Any]) -> None:
-        t = self.world.time
-        queue = list(waypoints)
-        while queue:  # resends of corrupted waypoints are bounded by the planner (max_resends)
-            wp = queue.pop(0)
-            queue += self.planner.on_ack(self.link(self._controllers[wp.robot], wp), t)
-
     def link(self, controller: Any, wp: Any) -> Any:
         """Deliver waypoint ``wp`` to ``controller`` and return its :class:`Ack` (the radio link: in one process a
         direct call; override it to model delays or corruption)."""
@@ -152,18 +148,18 @@ class Sim3DMatch:
         if not self._started:
             self.start(actions)
             return
-        self._send(self.planner.decide(self.emulator.state, self.world.time, actions))
-
-    def _statuses(self) -> list:
-        return self.ground.statuses() + self.quads.statuses()
+        self.planner_node.decide(actions)
+        self.bus.spin()
 
     # ---------------------------------------------------------------- running
     def start(self, actions: np.ndarray | None = None) -> None:
         """Take the first decision (``actions``: (1, U) world-frame actions instead of the policies')."""
         if not self._started:
             self._started = True
-            self._deliver(self.emulator.update(self.world.gps()))
-            self._send(self.planner.decide(self.emulator.state, self.world.time, actions))
+            self.world_node.sense()
+            self.bus.spin()
+            self.planner_node.decide(actions)
+            self.bus.spin()
 
     def advance(self, until_decision: bool = True, frame_every: int = 0,
                 on_frame: Callable[[], None] | None = None) -> bool:
@@ -176,46 +172,25 @@ class Sim3DMatch:
         """
         if not self._started:
             self.start()
-        per = dict(self._periods)
-        if frame_every > 0:
-            per["frame"] = frame_every
-        em, w = self.emulator, self.world
-        while True:
-            if em.done:
-                return True
-            if w.time > self.max_sim_time:  # a guard: the emulator's step limit ends every game long before
-                raise RuntimeError(f"the match ran {w.time:.0f} simulated seconds without ending; this is a bug")
-            n = self.step_count
-            k = min(p - n % p for p in per.values())
-            w.step(k)
-            n = self.step_count = n + k
-            due = {name for name, p in per.items() if n % p == 0}
-            if "gps" in due:
-                self._deliver(em.update(w.gps()))
-                if em.done:
-                    res, msgs = em.end_decision()
-                    self._deliver(msgs)
-                    self.results.append(res)
-                    return True
-            if "planner" in due:
-                self._send(self.planner.release(em.state))
-                if self.planner.due(self._statuses(), em.state, w.time):
-                    res, msgs = em.end_decision()
-                    self._deliver(msgs)
-                    self.results.append(res)
-                    if em.done:
-                        return True
-                    if until_decision:
-                        return False
-                    self.decide()
-            if "ground" in due:
-                self.ground.update()
-            if "uav_pos" in due:
-                self.quads.update_position()
-            if "uav_att" in due:
-                self.quads.update_attitude()
-            if "frame" in due and on_frame is not None:
-                on_frame()
+        em = self.emulator
+        closed = len(self.results)
+        self.planner_node.autonomous = not until_decision
+        extra = []
+        if frame_every > 0 and on_frame is not None:
+            extra.append(Timer(self.world_node, frame_every, PHASES["frame"], on_frame, "frame"))
+
+        def stop() -> bool:
+            return em.done or (until_decision and len(self.results) > closed)
+
+        max_ticks = int(self.max_sim_time * 1e9) // self.clock.dt_ns
+        try:
+            self.lockstep.run(stop, max_ticks, extra)
+        except RuntimeError as e:  # a guard: the emulator's step limit ends every game long before
+            raise RuntimeError(f"the match ran {self.world.time:.0f} simulated seconds without ending; this is a "
+                               f"bug ({e})") from None
+        finally:
+            self.planner_node.autonomous = False
+        return em.done
 
     def run(self, videos: Sequence[MatchVideo] = (), progress: Callable[[Sim3DMatch], None] | None = None
             ) -> Outcome:

@@ -162,6 +162,10 @@ class World:
         self.grid = FieldGrid(sim, self.height, self.width)
         self.geodesy = self.grid.geodesy
         self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x3D]))
+        #: physics steps taken; :attr:`time` is ``ticks * dt_ns / 1e9`` (the node graph's clock, exact in every
+        #: process), not MuJoCo's accumulated ``data.time``
+        self.ticks = 0
+        self.dt_ns = round(sim.physics_dt * 1e9)
         m = self.model
         self.ground = np.flatnonzero(~self.is_air)
         self.air = np.flatnonzero(self.is_air)
@@ -269,7 +273,7 @@ class World:
         """One :class:`~hrlctf.sim3d.messages.GpsFix` per robot (latitude/longitude around the origin)."""
         p = self.gps_xy()
         lat, lon = self.geodesy.to_latlon(p[:, 0], p[:, 1])
-        t = float(self.data.time)
+        t = self.time
         return [GpsFix(n, t, float(lat[k]), float(lon[k]), float(p[k, 2])) for k, n in enumerate(self.names)]
 
     # ---------------------------------------------------------------- actuators
@@ -310,11 +314,12 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance the physics ``n`` steps."""
         self._mj.mj_step(self.model, self.data, nstep=int(n))
+        self.ticks += int(n)
 
     @property
     def time(self) -> float:
-        """Simulated seconds since the world was built."""
-        return float(self.data.time)
+        """Simulated seconds since the world was built: ``ticks * dt_ns / 1e9``."""
+        return self.ticks * self.dt_ns / 1e9
 
 
 def build_world(cfg: GameConfig, sim: SimConfig | None, obstacles: np.ndarray, territory: np.ndarray,

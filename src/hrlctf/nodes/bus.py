@@ -1,0 +1,193 @@
+"""Topics, quality of service and the bus the nodes talk over; :class:`InprocBus`, the in-process one.
+
+A :class:`Bus` carries messages (dataclasses of :mod:`hrlctf.nodes.interfaces`) on named topics. Each topic has
+one type and a :class:`QoS` (ROS 2's three settings that matter here: reliability, durability, history depth).
+Publishing never calls a subscriber directly: it queues, and :meth:`Bus.spin` delivers. The in-process bus
+delivers in publication order until nothing is left (:meth:`InprocBus.spin`), so a graph of nodes on it runs the
+same, event for event, on every run; :mod:`hrlctf.nodes.dds` is the DDS bus with the same interface.
+
+Messages are passed by reference in process: a subscriber must not change a message it receives.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from .interfaces import check, msg_type, type_name
+
+__all__ = ["QoS", "SENSOR", "RELIABLE", "LATCHED", "EVENTS", "Bus", "Publisher", "InprocBus", "BusError"]
+
+
+class BusError(ValueError):
+    """A topic used with the wrong type or QoS, or a message that does not fit its topic."""
+
+
+@dataclass(frozen=True)
+class QoS:
+    """ROS 2 quality of service: ``reliable`` (else best effort), ``transient_local`` (late subscribers get the
+    last ``depth`` messages; else volatile), ``depth`` (keep-last history)."""
+
+    reliable: bool = True
+    transient_local: bool = False
+    depth: int = 10
+
+    def __post_init__(self) -> None:
+        if isinstance(self.depth, bool) or not isinstance(self.depth, int) or not 1 <= self.depth <= 100_000:
+            raise BusError(f"qos.depth = {self.depth!r} is not allowed; expected an integer in 1..100000")
+
+    def __str__(self) -> str:
+        return (f"{'reliable' if self.reliable else 'best effort'}, "
+                f"{'transient local' if self.transient_local else 'volatile'}, keep last {self.depth}")
+
+
+#: Sensor data: best effort, keep the last sample (ROS 2's sensor-data profile).
+SENSOR = QoS(reliable=False, depth=5)
+#: Commands, acknowledgements, status: reliable, volatile.
+RELIABLE = QoS(reliable=True, depth=100)
+#: State a late or restarted node must see (the map, the game state, Disable, the outcome).
+LATCHED = QoS(reliable=True, transient_local=True, depth=1)
+#: The game's events and faults: reliable with a long history.
+EVENTS = QoS(reliable=True, transient_local=True, depth=10_000)
+
+
+class Publisher:
+    """Publishes on one topic of a bus (:meth:`Bus.publisher`)."""
+
+    __slots__ = ("bus", "topic", "type", "qos", "_cls")
+
+    def __init__(self, bus: Bus, topic: str, msgtype: str, qos: QoS):
+        self.bus, self.topic, self.type, self.qos = bus, topic, msgtype, qos
+        self._cls = msg_type(msgtype)
+
+    def publish(self, msg: Any) -> None:
+        """Send ``msg`` (an instance of this topic's type)."""
+        if type(msg) is not self._cls:
+            raise BusError(f"{self.topic} carries {self.type}; got a {type(msg).__name__}")
+        self.bus._publish(self, msg)
+
+
+class Bus(ABC):
+    """Where nodes publish and subscribe. One type per topic; publications queue until :meth:`spin`."""
+
+    def __init__(self, check_messages: bool = False):
+        #: topic -> (type, QoS of its first declaration)
+        self.topics: dict[str, tuple[str, QoS]] = {}
+        self.check_messages = check_messages
+
+    def _declare(self, topic: str, msgtype: str) -> str:
+        if not isinstance(topic, str) or not topic.startswith("/") or "//" in topic or topic.endswith("/"):
+            raise BusError(f"topic {topic!r} is not allowed; expected an absolute ROS 2 name such as /ctf/state")
+        full = type_name(msgtype)
+        msg_type(full)
+        known = self.topics.get(topic)
+        if known is not None and known[0] != full:
+            raise BusError(f"{topic} carries {known[0]}; it cannot also carry {full}")
+        return full
+
+    def publisher(self, topic: str, msgtype: str, qos: QoS) -> Publisher:
+        """A publisher of ``msgtype`` messages on ``topic``."""
+        full = self._declare(topic, msgtype)
+        self.topics.setdefault(topic, (full, qos))
+        pub = Publisher(self, topic, full, qos)
+        self._add_publisher(pub)
+        return pub
+
+    def subscribe(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
+        """Call ``callback(msg)`` for every message on ``topic`` from now on (and for the retained ones when both
+        sides are transient local)."""
+        full = self._declare(topic, msgtype)
+        self.topics.setdefault(topic, (full, qos))
+        self._add_subscription(topic, full, qos, callback)
+
+    def _publish(self, pub: Publisher, msg: Any) -> None:
+        if self.check_messages:
+            why = check(msg)
+            if why:
+                raise BusError(f"{pub.topic}: {why}")
+        self._send(pub, msg)
+
+    @abstractmethod
+    def _add_publisher(self, pub: Publisher) -> None: ...
+
+    @abstractmethod
+    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None: ...
+
+    @abstractmethod
+    def _send(self, pub: Publisher, msg: Any) -> None: ...
+
+    @abstractmethod
+    def spin(self, timeout: float = 0.0) -> int:
+        """Deliver what has arrived (waiting up to ``timeout`` seconds for something); returns how many
+        messages were delivered."""
+
+    def tap(self, callback: Callable[[str, Any], None]) -> None:
+        """Call ``callback(topic, msg)`` for every message published on this bus (a recorder's view)."""
+        raise NotImplementedError(f"{type(self).__name__} has no tap; subscribe to the topics instead")
+
+    def close(self) -> None:  # noqa: B027 - a bus that holds nothing has nothing to release
+        """Release what the bus holds."""
+
+
+class InprocBus(Bus):
+    """The in-process bus: synchronous, deterministic, zero-copy.
+
+    :meth:`spin` delivers queued messages in publication order (each to its topic's subscribers in subscription
+    order) until the queue is empty, messages published by callbacks included. Nothing is lost: best-effort
+    topics deliver everything too (a seeded link model that drops and delays is the next step of the links
+    issue). ``max_deliveries`` bounds one :meth:`spin`, so a pair of nodes answering each other forever fails
+    with an error instead of hanging.
+    """
+
+    def __init__(self, check_messages: bool = False, max_deliveries: int = 1_000_000):
+        super().__init__(check_messages)
+        self._subs: dict[str, list[Callable[[Any], None]]] = {}
+        self._retained: dict[str, deque] = {}
+        self._queue: deque[tuple[str, Any]] = deque()
+        self._taps: list[Callable[[str, Any], None]] = []
+        self.max_deliveries = int(max_deliveries)
+        self.published = 0
+        self.delivered = 0
+
+    def _add_publisher(self, pub: Publisher) -> None:
+        if pub.qos.transient_local and pub.topic not in self._retained:
+            self._retained[pub.topic] = deque(maxlen=pub.qos.depth)
+
+    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
+        self._subs.setdefault(topic, []).append(callback)
+        if qos.transient_local:
+            for msg in self._retained.get(topic, ()):
+                self._queue.append((topic, msg, callback))
+
+    def _send(self, pub: Publisher, msg: Any) -> None:
+        self.published += 1
+        retained = self._retained.get(pub.topic)
+        if retained is not None:
+            retained.append(msg)
+        for t in self._taps:
+            t(pub.topic, msg)
+        self._queue.append((pub.topic, msg, None))
+
+    def tap(self, callback: Callable[[str, Any], None]) -> None:
+        self._taps.append(callback)
+
+    def pending(self) -> int:
+        """Messages published and not delivered yet."""
+        return len(self._queue)
+
+    def spin(self, timeout: float = 0.0) -> int:
+        n = 0
+        q = self._queue
+        while q:
+            topic, msg, only = q.popleft()
+            for cb in (only,) if only is not None else self._subs.get(topic, ()):
+                cb(msg)
+            n += 1
+            if n > self.max_deliveries:
+                raise RuntimeError(f"the bus delivered {self.max_deliveries} messages in one spin without running "
+                                   f"dry (last on {topic}); nodes are answering each other in a loop")
+        self.delivered += n
+        return n

@@ -1,0 +1,319 @@
+"""The 3D match's components as nodes on a bus (thesis Figure 3.9): world, controllers, emulator, planner.
+
+Each node wraps one component of :mod:`hrlctf.sim3d` and talks only in the wire messages of
+:mod:`hrlctf.nodes.interfaces` on the topics of :mod:`hrlctf.nodes.topics`:
+
+=================  ==========================================  ==============================================
+node               subscribes                                  publishes
+=================  ==========================================  ==============================================
+world              ``/<robot>/disable``                        ``/clock``, ``/<robot>/gps/fix``
+controllers        ``/<robot>/waypoint``, ``/<robot>/disable``  ``/<robot>/waypoint_ack``, ``/<robot>/status``
+emulator           ``/<robot>/gps/fix``, ``/ctf/decision/close``  ``/ctf/map``, ``/ctf/state``, ``/ctf/events``,
+                                                               ``/<robot>/disable``, ``/ctf/decision/result``,
+                                                               ``/ctf/outcome``
+planner            ``/ctf/map``, ``/ctf/state``, ``/<robot>/status``,  ``/<robot>/waypoint``, ``/ctf/faults``,
+                   ``/<robot>/waypoint_ack``, ``/ctf/decision/result``  ``/ctf/decision/close``
+=================  ==========================================  ==============================================
+
+The planner plays on a mirror of the game state, rebuilt from the map and the snapshots the emulator publishes
+after every change; a decision closes by a handshake (``DecisionClose`` -> ``DecisionResult``). The controllers
+drive the physics through the in-process :class:`~hrlctf.sim3d.world.World` (vectorised over their robots).
+
+The phases of one tick (:data:`PHASES`) run in the order of the single-process loop: sensing (GPS fixes,
+localisation, combat), the planner's release of held waypoints, its check whether the decision is due, then the
+control loops.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ..game.state import StepResult
+from ..nodes.bus import Bus
+from ..nodes.node import BadMessage, Clock, Node
+from ..nodes.topics import CLOCK, GAME, robot_topic
+from . import wire
+from .controllers import GroundController, QuadController, _Base
+from .emulator import CTFEmulator
+from .messages import Ack, Disable, RobotStatus, Waypoint
+from .planner import Planner
+from .world import World
+
+__all__ = ["PHASES", "WorldNode", "ControllerNode", "EmulatorNode", "PlannerNode"]
+
+#: The order of the phases within one tick.
+PHASES = {"sense": 0, "release": 1, "check": 2, "ground": 3, "uav_position": 4, "uav_attitude": 5, "frame": 6}
+
+
+class WorldNode(Node):
+    """The physics: publishes the clock and each robot's GPS fix at ``sim.gps_rate_hz``; ghosts robots that are
+    disabled."""
+
+    def __init__(self, bus: Bus, clock: Clock, world: World, name: str = "world"):
+        super().__init__(name, bus, clock)
+        self.world = world
+        self._clock = self.publisher(CLOCK)
+        self._fix = [self.publisher(robot_topic(n, "gps/fix")) for n in world.names]
+        self._Clock = self._clock._cls
+        for k, n in enumerate(world.names):
+            self.subscribe(robot_topic(n, "disable"), lambda m, k=k: self._disable(k))
+        self.timer(world.sim.period_steps(world.sim.gps_rate_hz), PHASES["sense"], self.sense)
+
+    def _disable(self, k: int) -> None:
+        if self.world.enabled[k]:
+            self.world.disable(k)
+
+    def step(self, k: int) -> None:
+        """Advance the physics ``k`` ticks."""
+        self.world.step(k)
+
+    def sense(self) -> None:
+        """Publish the clock and one GPS fix per robot."""
+        self._clock.publish(self._Clock(clock=self.clock.stamp()))
+        noise = self.world.sim.gps_noise
+        for pub, f in zip(self._fix, self.world.gps(), strict=True):
+            pub.publish(wire.fix_msg(f, noise))
+
+
+class ControllerNode(Node):
+    """The waypoint followers of one controller's robots (a :class:`GroundController` or a
+    :class:`QuadController`): acknowledges waypoints, obeys Disable, runs the control loop on its timer(s), and
+    publishes each robot's status when it changes (and every ``status_period`` ticks).
+
+    ``command(controller, waypoint) -> Ack`` delivers a waypoint (by default ``controller.command``; the match
+    passes its ``link`` so a test can model a bad radio link)."""
+
+    def __init__(self, bus: Bus, clock: Clock, controller: _Base, name: str,
+                 command: Callable[[_Base, Waypoint], Ack] | None = None, status_period: int = 100):
+        super().__init__(name, bus, clock)
+        self.controller = controller
+        self.command = command if command is not None else (lambda c, wp: c.command(wp))
+        self._ack = [self.publisher(robot_topic(n, "waypoint_ack")) for n in controller.names]
+        self._status = [self.publisher(robot_topic(n, "status")) for n in controller.names]
+        self._last: list[tuple | None] = [None] * len(controller.names)
+        for i, n in enumerate(controller.names):
+            self.subscribe(robot_topic(n, "waypoint"), lambda m, i=i: self._waypoint(i, m))
+            self.subscribe(robot_topic(n, "disable"), lambda m, i=i: self._disable(i, m))
+        sim = controller.sim
+        if isinstance(controller, GroundController):
+            self.timer(sim.period_steps(sim.ground_rate_hz), PHASES["ground"], self._ground)
+        elif isinstance(controller, QuadController):
+            self.timer(sim.period_steps(sim.uav_position_rate_hz), PHASES["uav_position"], self._quad_position)
+            self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], controller.update_attitude)
+        self.timer(status_period, PHASES["frame"], lambda: self.publish_status(every=True), "status")
+        self.publish_status(every=True)
+
+    def _waypoint(self, i: int, m: Any) -> None:
+        wp = wire.waypoint_of(m)
+        if wp.robot != self.controller.names[i]:
+            raise BadMessage(f"a waypoint for {wp.robot!r} on /{self.controller.names[i]}/waypoint")
+        ack = self.command(self.controller, wp)
+        self._ack[i].publish(wire.ack_msg(ack, self.clock.time, m.epoch))
+        self.publish_status()
+
+    def _disable(self, i: int, m: Any) -> None:
+        self.controller.disable(wire.disable_of(m))
+        self.publish_status()
+
+    def _ground(self) -> None:
+        self.controller.update()
+        self.publish_status()
+
+    def _quad_position(self) -> None:
+        self.controller.update_position()
+        self.publish_status()
+
+    def publish_status(self, every: bool = False) -> None:
+        """Publish the status of each robot whose waypoint number or flags changed (of every robot: ``every``)."""
+        c = self.controller
+        keys = list(zip(c.seq.tolist(), c.reached.tolist(), c.stalled.tolist(), c.enabled.tolist(), strict=True))
+        changed = [every or k != last for k, last in zip(keys, self._last, strict=True)]
+        if not any(changed):
+            return
+        for i, st in enumerate(c.statuses()):
+            if changed[i]:
+                self._last[i] = keys[i]
+                self._status[i].publish(wire.status_msg(st))
+
+
+class EmulatorNode(Node):
+    """The game (:class:`CTFEmulator`): localises each tick's GPS fixes, runs combat and capture, sends Disable to
+    robots that die, publishes the map once and a snapshot after every change, and closes decisions on request.
+    ``on_result(result)`` is called with every closed decision's :class:`StepResult`."""
+
+    def __init__(self, bus: Bus, clock: Clock, emulator: CTFEmulator, name: str = "emulator"):
+        super().__init__(name, bus, clock)
+        self.emulator = emulator
+        names = emulator.names
+        self._map = self.publisher(GAME["/ctf/map"])
+        self._state = self.publisher(GAME["/ctf/state"])
+        self._events = self.publisher(GAME["/ctf/events"])
+        self._result = self.publisher(GAME["/ctf/decision/result"])
+        self._outcome = self.publisher(GAME["/ctf/outcome"])
+        self._disable = {n: self.publisher(robot_topic(n, "disable")) for n in names}
+        self._index = {n: k for k, n in enumerate(names)}
+        self._fixes: list[Any] = [None] * len(names)
+        self._pending = 0
+        self.decision = 0
+        self.results: list[StepResult] = []
+        for n in names:
+            self.subscribe(robot_topic(n, "gps/fix"), self._fix)
+        self.subscribe(GAME["/ctf/decision/close"], self._close)
+        self.faults = 0
+        self.subscribe(GAME["/ctf/faults"], self._count_fault)
+        self._t0 = time.perf_counter()
+        self._map.publish(wire.field_map(emulator.state, emulator.grid, names, clock.time))
+        self._snapshot()
+
+    def _count_fault(self, m: Any) -> None:
+        self.faults += 1
+
+    def _snapshot(self) -> None:
+        self._state.publish(wire.snapshot(self.emulator.state, self.decision, self.clock.time))
+
+    def _fix(self, m: Any) -> None:
+        k = self._index.get(m.header.frame_id)
+        if k is None:
+            raise BadMessage(f"a GPS fix of unknown robot {m.header.frame_id!r}")
+        if self._fixes[k] is not None and self._fixes[k].header.stamp != m.header.stamp:
+            self._localise()  # a newer tick began before the last one was complete
+        if self._fixes[k] is None:
+            self._pending += 1
+        self._fixes[k] = m
+        if self._pending == len(self._fixes):
+            self._localise()
+
+    def _localise(self) -> None:
+        fixes = [wire.fix_of(m) for m in self._fixes if m is not None]
+        self._fixes = [None] * len(self._fixes)
+        self._pending = 0
+        em = self.emulator
+        was_done = em.done
+        out = em.update(fixes)
+        self._send(out)
+        if out:
+            self._snapshot()
+        if em.done and not was_done:  # the game ended during the decision: close it now
+            self.close()
+
+    def _send(self, out: list) -> None:
+        for m in out:
+            if isinstance(m, Disable):
+                self._disable[m.robot].publish(wire.disable_msg(m))
+            else:
+                self._events.publish(wire.event_msg(m))
+
+    def _close(self, m: Any) -> None:
+        if m.decision != self.decision:
+            raise BadMessage(f"DecisionClose for decision {m.decision}; decision {self.decision} is open")
+        self.close()
+
+    def close(self) -> None:
+        """Close the open decision: one 2D step (:meth:`CTFEmulator.end_decision`), its Disables and events, the
+        snapshot, then its :class:`DecisionResult`."""
+        em = self.emulator
+        res, out = em.end_decision()
+        self._send(out)
+        self.results.append(res)
+        self.decision += 1
+        self._snapshot()
+        self._result.publish(wire.result_msg(res, self.decision - 1, int(em.state.t[0]), self.clock.time))
+        if em.done:
+            out = em.outcome(self.clock.time, time.perf_counter() - self._t0, self.faults)
+            self._outcome.publish(wire.outcome_msg(out))
+
+
+class PlannerNode(Node):
+    """The planner (:class:`Planner`) on a mirror of the game state: decides, sends waypoints (and resends corrupt
+    ones), watches the robots' status, and closes each decision when it is due. With ``autonomous`` it takes the
+    next decision as soon as the last one closed; otherwise :meth:`decide` is called from outside."""
+
+    def __init__(self, bus: Bus, clock: Clock, planner: Planner, seeds: tuple[int, int], name: str = "planner"):
+        super().__init__(name, bus, clock)
+        self.planner = planner
+        self.seeds = seeds
+        self.autonomous = False
+        self._mounted = False
+        self.state = None
+        self.decision = 0
+        self.closed = 0
+        self.done = False
+        names = planner.names
+        self._wp = {n: self.publisher(robot_topic(n, "waypoint")) for n in names}
+        self._close_pub = self.publisher(GAME["/ctf/decision/close"])
+        self._statuses: dict[str, RobotStatus] = {}
+        self._order: list[str] = []
+        self.subscribe(GAME["/ctf/map"], self._on_map)
+        self.subscribe(GAME["/ctf/state"], self._on_state)
+        self.subscribe(GAME["/ctf/decision/result"], self._on_result)
+        for n in names:
+            self.subscribe(robot_topic(n, "status"), self._on_status)
+            self.subscribe(robot_topic(n, "waypoint_ack"), self._on_ack)
+        period = planner.sim.period_steps(planner.sim.planner_rate_hz)
+        self.timer(period, PHASES["release"], self.release)
+        self.timer(period, PHASES["check"], self.check)
+        self._nfaults = 0
+
+    def _on_map(self, m: Any) -> None:
+        if list(m.robots) != self.planner.names:
+            raise BadMessage(f"the map's robots {list(m.robots)} are not the planner's {self.planner.names}")
+        self.state = wire.mirror_state(m)
+        air = np.asarray(m.is_air, bool)
+        self._order = [n for n, a in zip(m.robots, air, strict=True) if not a] + \
+                      [n for n, a in zip(m.robots, air, strict=True) if a]
+
+    def _on_state(self, m: Any) -> None:
+        if self.state is None:
+            raise BadMessage("a GameSnapshot before the FieldMap")
+        wire.apply_snapshot(self.state, m)
+        self.done = bool(m.done)
+        if not self._mounted:  # the policies start on the first state they see
+            self._mounted = True
+            self.planner.mount(self.state, self.seeds)
+
+    def _on_status(self, m: Any) -> None:
+        self._statuses[m.robot] = wire.status_of(m)
+
+    def _on_ack(self, m: Any) -> None:
+        self._send(self.planner.on_ack(wire.ack_of(m), self.clock.time))
+        self._flush_faults()
+
+    def _on_result(self, m: Any) -> None:
+        self.closed = m.decision + 1
+        if self.autonomous and not self.done:
+            self.decide()
+
+    def _send(self, waypoints: list[Waypoint]) -> None:
+        for wp in waypoints:
+            self._wp[wp.robot].publish(wire.waypoint_msg(wp))
+
+    def _flush_faults(self) -> None:
+        faults = self.planner.faults
+        while self._nfaults < len(faults):
+            self._faults.publish(wire.fault_msg(faults[self._nfaults]))
+            self._nfaults += 1
+
+    def decide(self, actions: np.ndarray | None = None) -> None:
+        """Take the next decision on the mirror state (the policies' actions, or ``actions``, (1, U) world
+        frame) and send its waypoints."""
+        self._send(self.planner.decide(self.state, self.clock.time, actions))
+        self.decision += 1
+        self._flush_faults()
+
+    def release(self) -> None:
+        """Send the held waypoints whose target cell is free now."""
+        if self.decision > self.closed and not self.done:
+            self._send(self.planner.release(self.state))
+
+    def check(self) -> None:
+        """Close the decision when it is due (every robot arrived, stalled or late)."""
+        if self.decision <= self.closed or self.done:
+            return
+        due = self.planner.due([self._statuses[n] for n in self._order], self.state, self.clock.time)
+        self._flush_faults()
+        if due:
+            self._close_pub.publish(self._close_pub._cls(header=self.header(), decision=self.decision - 1))
