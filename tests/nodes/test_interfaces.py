@@ -183,3 +183,8 @@ def test_unknown_types_are_named():
         ifc.msg_type("hrlctf_msgs/msg/Nope")
     with pytest.raises(KeyError, match="package/msg/Type"):
         ifc.type_name("Waypoint")
+
+
+def test_one_class_per_type_whatever_the_spelling():
+    assert ifc.msg_type("hrlctf_msgs/Waypoint") is ifc.msg_type("hrlctf_msgs/msg/Waypoint")
+    assert dds_types.dds_type("hrlctf_msgs/Waypoint") is dds_types.dds_type("hrlctf_msgs/msg/Waypoint")

@@ -60,9 +60,13 @@ def _idl_field(f: FieldSpec) -> Any:
     return base
 
 
-@cache
 def dds_type(name: str) -> type:
-    """The Cyclone ``IdlStruct`` of message type ``name``."""
+    """The Cyclone ``IdlStruct`` of message type ``name`` (one class per type)."""
+    return _dds_type(type_name(name))
+
+
+@cache
+def _dds_type(name: str) -> type:
     import_cyclonedds()
     from cyclonedds.idl import make_idl_struct
 

@@ -220,10 +220,13 @@ def definition_text(name: str) -> str:
     return p.read_text()
 
 
-@cache
 def spec(name: str) -> MsgSpec:
     """The parsed definition of type ``name``."""
-    full = type_name(name)
+    return _spec(type_name(name))
+
+
+@cache
+def _spec(full: str) -> MsgSpec:
     return parse_msg(definition_text(full), full)
 
 
@@ -246,10 +249,14 @@ def _zero(base: str) -> Any:
     return lambda b=base: msg_type(b)()
 
 
-@cache
 def msg_type(name: str) -> type:
     """The dataclass of message type ``name`` (fields in definition order, ROS 2 defaults; class attributes
-    ``__msgtype__`` (the full name) and the constants)."""
+    ``__msgtype__`` (the full name) and the constants). One class per type, whichever spelling of the name."""
+    return _msg_type(type_name(name))
+
+
+@cache
+def _msg_type(name: str) -> type:
     s = spec(name)
     cls_fields = []
     for f in s.fields:

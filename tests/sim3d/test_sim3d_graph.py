@@ -1,0 +1,128 @@
+"""The 3D match as a node graph on the in-process bus: what travels on the topics is the match, the planner's
+mirror of the game equals the emulator's game, and bad wire messages are dropped without stopping the match."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import defaultdict
+from dataclasses import fields, replace
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+pytest.importorskip("mujoco", reason="the sim3d extra is not installed (pip install -e '.[sim3d]')")
+
+from hrlctf.game.config import preset  # noqa: E402
+from hrlctf.nodes.interfaces import check, msg_type  # noqa: E402
+from hrlctf.nodes.topics import GAME, robot_topic  # noqa: E402
+from hrlctf.sim3d import wire  # noqa: E402
+from hrlctf.sim3d.config import SimConfig  # noqa: E402
+from hrlctf.sim3d.match import Sim3DMatch  # noqa: E402
+
+
+def _cfg(name: str, steps: int):
+    c = preset(name)
+    return c.replace(max_steps=steps, map=replace(c.map, bank_size=4))
+
+
+def _publish(m, topic, msg) -> None:
+    m.bus.publisher(topic.name, topic.type, topic.qos).publish(msg)
+
+
+def _state_equal(a, b) -> bool:
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name)) for f in fields(a) if f.name != "layout")
+
+
+@pytest.mark.parametrize(("name", "seed", "noise"), [("thesis", 1, 0.0), ("scouts", 0, 0.1)])
+def test_the_traffic_is_the_match(name, seed, noise):
+    m = Sim3DMatch(_cfg(name, 12), "astar", "patrol", seed=seed, sim=SimConfig(gps_noise=noise))
+    seen = defaultdict(list)
+    m.bus.tap(lambda topic, msg: seen[topic].append(msg))
+    out = m.run()
+    bad = [(t, check(x)) for t, msgs in seen.items() for x in msgs if check(x)]
+    assert bad == []  # every message fits its type
+    assert [wire.event_of(e) for e in seen["/ctf/events"]] == list(out.events)
+    assert [wire.fault_of(f) for f in seen["/ctf/faults"]] == m.faults
+    results = seen["/ctf/decision/result"]
+    assert [r.decision for r in results] == list(range(out.decisions)) and len(m.results) == out.decisions
+    for r, res in zip(results, m.results, strict=True):
+        back = wire.result_of(r)
+        assert all(np.array_equal(getattr(back, f.name), getattr(res, f.name)) for f in fields(res))
+    closes = [c.decision for c in seen["/ctf/decision/close"]]
+    assert closes == list(range(len(closes))) and len(closes) in (out.decisions, out.decisions - 1)
+    (o,) = seen["/ctf/outcome"]
+    assert (o.winner, o.reason, o.decisions, o.kills, o.events) == (out.winner, out.reason, out.decisions,
+                                                                   list(out.kills), len(out.events))
+    for robot in m.world.names:
+        sent, acks = seen[f"/{robot}/waypoint"], seen[f"/{robot}/waypoint_ack"]
+        assert [a.seq for a in acks] == [w.seq for w in sent] and all(a.accepted for a in acks)
+        fixes = seen[f"/{robot}/gps/fix"]
+        assert all(f.header.frame_id == robot for f in fixes)
+        assert len(fixes) == 1 + round(m.world.time * m.sim.gps_rate_hz)  # one per GPS tick and one at the start
+    stamps = [wire.seconds(c.clock) for c in seen["/clock"]]
+    assert stamps == sorted(stamps) and math.isclose(stamps[-1], m.world.time, abs_tol=0.1)
+    late = []  # the map was published before the tap: a late subscriber still gets it (transient local)
+    t = GAME["/ctf/map"]
+    m.bus.subscribe(t.name, t.type, t.qos, late.append)
+    m.bus.spin()
+    (fm,) = late
+    assert list(fm.robots) == m.world.names and (fm.height, fm.width) == m.emulator.state.shape
+    assert _state_equal(m.planner_node.state, m.emulator.state)
+
+
+def test_the_planners_mirror_equals_the_game_at_every_decision():
+    m = Sim3DMatch(_cfg("thesis", 10), "random", "astar", seed=4)
+    m.start()
+    n = 0
+    while not m.advance(until_decision=True):
+        assert _state_equal(m.planner_node.state, m.emulator.state)
+        m.decide()
+        n += 1
+    assert _state_equal(m.planner_node.state, m.emulator.state) and n >= 5
+    assert m.planner_node.state is not m.emulator.state
+
+
+def test_status_reports_the_estimate_not_the_truth():
+    m = Sim3DMatch(_cfg("thesis", 3), "astar", "patrol", seed=2, sim=SimConfig(gps_noise=0.2))
+    seen = []
+
+    def tap(topic, msg):
+        if topic.endswith("/status") and msg.robot in m.ground.names:
+            i = m.ground.names.index(msg.robot)
+            seen.append(((msg.x, msg.y), tuple(m.ground.estimate[i, :2]), tuple(m.world.positions()[i, :2])))
+
+    m.bus.tap(tap)
+    m.run()
+    assert len(seen) > 20
+    assert all(reported == estimate for reported, estimate, _ in seen)
+    assert sum(reported != truth for reported, _, truth in seen) > 0.9 * len(seen)
+
+
+def test_bad_wire_messages_are_dropped_and_the_match_goes_on():
+    cfg = _cfg("thesis", 6)
+    ref = Sim3DMatch(cfg, "astar", "patrol", seed=3).run()
+    m = Sim3DMatch(cfg, "astar", "patrol", seed=3)
+    fix = msg_type("sensor_msgs/NavSatFix")
+    _publish(m, robot_topic("blue_g0", "gps/fix"), fix(header=wire.header(0.0, "nobody")))
+    _publish(m, GAME["/ctf/decision/close"], msg_type("hrlctf_msgs/DecisionClose")(decision=7))
+    _publish(m, GAME["/ctf/state"], msg_type("hrlctf_msgs/GameSnapshot")(pos=[1, 2, 3], alive=[True]))
+    m.bus.spin()
+    assert m.emulator_node.dropped == 2 and m.planner_node.dropped == 1
+    assert "unknown robot 'nobody'" in m.emulator_node.warnings[0]
+    assert "DecisionClose for decision 7; decision 0 is open" in m.emulator_node.warnings[1]
+    assert "GameSnapshot has 3 positions and 1 alive flags; expected 16 and 8" in m.planner_node.warnings[0]
+    out = m.run()
+    assert (out.winner, out.reason, out.decisions, out.events) == (ref.winner, ref.reason, ref.decisions, ref.events)
+
+
+def test_a_waypoint_that_is_not_a_point_is_refused_by_the_controller():
+    m = Sim3DMatch(_cfg("thesis", 4), "astar", "patrol", seed=0)
+    acks = []
+    t = robot_topic("blue_g1", "waypoint_ack")
+    m.bus.subscribe(t.name, t.type, t.qos, acks.append)
+    _publish(m, robot_topic("blue_g1", "waypoint"),
+             msg_type("hrlctf_msgs/Waypoint")(robot="blue_g1", seq=99, x=float("nan"), y=1.0))
+    m.bus.spin()
+    assert len(acks) == 1 and not acks[0].accepted and "not a finite point" in acks[0].reason
