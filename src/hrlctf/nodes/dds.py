@@ -1,0 +1,174 @@
+"""The DDS bus: the same :class:`~hrlctf.nodes.bus.Bus` over Cyclone DDS, on the wire as ROS 2 puts it.
+
+Topic ``/a/b`` is the DDS topic ``rt/a/b`` with the type ``pkg::msg::dds_::Type_`` (:mod:`hrlctf.nodes.dds_types`)
+in XCDR1, so ROS 2 nodes on the same domain (``rmw_cyclonedds_cpp``, or any RMW that speaks DDS) see our topics
+and we see theirs. QoS maps one to one (reliability, durability, keep-last depth).
+
+The network: :func:`cyclone_config` writes Cyclone's XML for one network interface (``lo`` by default), no
+multicast, and unicast discovery of the listed peers (``127.0.0.1`` by default) — every sample goes to those
+addresses only. Cyclone still *listens* on all addresses for discovery (it has no bind-address setting);
+``hrlctf launch --isolate`` runs the graph in a network namespace that holds only ``lo`` where that matters.
+Needs ``cyclonedds`` (``pip install 'hrlctf[nodes]'``).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+from xml.sax.saxutils import escape
+
+from .bus import Bus, BusError, Publisher, QoS
+from .dds_types import dds_type, from_dds, import_cyclonedds, to_dds
+
+__all__ = ["DdsBus", "cyclone_config", "dds_qos", "MAX_DOMAIN"]
+
+MAX_DOMAIN = 232  #: the largest DDS domain id whose ports stay below 65536 (RTPS port mapping)
+_DOMAINS: dict[int, tuple[Any, str]] = {}  # a process opens each domain once (Cyclone's rule); buses share it
+_IFACE = re.compile(r"^[A-Za-z0-9_.:-]{1,15}$")
+_HOST = re.compile(r"^[A-Za-z0-9_.:\[\]-]{1,253}$")
+
+
+def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",), max_participants: int = 64) -> str:
+    """Cyclone DDS's XML configuration: one interface, no multicast, unicast discovery of ``peers``."""
+    if not _IFACE.match(interface):
+        raise BusError(f"transport.interface = {interface!r} is not allowed; expected a network interface name "
+                       "such as lo or eth0")
+    for p in peers:
+        if not _HOST.match(p):
+            raise BusError(f"transport.peers entry {p!r} is not allowed; expected a host name or an IP address")
+    if not 1 <= max_participants <= 120:
+        raise BusError(f"max_participants = {max_participants} is not allowed; expected 1..120")
+    peer_xml = "".join(f'<Peer address="{escape(p)}"/>' for p in peers)
+    return (
+        '<CycloneDDS><Domain id="any"><General>'
+        f'<Interfaces><NetworkInterface name="{escape(interface)}"/></Interfaces>'
+        "<AllowMulticast>false</AllowMulticast></General>"
+        f"<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>{max_participants}"
+        f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery></Domain></CycloneDDS>"
+    )
+
+
+def dds_qos(q: QoS) -> Any:
+    """The Cyclone ``Qos`` of ``q`` (XCDR1 data representation, as ROS 2 uses)."""
+    import_cyclonedds()
+    from cyclonedds.core import Policy
+    from cyclonedds.qos import Qos
+    from cyclonedds.util import duration
+
+    return Qos(
+        Policy.Reliability.Reliable(duration(seconds=1)) if q.reliable else Policy.Reliability.BestEffort,
+        Policy.Durability.TransientLocal if q.transient_local else Policy.Durability.Volatile,
+        Policy.History.KeepLast(q.depth),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    )
+
+
+class DdsBus(Bus):
+    """A bus on DDS ``domain`` (0..232) over ``interface`` with unicast ``peers``.
+
+    :meth:`spin` takes every sample that has arrived (waiting up to ``timeout`` seconds for the first) and calls
+    the subscribers; a sample that does not fit its type (:func:`~hrlctf.nodes.interfaces.check`) is counted in
+    :attr:`rejected` and not delivered. Samples are delivered in the order each reader received them, readers
+    in subscription order.
+    """
+
+    def __init__(self, domain: int = 0, interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
+                 check_messages: bool = True):
+        super().__init__(check_messages)
+        if isinstance(domain, bool) or not isinstance(domain, int) or not 0 <= domain <= MAX_DOMAIN:
+            raise BusError(f"transport.domain = {domain!r} is not allowed; expected an integer in 0..{MAX_DOMAIN}")
+        import_cyclonedds()
+        from cyclonedds.core import WaitSet
+        from cyclonedds.domain import Domain, DomainParticipant
+
+        self.domain_id = domain
+        self.config = cyclone_config(interface, peers)
+        known = _DOMAINS.get(domain)
+        if known is None:
+            known = _DOMAINS[domain] = (Domain(domain, self.config), self.config)
+        elif known[1] != self.config:
+            raise BusError(f"DDS domain {domain} is already open in this process with another configuration "
+                           "(interface, peers); use the same, or another domain")
+        self._domain = known[0]
+        self.participant = DomainParticipant(domain)
+        self._waitset = WaitSet(self.participant)
+        self._topics: dict[str, Any] = {}
+        self._writers: dict[int, Any] = {}
+        self._readers: list[tuple[Any, str, Callable[[Any], None]]] = []
+        self.rejected = 0
+        self.published = 0
+        self.delivered = 0
+
+    def _topic(self, topic: str, msgtype: str) -> Any:
+        from cyclonedds.topic import Topic
+
+        t = self._topics.get(topic)
+        if t is None:
+            t = self._topics[topic] = Topic(self.participant, "rt" + topic, dds_type(msgtype))
+        return t
+
+    def _add_publisher(self, pub: Publisher) -> None:
+        from cyclonedds.pub import DataWriter
+
+        self._writers[id(pub)] = DataWriter(self.participant, self._topic(pub.topic, pub.type), qos=dds_qos(pub.qos))
+
+    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
+        from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState
+        from cyclonedds.sub import DataReader
+
+        reader = DataReader(self.participant, self._topic(topic, msgtype), qos=dds_qos(qos))
+        cond = ReadCondition(reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
+        self._waitset.attach(cond)
+        self._readers.append((reader, msgtype, callback))
+
+    def _send(self, pub: Publisher, msg: Any) -> None:
+        self._writers[id(pub)].write(to_dds(msg))
+        self.published += 1
+
+    def spin(self, timeout: float = 0.0) -> int:
+        from cyclonedds.util import duration
+
+        n = self._take()
+        if n == 0 and timeout > 0:
+            self._waitset.wait(duration(seconds=timeout))
+            n = self._take()
+        return n
+
+    def spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
+        """Spin until ``done()`` or ``timeout`` seconds have passed; returns ``done()``."""
+        end = time.monotonic() + timeout
+        while not done():
+            left = end - time.monotonic()
+            if left <= 0:
+                return done()
+            self.spin(min(left, 0.05))
+        return True
+
+    def _take(self) -> int:
+        n = 0
+        for reader, msgtype, callback in self._readers:
+            for sample in reader.take(N=256):
+                if not hasattr(sample, "__idl_typename__"):  # an invalid sample (e.g. a disposed instance)
+                    continue
+                msg = from_dds(sample, msgtype)
+                if self.check_messages:
+                    from .interfaces import check
+
+                    if check(msg):
+                        self.rejected += 1
+                        continue
+                callback(msg)
+                n += 1
+        self.delivered += n
+        return n
+
+    def close(self) -> None:
+        """Leave the domain (readers, writers and the participant are deleted)."""
+        self._readers.clear()
+        self._writers.clear()
+        self._topics.clear()
+        self.participant = None
+        self._waitset = None
+        self._domain = None
