@@ -46,7 +46,9 @@ def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
         f'<Interfaces><NetworkInterface name="{escape(interface)}"/></Interfaces>'
         "<AllowMulticast>false</AllowMulticast></General>"
         f"<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>{max_participants}"
-        f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery></Domain></CycloneDDS>"
+        f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery>"
+        '<Internal><HeartbeatInterval min="1ms" minsched="1ms" max="50ms">1ms</HeartbeatInterval>'
+        "<AckDelay>0ms</AckDelay></Internal></Domain></CycloneDDS>"
     )
 
 
@@ -71,12 +73,14 @@ class DdsBus(Bus):
     :meth:`spin` takes every sample that has arrived (waiting up to ``timeout`` seconds for the first) and calls
     the subscribers; a sample that does not fit its type (:func:`~hrlctf.nodes.interfaces.check`) is counted in
     :attr:`rejected` and not delivered. Samples are delivered in the order each reader received them, readers
-    in subscription order.
+    in subscription order. With ``reliable_only`` (the lockstep clock) best-effort topics are sent reliably too
+    (a best-effort ROS 2 subscriber still matches a reliable writer).
     """
 
     def __init__(self, domain: int = 0, interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
-                 check_messages: bool = True):
+                 check_messages: bool = True, reliable_only: bool = False):
         super().__init__(check_messages)
+        self.reliable_only = reliable_only
         if isinstance(domain, bool) or not isinstance(domain, int) or not 0 <= domain <= MAX_DOMAIN:
             raise BusError(f"transport.domain = {domain!r} is not allowed; expected an integer in 0..{MAX_DOMAIN}")
         import_cyclonedds()
@@ -96,8 +100,11 @@ class DdsBus(Bus):
         self._waitset = WaitSet(self.participant)
         self._topics: dict[str, Any] = {}
         self._writers: dict[int, Any] = {}
+        self._unacked: dict[int, Any] = {}  # writers that wrote since the last wait_for_acks
         self._readers: list[tuple[Any, str, Callable[[Any], None]]] = []
         self.rejected = 0
+        #: called with each message before its subscribers (the lockstep follower reads the sender's clock here)
+        self.on_receive: Callable[[Any], None] | None = None
         self.published = 0
         self.delivered = 0
 
@@ -112,19 +119,25 @@ class DdsBus(Bus):
     def _add_publisher(self, pub: Publisher) -> None:
         from cyclonedds.pub import DataWriter
 
-        self._writers[id(pub)] = DataWriter(self.participant, self._topic(pub.topic, pub.type), qos=dds_qos(pub.qos))
+        topic = self._topic(pub.topic, pub.type)
+        self._writers[id(pub)] = DataWriter(self.participant, topic, qos=dds_qos(self._qos(pub.qos)))
 
     def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
         from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState
         from cyclonedds.sub import DataReader
 
-        reader = DataReader(self.participant, self._topic(topic, msgtype), qos=dds_qos(qos))
+        reader = DataReader(self.participant, self._topic(topic, msgtype), qos=dds_qos(self._qos(qos)))
         cond = ReadCondition(reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
         self._waitset.attach(cond)
         self._readers.append((reader, msgtype, callback))
 
+    def _qos(self, q: QoS) -> QoS:
+        return QoS(True, q.transient_local, q.depth) if self.reliable_only and not q.reliable else q
+
     def _send(self, pub: Publisher, msg: Any) -> None:
-        self._writers[id(pub)].write(to_dds(msg))
+        w = self._writers[id(pub)]
+        w.write(to_dds(msg))
+        self._unacked[id(pub)] = w
         self.published += 1
 
     def spin(self, timeout: float = 0.0) -> int:
@@ -146,6 +159,40 @@ class DdsBus(Bus):
             self.spin(min(left, 0.05))
         return True
 
+    def wait_for_acks(self, timeout: float) -> bool:
+        """Wait until every matched reader has acknowledged every sample written here; False after ``timeout`` s."""
+        from cyclonedds.util import duration
+
+        end = time.monotonic() + timeout
+        while self._unacked:
+            key, w = next(iter(self._unacked.items()))
+            left = max(0.0, end - time.monotonic())
+            if not w.wait_for_acks(duration(seconds=left)):
+                return False
+            del self._unacked[key]
+        return True
+
+    def reader_counts(self, exclude: Sequence[str] = ()) -> dict[str, int]:
+        """Readers on this bus per topic (a subscription is one reader)."""
+        out: dict[str, int] = {}
+        for reader, _, _ in self._readers:
+            name = reader.topic.name[2:]  # rt/... -> /...
+            if name not in exclude:
+                out[name] = out.get(name, 0) + 1
+        return out
+
+    def wait_matched(self, expect: dict[str, int], timeout: float) -> None:
+        """Wait until each writer here has matched the ``expect`` ed number of readers of its topic."""
+        end = time.monotonic() + timeout
+        for w in self._writers.values():
+            topic = w.topic.name[2:]
+            want = expect.get(topic, 0)
+            while w.get_publication_matched_status().current_count < want:
+                if time.monotonic() > end:
+                    have = w.get_publication_matched_status().current_count
+                    raise BusError(f"{topic}: {have} of its {want} readers matched within {timeout:g} s")
+                time.sleep(0.005)
+
     def _take(self) -> int:
         n = 0
         for reader, msgtype, callback in self._readers:
@@ -159,6 +206,8 @@ class DdsBus(Bus):
                     if check(msg):
                         self.rejected += 1
                         continue
+                if self.on_receive is not None:
+                    self.on_receive(msg)
                 callback(msg)
                 n += 1
         self.delivered += n

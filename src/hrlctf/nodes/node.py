@@ -77,6 +77,8 @@ class Node:
         self.publishers: dict[str, Publisher] = {}
         self.subscriptions: list[str] = []
         self.timers: list[Timer] = []
+        #: (order, callback): run once when the graph starts, by order across all nodes, each delivered before the next
+        self.start_hooks: list[tuple[int, Callable[[], None]]] = []
         self.received = 0
         self.dropped = 0
         self.warnings: list[str] = []
@@ -143,31 +145,42 @@ class Lockstep:
         self.clock = clock
         self.physics = physics
         self.timers: list[Timer] = sorted((t for n in nodes for t in n.timers), key=lambda t: t.phase)
+        self._rest: list[Timer] | None = None
 
     def add(self, timer: Timer) -> None:
         """Also run ``timer`` (kept in phase order)."""
         self.timers = sorted([*self.timers, timer], key=lambda t: t.phase)
 
     def run(self, stop: Callable[[], bool], max_ticks: int, extra: list[Timer] = ()) -> None:
-        """Advance until ``stop()`` (see the class docstring), with the ``extra`` timers for this run."""
+        """Advance until ``stop()`` (see the class docstring), with the ``extra`` timers for this run. A run that
+        stopped inside a tick goes on, in the next run, with the rest of that tick's phases before the physics
+        moves: where the run stops changes nothing in what happens."""
         clock, bus = self.clock, self.bus
         timers = sorted([*self.timers, *extra], key=lambda t: t.phase) if extra else self.timers
         periods = sorted({t.period for t in timers})
         if not periods:
             raise ValueError("nothing to run: no node has a timer")
+        rest, self._rest = self._rest, None
         while True:
-            if stop():
-                return
-            n = clock.ticks
-            if n > max_ticks:
-                raise RuntimeError(f"the graph ran {n} ticks ({clock.time:.0f} simulated seconds) without "
-                                   "stopping; this is a bug")
-            k = min(p - n % p for p in periods)
-            self.physics(k)
-            n = clock.ticks = n + k
-            for t in timers:
-                if n % t.period == 0:
-                    t.callback()
-                    bus.spin()
-                    if stop():
-                        return
+            if rest is None:
+                if stop():
+                    return
+                n = clock.ticks
+                if n > max_ticks:
+                    raise RuntimeError(f"the graph ran {n} ticks ({clock.time:.0f} simulated seconds) without "
+                                       "stopping; this is a bug")
+                k = min(p - n % p for p in periods)
+                self.physics(k)
+                n = clock.ticks = n + k
+                rest = [t for t in timers if n % t.period == 0]
+            else:  # the phases of this tick after the one a run stopped in, and this run's extra timers due at it
+                n = clock.ticks
+                rest = sorted(rest + [t for t in extra if n % t.period == 0], key=lambda t: t.phase)
+            while rest:
+                t = rest.pop(0)
+                t.callback()
+                bus.spin()
+                if stop():
+                    self._rest = [r for r in rest if r not in extra] or None
+                    return
+            rest = None

@@ -31,7 +31,7 @@ ROBOT: dict[str, tuple[str, QoS]] = {
     "cmd_rotors": ("hrlctf_msgs/msg/RotorCommand", SENSOR),
     "waypoint": ("hrlctf_msgs/msg/Waypoint", RELIABLE),
     "waypoint_ack": ("hrlctf_msgs/msg/WaypointAck", RELIABLE),
-    "status": ("hrlctf_msgs/msg/RobotStatus", RELIABLE),
+    "status": ("hrlctf_msgs/msg/RobotStatus", LATCHED),
     "disable": ("hrlctf_msgs/msg/Disable", LATCHED),
 }
 

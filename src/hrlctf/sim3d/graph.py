@@ -62,6 +62,7 @@ class WorldNode(Node):
         for k, n in enumerate(world.names):
             self.subscribe(robot_topic(n, "disable"), lambda m, k=k: self._disable(k))
         self.timer(world.sim.period_steps(world.sim.gps_rate_hz), PHASES["sense"], self.sense)
+        self.start_hooks.append((0, self.sense))
 
     def _disable(self, k: int) -> None:
         if self.world.enabled[k]:
@@ -256,7 +257,10 @@ class PlannerNode(Node):
         period = planner.sim.period_steps(planner.sim.planner_rate_hz)
         self.timer(period, PHASES["release"], self.release)
         self.timer(period, PHASES["check"], self.check)
+        self.start_hooks.append((1, self.decide))
         self._nfaults = 0
+        self._snap_decision = -1
+        self._pending: Any = None
 
     def _on_map(self, m: Any) -> None:
         if list(m.robots) != self.planner.names:
@@ -271,9 +275,13 @@ class PlannerNode(Node):
             raise BadMessage("a GameSnapshot before the FieldMap")
         wire.apply_snapshot(self.state, m)
         self.done = bool(m.done)
+        self._snap_decision = int(m.decision)
         if not self._mounted:  # the policies start on the first state they see
             self._mounted = True
             self.planner.mount(self.state, self.seeds)
+        if self._pending is not None and self._snap_decision > self._pending.decision:
+            pending, self._pending = self._pending, None
+            self._on_result(pending)
 
     def _on_status(self, m: Any) -> None:
         self._statuses[m.robot] = wire.status_of(m)
@@ -283,6 +291,9 @@ class PlannerNode(Node):
         self._flush_faults()
 
     def _on_result(self, m: Any) -> None:
+        if self._snap_decision <= m.decision:  # over DDS the result may overtake the state after it: wait for it
+            self._pending = m
+            return
         self.closed = m.decision + 1
         if self.autonomous and not self.done:
             self.decide()

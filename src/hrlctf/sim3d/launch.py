@@ -1,0 +1,247 @@
+"""``hrlctf launch``: a 3D match as a node graph in several processes over DDS (or in one, in process).
+
+:func:`run_process` builds the nodes of one ``[[process]]`` of a :class:`~hrlctf.sim3d.launch_config.LaunchConfig`
+on a :class:`~hrlctf.nodes.dds.DdsBus` and runs them: the process holding the world coordinates the lockstep
+clock (:class:`~hrlctf.nodes.distributed.Coordinator`), the others follow. The emulator builds the game from the
+game config and the seed (the 2D game's own reset, as :class:`~hrlctf.sim3d.match.Sim3DMatch` does); the world
+and the planner build theirs from the map and the state it publishes.
+
+:func:`launch` starts one child process per ``[[process]]``, each in its own process group and killed with its
+parent, waits for them, and returns the outcome; a child that fails is named with the tail of its stderr, and
+the others are stopped. Ctrl-C or SIGTERM stops every child.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ..game.config import ConfigError, from_dict, to_dict
+from ..game.engine import Engine
+from .config import SimConfig
+from .launch_config import LaunchConfig, MatchSettings, ProcessSettings, TransportSettings, load_launch
+from .messages import Outcome
+
+__all__ = ["run_process", "launch", "LaunchError", "save_launch", "read_saved_launch"]
+
+
+class LaunchError(RuntimeError):
+    """A process of the graph failed (the message names it and gives the tail of its stderr)."""
+
+
+def save_launch(cfg: LaunchConfig, path: str | Path) -> None:
+    """Write the resolved launch config as JSON (what each child process reads)."""
+    Path(path).write_text(json.dumps(cfg.to_dict()))
+
+
+def read_saved_launch(path: str | Path) -> LaunchConfig:
+    """The launch config :func:`save_launch` wrote."""
+    d = json.loads(Path(path).read_text())
+    return LaunchConfig(game=from_dict(type(LaunchConfig().game), d["game"], "game"),
+                        sim=from_dict(SimConfig, d["sim"], "sim"), match=from_dict(MatchSettings, d["match"], "match"),
+                        transport=from_dict(TransportSettings, d["transport"], "transport"),
+                        process=tuple(from_dict(ProcessSettings, p, "process") for p in d["process"]))
+
+
+def _latched(bus: Any, topic: Any, timeout: float, what: str) -> Any:
+    got: list[Any] = []
+    bus.subscribe(topic.name, topic.type, topic.qos, got.append)
+    if not bus.spin_until(lambda: bool(got), timeout):
+        raise LaunchError(f"{what}: nothing on {topic.name} within {timeout:g} s (is the emulator running?)")
+    return got[-1]
+
+
+def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: Callable[[], None] | None = None
+                ) -> Outcome | None:
+    """Build and run the nodes of process ``name``; the coordinator's process returns the match's outcome."""
+    from ..nodes.dds import DdsBus
+    from ..nodes.distributed import START_PHASE, Coordinator, Follower
+    from ..nodes.node import Clock
+    from ..nodes.topics import GAME
+    from . import wire
+    from .controllers import GroundController, QuadController
+    from .emulator import CTFEmulator
+    from .graph import ControllerNode, EmulatorNode, PlannerNode, WorldNode
+    from .match import policy_seeds
+    from .planner import Planner, mount_policy
+    from .world import FieldGrid, World, robot_names
+
+    procs = {p.name: p for p in cfg.process}
+    if name not in procs:
+        raise ConfigError(f"process {name!r} is not in the launch file; expected one of {', '.join(procs)}")
+    proc = procs[name]
+    game, sim, seed = cfg.game, cfg.sim, cfg.match.seed
+    t = cfg.transport
+    bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True)  # lockstep: no sample may be lost
+    clock = Clock(sim.physics_dt)
+    nodes: list[Any] = []
+    engine = Engine(game, parallel=False)
+    if "emulator" in proc.nodes:
+        state = engine.new_state(1, seeds=seed)
+        grid = FieldGrid(sim, *state.shape)
+        nodes.append(EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim)))
+    world = None
+    if "world" in proc.nodes or "planner" in proc.nodes:
+        fm = _latched(bus, GAME["/ctf/map"], timeout, name)
+        snap = _latched(bus, GAME["/ctf/state"], timeout, name)
+        mirror = wire.mirror_state(fm)
+        wire.apply_snapshot(mirror, snap)
+    if "world" in proc.nodes:
+        world = World(game, sim, mirror.obstacles[0], mirror.territory[0], mirror.flags[0], mirror.pos[0], seed=seed)
+        if world.names != list(fm.robots):
+            raise LaunchError(f"{name}: the world's robots {world.names} are not the map's {list(fm.robots)}")
+        nodes.append(WorldNode(bus, clock, world))
+        for c, label in ((GroundController(world), "ground_controllers"), (QuadController(world), "uav_controllers")):
+            if len(c):
+                nodes.append(ControllerNode(bus, clock, c, label))
+    if "planner" in proc.nodes:
+        grid = FieldGrid(sim, int(fm.height), int(fm.width))
+        policies = [mount_policy(spec, game, team) for team, spec in enumerate((cfg.match.blue, cfg.match.red))]
+        planner = PlannerNode(bus, clock, Planner(engine, policies, grid, list(fm.robots), sim), policy_seeds(seed))
+        planner.autonomous = True
+        nodes.append(planner)
+    if world is None:
+        member = Follower(name, bus, clock, nodes, timeout)
+        if on_ready is not None:
+            on_ready()
+        member.run()
+        bus.close()
+        return None
+    outcome: list[Any] = []
+    o = GAME["/ctf/outcome"]
+    bus.subscribe(o.name, o.type, o.qos, outcome.append)
+    followers = [p.name for p in cfg.process if p.name != name]
+    co = Coordinator(name, bus, clock, nodes, followers, world.step, timeout)
+    co.start()
+    if on_ready is not None:
+        on_ready()
+    t0 = time.perf_counter()
+    for order in sorted({h[0] for h in co.hooks} | set(co._remote_hooks)):  # the start: first fixes, first decision
+        co.phase(0, START_PHASE + order)
+    periods = sorted({tm.period for tm in co.timers} | {p for (p, _) in co._remote})
+    phases = sorted({(tm.phase, tm.period) for tm in co.timers} | {(ph, p) for (p, ph) in co._remote})
+    max_ticks = int((game.max_steps * sim.decision_timeout + 60.0) * 1e9) // clock.dt_ns
+    while not outcome:
+        n = clock.ticks
+        if n > max_ticks:
+            raise LaunchError(f"the match ran {clock.time:.0f} simulated seconds without ending; this is a bug")
+        k = min(p - n % p for p in periods)
+        world.step(k)
+        n += k
+        for ph in sorted({ph for ph, p in phases if n % p == 0}):
+            co.phase(n, ph)
+            if outcome:
+                break
+    wall = time.perf_counter() - t0
+    co.stop("outcome")
+    m = outcome[-1]
+    bus.close()
+    return Outcome(int(m.winner), m.reason, int(m.decisions), float(m.sim_time), wall, tuple(m.kills),
+                   tuple(m.ground_left), int(m.faults))
+
+
+def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG: die with the parent
+    except OSError:
+        pass
+
+
+def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] | None = None) -> Outcome:
+    """Run the match of ``cfg``: in this process (``transport.kind = "inproc"``) or one child per
+    ``[[process]]`` over DDS. Returns the :class:`Outcome` (raises :class:`LaunchError` naming a failed process)."""
+    if cfg.transport.kind == "inproc":
+        from .match import Sim3DMatch
+
+        m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=cfg.match.seed, sim=cfg.sim)
+        return m.run()
+    with tempfile.TemporaryDirectory(prefix="hrlctf-launch-") as tmp:
+        path = Path(tmp) / "launch.json"
+        save_launch(cfg, path)
+        children: dict[str, subprocess.Popen] = {}
+        errs: dict[str, Any] = {}
+        old = {s: signal.getsignal(s) for s in (signal.SIGTERM,)}
+
+        def stop_all(*_: Any) -> None:
+            for p in children.values():
+                if p.poll() is None:
+                    try:
+                        os.killpg(p.pid, signal.SIGTERM)
+                    except ProcessLookupError:
+                        pass
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, stop_all)
+        try:
+            for p in cfg.process:
+                errs[p.name] = open(Path(tmp) / f"{p.name}.err", "w+")  # noqa: SIM115 - closed below
+                children[p.name] = subprocess.Popen(
+                    [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout)],
+                    stdout=subprocess.PIPE, stderr=errs[p.name], text=True, start_new_session=True,
+                    preexec_fn=_pdeathsig)
+                if log is not None:
+                    log(f"started {p.name} ({', '.join(p.nodes)}), pid {children[p.name].pid}")
+            coord = cfg.process_of("world").name
+            end = time.monotonic() + timeout + cfg.game.max_steps * cfg.sim.decision_timeout
+            while True:
+                failed = [n for n, c in children.items() if c.poll() not in (None, 0)]
+                if failed:
+                    raise LaunchError(_failure(failed[0], children[failed[0]].returncode, errs[failed[0]]))
+                if all(c.poll() == 0 for c in children.values()):
+                    break
+                if time.monotonic() > end:
+                    raise LaunchError(f"the match did not finish within {end:.0f} s")
+                time.sleep(0.05)
+            out = children[coord].stdout.read().strip().splitlines()
+            data = json.loads(out[-1])
+            return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
+        finally:
+            for c in children.values():
+                if c.poll() is None:
+                    try:
+                        os.killpg(c.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                c.wait()
+                if c.stdout is not None:
+                    c.stdout.close()
+            for f in errs.values():
+                f.close()
+            for s, h in old.items():
+                signal.signal(s, h)
+
+
+def _failure(name: str, code: int, err: Any) -> str:
+    err.flush()
+    err.seek(0)
+    tail = err.read()[-1500:].strip()
+    return f"process {name!r} failed (exit {code}): {tail or 'no output on stderr'}"
+
+
+def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LaunchConfig:
+    """:func:`~hrlctf.sim3d.launch_config.load_launch` (the CLI's door)."""
+    return load_launch(path, overrides)
+
+
+def _main(argv: list[str]) -> int:  # pragma: no cover - run as a child process by launch()
+    cfg = read_saved_launch(argv[0])
+    out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0)
+    if out is not None:
+        d = to_dict(out)
+        d.pop("events", None)
+        print(json.dumps(d), flush=True)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(_main(sys.argv[1:]))

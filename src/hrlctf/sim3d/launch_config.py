@@ -1,0 +1,200 @@
+"""Launch files: a 3D match as a node graph in several processes (``hrlctf launch match.toml``).
+
+A launch file is TOML in the style of the other configs::
+
+    [game]                  # a game config: preset = "...", then any of its keys (configs/*.toml)
+    preset = "thesis"
+    max_steps = 60
+
+    [sim]                   # SimConfig keys (docs/sim3d.md)
+    gps_noise = 0.0
+
+    [match]
+    seed = 0
+    blue = "astar"          # any player the CLI knows (a heuristic, hrl, a run folder)
+    red = "patrol"
+    clock = "lockstep"      # "lockstep": event for event the in-process match
+
+    [transport]
+    kind = "dds"            # "dds" (Cyclone DDS, one process per [[process]]) or "inproc" (one process)
+    domain = 0
+    interface = "lo"
+    peers = ["127.0.0.1"]
+
+    [[process]]             # the grouping (default: world + controllers, emulator, planner)
+    name = "sim"
+    nodes = ["world", "controllers"]
+
+:func:`load_launch` reads and validates it (a :class:`~hrlctf.game.config.ConfigError` names the key and the
+allowed values); :func:`launch_overrides` applies ``key=value`` overrides (``match.seed=3``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from ..game.config import (
+    ConfigError,
+    GameConfig,
+    apply_overrides,
+    check_types,
+    from_dict,
+    merge_tables,
+    preset,
+    read_toml,
+    require,
+    to_dict,
+)
+from .config import SimConfig
+
+__all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "LaunchConfig", "load_launch",
+           "launch_overrides", "DEFAULT_PROCESSES"]
+
+#: The nodes a process may run. ``controllers`` are every robot's controllers; they drive the physics in process,
+#: so they run where the world runs.
+NODES = ("world", "controllers", "emulator", "planner")
+_NAME = re.compile(r"^[a-z][a-z0-9_]{0,30}$")
+
+
+@dataclass(frozen=True)
+class MatchSettings:
+    """The match: seed, the two players, the clock (``lockstep``: phase by phase, the in-process order)."""
+
+    seed: int = 0
+    blue: str = "astar"
+    red: str = "patrol"
+    clock: Literal["lockstep"] = "lockstep"
+
+    def __post_init__(self) -> None:
+        check_types(self, "match")
+        require(0 <= self.seed < 2**62, "match.seed", "an integer in 0..2**62-1", self.seed)
+        for side in ("blue", "red"):
+            require(bool(getattr(self, side).strip()), f"match.{side}", "a player name or a run folder",
+                    getattr(self, side))
+
+
+@dataclass(frozen=True)
+class TransportSettings:
+    """How the processes talk: ``dds`` (Cyclone DDS on ``domain`` over ``interface``, unicast ``peers``) or
+    ``inproc`` (everything in one process on the in-process bus)."""
+
+    kind: Literal["dds", "inproc"] = "dds"
+    domain: int = 0
+    interface: str = "lo"
+    peers: tuple[str, ...] = ("127.0.0.1",)
+
+    def __post_init__(self) -> None:
+        check_types(self, "transport")
+        require(0 <= self.domain <= 232, "transport.domain", "an integer in 0..232", self.domain)
+        require(bool(self.peers), "transport.peers", "a non-empty list of addresses", list(self.peers))
+
+
+@dataclass(frozen=True)
+class ProcessSettings:
+    """One process of the graph: its ``name`` and the ``nodes`` it runs."""
+
+    name: str
+    nodes: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        check_types(self, "process")
+        require(bool(_NAME.match(self.name)), "process.name",
+                "a lower-case name of letters, digits and _ (at most 31)", self.name)
+        for n in self.nodes:
+            require(n in NODES, f"process {self.name!r} nodes", f"a list of {', '.join(NODES)}", n)
+        require(bool(self.nodes), f"process {self.name!r} nodes", f"a non-empty list of {', '.join(NODES)}", [])
+
+
+DEFAULT_PROCESSES = (ProcessSettings("sim", ("world", "controllers")), ProcessSettings("emulator", ("emulator",)),
+                     ProcessSettings("planner", ("planner",)))
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    """A whole launch file (see the module docstring)."""
+
+    game: GameConfig = field(default_factory=lambda: preset("thesis"))
+    sim: SimConfig = field(default_factory=SimConfig)
+    match: MatchSettings = field(default_factory=MatchSettings)
+    transport: TransportSettings = field(default_factory=TransportSettings)
+    process: tuple[ProcessSettings, ...] = DEFAULT_PROCESSES
+
+    def __post_init__(self) -> None:
+        names = [p.name for p in self.process]
+        require(bool(names), "process", "at least one [[process]] table", [])
+        dup = sorted({n for n in names if names.count(n) > 1})
+        require(not dup, "process.name", "a different name for each process", dup[:1] or names)
+        placed = [n for p in self.process for n in p.nodes]
+        for n in NODES:
+            require(placed.count(n) == 1, f"node {n!r}", "placed in exactly one [[process]]",
+                    f"{placed.count(n)} processes")
+        home = {n: p.name for p in self.process for n in p.nodes}
+        require(home["controllers"] == home["world"], "node 'controllers'",
+                f"the process of the world ({home['world']!r}): the controllers drive its physics directly",
+                home["controllers"])
+
+    def process_of(self, node: str) -> ProcessSettings:
+        """The process that runs ``node``."""
+        return next(p for p in self.process if node in p.nodes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved launch file as plain tables (for saving with the run)."""
+        return to_dict(self)
+
+
+def _game(data: Any) -> GameConfig:
+    if not isinstance(data, dict):
+        raise ConfigError(f"game = {data!r} is not allowed; expected a table of game config keys")
+    data = dict(data)
+    base = preset(data.pop("preset")) if "preset" in data else GameConfig()
+    return from_dict(GameConfig, merge_tables(to_dict(base), data), prefix="game")
+
+
+def load_launch(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
+                data: dict[str, Any] | None = None) -> LaunchConfig:
+    """The validated :class:`LaunchConfig` of the TOML file ``path`` (or of the tables ``data``), with
+    ``overrides``."""
+    if data is None:
+        data = read_toml(path) if path is not None else {}
+    data = dict(data)
+    known = {f.name for f in dataclasses.fields(LaunchConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ConfigError(f"unknown key {unknown[0]!r} in the launch file; allowed tables: {', '.join(sorted(known))}")
+    kw: dict[str, Any] = {}
+    if "game" in data:
+        kw["game"] = _game(data["game"])
+    if "sim" in data:
+        kw["sim"] = from_dict(SimConfig, data["sim"], prefix="sim")
+    for key, cls in (("match", MatchSettings), ("transport", TransportSettings)):
+        if key in data:
+            kw[key] = from_dict(cls, data[key], prefix=key)
+    if "process" in data:
+        procs = data["process"]
+        if not isinstance(procs, list) or not all(isinstance(p, dict) for p in procs):
+            raise ConfigError("process must be an array of tables ([[process]] with name and nodes)")
+        kw["process"] = tuple(from_dict(ProcessSettings, p, prefix=f"process[{i}]") for i, p in enumerate(procs))
+    cfg = LaunchConfig(**kw)
+    return launch_overrides(cfg, overrides) if overrides else cfg
+
+
+def launch_overrides(cfg: LaunchConfig, overrides: list[str] | tuple[str, ...]) -> LaunchConfig:
+    """``cfg`` with ``table.key=value`` overrides (``game.max_steps=40``, ``match.seed=2``, ``sim.gps_noise=0.1``)."""
+    out = cfg
+    for item in overrides:
+        head = item.split("=", 1)[0].split(".", 1)
+        if len(head) != 2 or head[0] not in ("game", "sim", "match", "transport"):
+            raise ConfigError(f"override {item!r} is not allowed; expected game.KEY=VALUE, sim.KEY=VALUE, "
+                              "match.KEY=VALUE or transport.KEY=VALUE")
+        table = getattr(out, head[0])
+        try:
+            new = apply_overrides(table, [item.split(".", 1)[1]])
+        except ConfigError as e:
+            msg = str(e)
+            raise ConfigError(msg if msg.startswith(head[0] + ".") else f"{head[0]}: {msg}") from None
+        out = dataclasses.replace(out, **{head[0]: new})
+    return out
