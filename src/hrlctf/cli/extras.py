@@ -20,10 +20,11 @@ EXTRA_MODULES: dict[str, tuple[str, ...]] = {
     "sim3d": ("mujoco",),
     "cluster": ("ray",),
     "video": ("imageio_ffmpeg",),
+    "nodes": ("cyclonedds",),
 }
 
 #: What each extra is for, in the messages.
-_PURPOSE = {"rl": "PyTorch", "sim3d": "MuJoCo", "cluster": "Ray", "video": "ffmpeg"}
+_PURPOSE = {"rl": "PyTorch", "sim3d": "MuJoCo", "cluster": "Ray", "video": "ffmpeg", "nodes": "Cyclone DDS"}
 
 
 def _ray_too(args: argparse.Namespace) -> tuple[str, ...]:
@@ -39,6 +40,9 @@ COMMAND_EXTRAS: dict[str, Sequence[str] | Callable[[argparse.Namespace], Sequenc
     "sweep": _ray_too,
     "reproduce": _ray_too,
     "sim3d-finetune": ("rl",),
+    "node": ("nodes",),
+    "topics": ("nodes",),
+    "echo": ("nodes",),
 }
 # MuJoCo (the sim3d extra) is checked by the 3D commands themselves, first thing (hrlctf.cli.sim3d: one line naming
 # the extra, exit 1), since they also report a MuJoCo that fails to load and a missing GL backend.

@@ -8,7 +8,7 @@ import sys
 
 from .. import __version__
 from ..game.config import ConfigError
-from . import evaluation, game, sim3d, training
+from . import evaluation, game, nodes, sim3d, training
 from .configs import config_parent
 from .extras import missing_extra
 
@@ -37,6 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim3d.add_sim3d(sub, parent)
     sim3d.add_sim3d_eval(sub, parent)
     sim3d.add_sim3d_finetune(sub)
+    nodes.add_launch(sub)
+    nodes.add_node(sub)
+    nodes.add_topics(sub)
+    nodes.add_echo(sub)
     return parser
 
 

@@ -77,6 +77,9 @@ class Bus(ABC):
         #: topic -> (type, QoS of its first declaration)
         self.topics: dict[str, tuple[str, QoS]] = {}
         self.check_messages = check_messages
+        #: whether :attr:`check_messages` covers what this process publishes too (the DDS bus checks what it
+        #: receives: a sample that passed our own check on the way out needs no second one)
+        self.check_published = True
 
     def _declare(self, topic: str, msgtype: str) -> str:
         if not isinstance(topic, str) or not topic.startswith("/") or "//" in topic or topic.endswith("/"):
@@ -104,7 +107,7 @@ class Bus(ABC):
         self._add_subscription(topic, full, qos, callback)
 
     def _publish(self, pub: Publisher, msg: Any) -> None:
-        if self.check_messages:
+        if self.check_messages and self.check_published:
             why = check(msg)
             if why:
                 raise BusError(f"{pub.topic}: {why}")

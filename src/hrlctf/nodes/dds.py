@@ -47,7 +47,7 @@ def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
         "<AllowMulticast>false</AllowMulticast></General>"
         f"<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>{max_participants}"
         f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery>"
-        '<Internal><HeartbeatInterval min="1ms" minsched="1ms" max="50ms">1ms</HeartbeatInterval>'
+        '<Internal><HeartbeatInterval min="100us" minsched="100us" max="50ms">100us</HeartbeatInterval>'
         "<AckDelay>0ms</AckDelay></Internal></Domain></CycloneDDS>"
     )
 
@@ -80,6 +80,7 @@ class DdsBus(Bus):
     def __init__(self, domain: int = 0, interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
                  check_messages: bool = True, reliable_only: bool = False):
         super().__init__(check_messages)
+        self.check_published = False
         self.reliable_only = reliable_only
         if isinstance(domain, bool) or not isinstance(domain, int) or not 0 <= domain <= MAX_DOMAIN:
             raise BusError(f"transport.domain = {domain!r} is not allowed; expected an integer in 0..{MAX_DOMAIN}")
@@ -101,7 +102,10 @@ class DdsBus(Bus):
         self._topics: dict[str, Any] = {}
         self._writers: dict[int, Any] = {}
         self._unacked: dict[int, Any] = {}  # writers that wrote since the last wait_for_acks
+        #: topics whose samples wait_for_acks does not wait for (the lockstep protocol's own)
+        self.unacked_exempt: set[str] = set()
         self._readers: list[tuple[Any, str, Callable[[Any], None]]] = []
+        self._conds: list[Any] = []  # each reader's "unread samples" condition
         self.rejected = 0
         #: called with each message before its subscribers (the lockstep follower reads the sender's clock here)
         self.on_receive: Callable[[Any], None] | None = None
@@ -130,6 +134,7 @@ class DdsBus(Bus):
         cond = ReadCondition(reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
         self._waitset.attach(cond)
         self._readers.append((reader, msgtype, callback))
+        self._conds.append(cond)
 
     def _qos(self, q: QoS) -> QoS:
         return QoS(True, q.transient_local, q.depth) if self.reliable_only and not q.reliable else q
@@ -137,7 +142,8 @@ class DdsBus(Bus):
     def _send(self, pub: Publisher, msg: Any) -> None:
         w = self._writers[id(pub)]
         w.write(to_dds(msg))
-        self._unacked[id(pub)] = w
+        if pub.topic not in self.unacked_exempt:
+            self._unacked[id(pub)] = w
         self.published += 1
 
     def spin(self, timeout: float = 0.0) -> int:
@@ -167,7 +173,11 @@ class DdsBus(Bus):
         while self._unacked:
             key, w = next(iter(self._unacked.items()))
             left = max(0.0, end - time.monotonic())
-            if not w.wait_for_acks(duration(seconds=left)):
+            try:
+                acked = w.wait_for_acks(duration(seconds=left))
+            except AttributeError:  # cyclonedds 0.10-11 raises this instead of returning False on a timeout
+                acked = False
+            if not acked:
                 return False
             del self._unacked[key]
         return True
@@ -195,7 +205,9 @@ class DdsBus(Bus):
 
     def _take(self) -> int:
         n = 0
-        for reader, msgtype, callback in self._readers:
+        for (reader, msgtype, callback), cond in zip(self._readers, self._conds, strict=True):
+            if not cond.triggered:
+                continue
             for sample in reader.take(N=256):
                 if not hasattr(sample, "__idl_typename__"):  # an invalid sample (e.g. a disposed instance)
                     continue

@@ -52,6 +52,7 @@ class _Member:
         self.timeout = float(timeout)
         self.timers = sorted((t for n in nodes for t in n.timers), key=lambda t: t.phase)
         self.hooks = sorted((h for n in nodes for h in getattr(n, "start_hooks", ())), key=lambda h: h[0])
+        bus.unacked_exempt |= {CONTROL.name, REPORT.name}  # only the graph's own messages must be in before a report
         self._own = 0  # protocol messages published / handled here (not counted)
         self._own_handled = 0
 
@@ -242,6 +243,9 @@ class Coordinator(_Member):
                 self._quiet = vec
                 return
         while True:
+            if [c[0] for c in vec] == [c[0] for c in before]:  # nobody published since the graph was last quiet
+                self._quiet = vec
+                return
             nxt = self._wave("query", tick=tick)
             if nxt == vec:
                 self._quiet = nxt

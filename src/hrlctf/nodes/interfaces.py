@@ -275,7 +275,7 @@ def _msg_type(name: str) -> type:
 
 def _check_value(f: FieldSpec, v: Any, where: str) -> str:
     if not f.primitive:
-        want = msg_type(f.base)
+        want = _msg_type(f.base)
         if not isinstance(v, want):
             return f"{where} is a {type(v).__name__}; expected a {f.base}"
         return check(v, where)
@@ -302,7 +302,7 @@ def check(msg: Any, where: str = "") -> str:
     name = getattr(type(msg), "__msgtype__", None)
     if name is None:
         return f"{where or 'message'} is a {type(msg).__name__}, not a message"
-    for f in spec(name).fields:
+    for f in _spec(name).fields:
         v = getattr(msg, f.name)
         w = f"{where or name.rsplit('/', 1)[1]}.{f.name}"
         if f.array:

@@ -195,6 +195,10 @@ def launch_overrides(cfg: LaunchConfig, overrides: list[str] | tuple[str, ...]) 
             new = apply_overrides(table, [item.split(".", 1)[1]])
         except ConfigError as e:
             msg = str(e)
-            raise ConfigError(msg if msg.startswith(head[0] + ".") else f"{head[0]}: {msg}") from None
+            if msg.startswith("unknown key '"):
+                msg = f"unknown key '{head[0]}." + msg[len("unknown key '"):]
+            elif not msg.startswith(head[0] + ".") and not msg.startswith("override"):
+                msg = f"{head[0]}.{msg}"
+            raise ConfigError(msg) from None
         out = dataclasses.replace(out, **{head[0]: new})
     return out

@@ -1,0 +1,181 @@
+"""``hrlctf launch``: launch files, the match in three processes over DDS equal to the in-process match, failures
+named, no child left behind, and the topics a running graph shows."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+pytest.importorskip("mujoco", reason="the sim3d extra is not installed (pip install -e '.[sim3d]')")
+pytest.importorskip("cyclonedds", reason="the nodes extra is not installed (pip install -e '.[nodes]')")
+
+from hrlctf.cli import main  # noqa: E402
+from hrlctf.game.config import ConfigError  # noqa: E402
+from hrlctf.nodes.dds import DdsBus  # noqa: E402
+from hrlctf.nodes.topics import GAME  # noqa: E402
+from hrlctf.sim3d import wire  # noqa: E402
+from hrlctf.sim3d.launch import LaunchError, launch  # noqa: E402
+from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
+from hrlctf.sim3d.match import Sim3DMatch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "configs" / "launch-thesis.toml"
+
+
+@pytest.fixture
+def domains(worker_id: str):
+    """DDS domains of this test worker's own: a fresh one per call."""
+    base = 120 + 40 * (0 if worker_id == "master" else int(worker_id.removeprefix("gw")) % 2)
+    count = iter(range(40))
+    return lambda: base + next(count)
+
+
+@pytest.mark.parametrize(("data", "words"), [
+    ({"gamez": {}}, ["unknown key 'gamez'", "allowed tables: game, match, process, sim, transport"]),
+    ({"match": {"clock": "wallclock"}}, ["match.clock = 'wallclock' is not allowed", "'lockstep'"]),
+    ({"match": {"seeds": 3}}, ["unknown key 'match.seeds'", "allowed keys here: blue, clock, red, seed"]),
+    ({"transport": {"kind": "zmq"}}, ["transport.kind = 'zmq'", "'dds' or 'inproc'"]),
+    ({"transport": {"domain": 999}}, ["transport.domain", "0..232"]),
+    ({"process": [{"name": "all", "nodes": ["world", "controllers", "emulator", "planner", "radio"]}]},
+     ["process 'all' nodes", "world, controllers, emulator, planner", "radio"]),
+    ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner"]}, {"name": "b", "nodes": ["controllers"]}]},
+     ["node 'controllers'", "the process of the world ('a')"]),
+    ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator"]}]}, ["node 'planner'", "exactly one"]),
+    ({"game": {"preset": "thesis", "max_step": 4}}, ["unknown key 'game.max_step'"]),
+    ({"sim": {"gps_noise": -1.0}}, ["sim.gps_noise"]),
+])
+def test_launch_files_are_checked_key_by_key(data, words):
+    with pytest.raises(ConfigError) as e:
+        load_launch(data=data)
+    assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_the_example_launch_file_and_overrides():
+    cfg = load_launch(EXAMPLE, ["match.seed=4", "game.max_steps=30", "sim.gps_noise=0.1"])
+    assert (cfg.match.seed, cfg.game.max_steps, cfg.sim.gps_noise) == (4, 30, 0.1)
+    assert [p.name for p in cfg.process] == ["sim", "emulator", "planner"] and cfg.transport.interface == "lo"
+    with pytest.raises(ConfigError, match="override 'seed=4' is not allowed; expected game.KEY=VALUE"):
+        load_launch(EXAMPLE, ["seed=4"])
+    with pytest.raises(ConfigError, match="match.seed"):
+        load_launch(EXAMPLE, ["match.seed=-1"])
+
+
+def _observe(domain: int, run):
+    """Run ``run()`` while a DDS observer in this process collects the game's events, faults and last state."""
+    bus = DdsBus(domain)
+    seen: dict[str, list] = {k: [] for k in ("/ctf/events", "/ctf/faults", "/ctf/state", "/ctf/outcome")}
+    for name, got in seen.items():
+        t = GAME[name]
+        bus.subscribe(t.name, t.type, t.qos, got.append)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            bus.spin(0.02)
+
+    th = threading.Thread(target=spin, daemon=True)
+    th.start()
+    try:
+        out = run()
+        time.sleep(0.3)
+    finally:
+        stop.set()
+        th.join()
+        bus.close()
+    return out, seen
+
+
+CASES = [("tiny", s, 0.0, 8) for s in range(3)] + [("thesis", s, 0.0, 6) for s in range(3)] + \
+        [("scouts", s, 0.0, 4) for s in range(2)] + [("thesis", 7, 0.15, 5)]
+
+
+@pytest.mark.parametrize(("game", "seed", "noise", "steps"), CASES)
+def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, steps, domains):
+    d = domains()
+    cfg = load_launch(data={"game": {"preset": game, "max_steps": steps}, "sim": {"gps_noise": noise},
+                            "match": {"seed": seed}, "transport": {"domain": d}})
+    out, seen = _observe(d, lambda: launch(cfg, timeout=60))
+    m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=seed, sim=cfg.sim)
+    ref = m.run()
+    assert (out.winner, out.reason, out.decisions, out.kills, out.ground_left, out.sim_time) == \
+        (ref.winner, ref.reason, ref.decisions, ref.kills, ref.ground_left, ref.sim_time)
+    assert [wire.event_of(e) for e in seen["/ctf/events"]] == list(ref.events)
+    assert [wire.fault_of(f) for f in seen["/ctf/faults"]] == m.faults
+    last = seen["/ctf/state"][-1]
+    st = m.emulator.state
+    assert np.array_equal(np.asarray(last.pos).reshape(-1, 2), st.pos[0])
+    assert np.array_equal(last.alive, st.alive[0]) and (last.t, last.winner, last.reason, last.rng) == \
+        (int(st.t[0]), int(st.winner[0]), int(st.reason[0]), int(st.rng[0]))
+
+
+def test_a_process_that_fails_at_start_is_named_with_its_stderr(domains):
+    cfg = load_launch(data={"game": {"preset": "tiny"}, "match": {"red": "no_such_player"},
+                            "transport": {"domain": domains()}})
+    t0 = time.monotonic()
+    with pytest.raises(LaunchError) as e:
+        launch(cfg, timeout=30)
+    msg = str(e.value)
+    assert "process 'planner' failed" in msg and "no_such_player" in msg, msg
+    assert time.monotonic() - t0 < 25  # the launcher did not wait for the others' timeout
+
+
+def test_inproc_transport_and_the_cli(capsys):
+    code = main(["launch", str(EXAMPLE), "--set", "transport.kind=inproc", "--set", "game.max_steps=3"])
+    out = capsys.readouterr().out
+    assert code == 0 and "(astar vs patrol)" in out and "real-time factor" in out
+    assert main(["launch", str(EXAMPLE), "--set", "match.clock=fast"]) == 2
+    assert "match.clock = 'fast' is not allowed" in capsys.readouterr().err
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "State:\tZ" not in f.read()
+    except FileNotFoundError:
+        return False
+
+
+def test_killing_the_launcher_leaves_no_child_and_topics_lists_the_graph(domains, tmp_path):
+    d = domains()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "hrlctf.cli", "launch", str(EXAMPLE), "--set",
+                             f"transport.domain={d}", "--set", "game.max_steps=400"],
+                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
+    pids = []
+    try:
+        while len(pids) < 3:
+            line = proc.stderr.readline()
+            assert line, "the launcher stopped before starting its processes"
+            if line.startswith("started "):
+                pids.append(int(line.rsplit("pid", 1)[1]))
+        topics = subprocess.run([sys.executable, "-m", "hrlctf.cli", "topics", "--domain", str(d), "--seconds", "6"],
+                                capture_output=True, text=True, timeout=60, env=env)
+        listed = dict(line.split("  ") for line in topics.stdout.splitlines())
+        assert listed.get("/ctf/map") == "hrlctf_msgs/msg/FieldMap"
+        assert listed.get("/blue_g0/gps/fix") == "sensor_msgs/msg/NavSatFix"
+        assert listed.get("/red_g3/status") == "hrlctf_msgs/msg/RobotStatus"
+        assert listed.get("/clock") == "rosgraph_msgs/msg/Clock"
+        echo = subprocess.run([sys.executable, "-m", "hrlctf.cli", "echo", "/blue_g0/status", "--domain", str(d),
+                               "--count", "2", "--seconds", "20"], capture_output=True, text=True, timeout=60, env=env)
+        first = json.loads(echo.stdout.splitlines()[0])
+        assert first["robot"] == "blue_g0" and set(first) >= {"header", "x", "y", "seq", "reached", "enabled"}
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    end = time.monotonic() + 10
+    while any(_alive(p) for p in pids) and time.monotonic() < end:
+        time.sleep(0.1)
+    assert not [p for p in pids if _alive(p)]
