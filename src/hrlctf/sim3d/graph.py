@@ -75,9 +75,8 @@ class WorldNode(Node):
     def sense(self) -> None:
         """Publish the clock and one GPS fix per robot."""
         self._clock.publish(self._Clock(clock=self.clock.stamp()))
-        noise = self.world.sim.gps_noise
-        for pub, f in zip(self._fix, self.world.gps(), strict=True):
-            pub.publish(wire.fix_msg(f, noise))
+        for pub, m in zip(self._fix, wire.fix_msgs(self.world.gps(), self.world.sim.gps_noise), strict=True):
+            pub.publish(m)
 
 
 class ControllerNode(Node):
@@ -95,7 +94,8 @@ class ControllerNode(Node):
         self.command = command if command is not None else (lambda c, wp: c.command(wp))
         self._ack = [self.publisher(robot_topic(n, "waypoint_ack")) for n in controller.names]
         self._status = [self.publisher(robot_topic(n, "status")) for n in controller.names]
-        self._last: list[tuple | None] = [None] * len(controller.names)
+        n = len(controller.names)
+        self._last = (np.full(n, -2, np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool))
         for i, n in enumerate(controller.names):
             self.subscribe(robot_topic(n, "waypoint"), lambda m, i=i: self._waypoint(i, m))
             self.subscribe(robot_topic(n, "disable"), lambda m, i=i: self._disable(i, m))
@@ -131,13 +131,16 @@ class ControllerNode(Node):
     def publish_status(self, every: bool = False) -> None:
         """Publish the status of each robot whose waypoint number or flags changed (of every robot: ``every``)."""
         c = self.controller
-        keys = list(zip(c.seq.tolist(), c.reached.tolist(), c.stalled.tolist(), c.enabled.tolist(), strict=True))
-        changed = [every or k != last for k, last in zip(keys, self._last, strict=True)]
-        if not any(changed):
+        last = self._last
+        now = (c.seq, c.reached, c.stalled, c.enabled)
+        changed = np.ones(len(c.names), bool) if every else \
+            (now[0] != last[0]) | (now[1] != last[1]) | (now[2] != last[2]) | (now[3] != last[3])
+        if not changed.any():
             return
+        for a, b in zip(last, now, strict=True):
+            a[:] = b
         for i, st in enumerate(c.statuses()):
             if changed[i]:
-                self._last[i] = keys[i]
                 self._status[i].publish(wire.status_msg(st))
 
 

@@ -19,7 +19,7 @@ from .messages import Ack, Disable, Fault, GameEvent, GpsFix, Outcome, RobotStat
 from .world import FieldGrid
 
 __all__ = [
-    "stamp", "seconds", "header", "fix_msg", "fix_of", "waypoint_msg", "waypoint_of", "ack_msg", "ack_of",
+    "stamp", "seconds", "header", "fix_msg", "fix_msgs", "fix_of", "waypoint_msg", "waypoint_of", "ack_msg", "ack_of",
     "status_msg", "status_of", "disable_msg", "disable_of", "event_msg", "event_of", "fault_msg", "fault_of",
     "outcome_msg", "field_map", "snapshot", "apply_snapshot", "mirror_state", "result_msg", "result_of",
 ]
@@ -65,6 +65,22 @@ def fix_msg(f: GpsFix, noise: float = 0.0) -> Any:
                       latitude=f.lat, longitude=f.lon, altitude=f.alt,
                       position_covariance=[var, 0.0, 0.0, 0.0, var, 0.0, 0.0, 0.0, 0.0],
                       position_covariance_type=1 if noise > 0 else 0)
+
+
+def fix_msgs(fixes: list[GpsFix], noise: float = 0.0) -> list[Any]:
+    """:func:`fix_msg` of each of ``fixes`` (one tick's): their stamp, status and covariance are shared objects
+    (messages are never changed once sent)."""
+    if not fixes:
+        return []
+    first = fix_msg(fixes[0], noise)
+    st, status, cov, ctype = first.header.stamp, first.status, first.position_covariance, first.position_covariance_type
+    out = [first]
+    for f in fixes[1:]:
+        ts = st if f.t == fixes[0].t else stamp(f.t)
+        out.append(_NavSatFix(header=_Header(stamp=ts, frame_id=f.robot), status=status, latitude=f.lat,
+                              longitude=f.lon, altitude=f.alt, position_covariance=cov,
+                              position_covariance_type=ctype))
+    return out
 
 
 def fix_of(m: Any) -> GpsFix:
