@@ -94,6 +94,8 @@ def add_sim3d(sub: Subparsers, parent: argparse.ArgumentParser) -> None:
                    help="game seed: the same map and spawns as the 2D game (default: 0)")
     p.add_argument("--out", default="match3d.mp4", help="video file, .mp4 or .gif (default: match3d.mp4)")
     p.add_argument("--no-video", action="store_true", help="do not film (fastest)")
+    p.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="record every message of the match to MCAP (ROS 2 schemas, CDR; needs the nodes extra)")
     p.add_argument("--camera", default="overhead", help="camera of the main video: overhead (default) or oblique")
     p.add_argument("--uav-video", default=None, metavar="FILE",
                    help="also film a UAV's downward camera into FILE (.mp4 or .gif)")
@@ -128,7 +130,12 @@ def _cmd_sim3d(args: argparse.Namespace) -> int:
         videos.append(MatchVideo(args.uav_video, f"{uav}_cam", args.width, args.height, args.fps, args.speed,
                                  hud=False))
     size = max([1280] + [max(v.width, v.height) for v in videos])
-    match = Sim3DMatch(cfg, blue, red, seed=args.seed, sim=sim, offscreen=(size, size))
+    if args.record is not None:
+        from .extras import has_module, install_hint
+
+        if not (has_module("mcap") and has_module("cyclonedds")):
+            raise ValueError(f"--record needs the nodes extra: {install_hint('nodes')}")
+    match = Sim3DMatch(cfg, blue, red, seed=args.seed, sim=sim, offscreen=(size, size), record=args.record)
     cams = {"overhead", "oblique", *(f"{n}_cam" for n, air in zip(match.world.names, match.world.is_air,
                                                                      strict=True) if air)}
     for v in videos:
@@ -140,6 +147,8 @@ def _cmd_sim3d(args: argparse.Namespace) -> int:
           f"planner faults: {out.faults}")
     for v in videos:
         print(f"wrote {v.path} ({v.frames} frames, camera {v.camera})")
+    if match.recorder is not None:
+        print(f"wrote {args.record} ({match.recorder.messages} messages)")
     return 0
 
 

@@ -27,7 +27,14 @@ from typing import Any
 from ..game.config import ConfigError, from_dict, to_dict
 from ..game.engine import Engine
 from .config import SimConfig
-from .launch_config import LaunchConfig, MatchSettings, ProcessSettings, TransportSettings, load_launch
+from .launch_config import (
+    LaunchConfig,
+    MatchSettings,
+    ProcessSettings,
+    RecordSettings,
+    TransportSettings,
+    load_launch,
+)
 from .messages import Outcome
 
 __all__ = ["run_process", "launch", "LaunchError", "save_launch", "read_saved_launch"]
@@ -48,7 +55,8 @@ def read_saved_launch(path: str | Path) -> LaunchConfig:
     return LaunchConfig(game=from_dict(type(LaunchConfig().game), d["game"], "game"),
                         sim=from_dict(SimConfig, d["sim"], "sim"), match=from_dict(MatchSettings, d["match"], "match"),
                         transport=from_dict(TransportSettings, d["transport"], "transport"),
-                        process=tuple(from_dict(ProcessSettings, p, "process") for p in d["process"]))
+                        process=tuple(from_dict(ProcessSettings, p, "process") for p in d["process"]),
+                        record=from_dict(RecordSettings, d["record"], "record"))
 
 
 def _latched(bus: Any, topic: Any, timeout: float, what: str) -> Any:
@@ -115,6 +123,13 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
         member.run()
         bus.close()
         return None
+    recorder = None
+    if cfg.record.path:
+        from ..nodes.record import McapRecorder
+        from ..nodes.topics import graph_topics
+
+        recorder = McapRecorder(cfg.record.path)
+        recorder.subscribe(bus, graph_topics(world.names, world.is_air.tolist()))
     outcome: list[Any] = []
     o = GAME["/ctf/outcome"]
     bus.subscribe(o.name, o.type, o.qos, outcome.append)
@@ -142,6 +157,8 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
                 break
     wall = time.perf_counter() - t0
     co.stop("outcome")
+    if recorder is not None:
+        recorder.close()
     m = outcome[-1]
     bus.close()
     return Outcome(int(m.winner), m.reason, int(m.decisions), float(m.sim_time), wall, tuple(m.kills),

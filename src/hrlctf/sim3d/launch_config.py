@@ -25,6 +25,9 @@ A launch file is TOML in the style of the other configs::
     name = "sim"
     nodes = ["world", "controllers"]
 
+    [record]
+    path = "match.mcap"     # every message, recorded by the world's process (MCAP, ROS 2 schemas, CDR)
+
 :func:`load_launch` reads and validates it (a :class:`~hrlctf.game.config.ConfigError` names the key and the
 allowed values); :func:`launch_overrides` applies ``key=value`` overrides (``match.seed=3``).
 """
@@ -51,7 +54,8 @@ from ..game.config import (
 )
 from .config import SimConfig
 
-__all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "LaunchConfig", "load_launch",
+__all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "RecordSettings", "LaunchConfig",
+           "load_launch",
            "launch_overrides", "DEFAULT_PROCESSES"]
 
 #: The nodes a process may run. ``controllers`` are every robot's controllers; they drive the physics in process,
@@ -109,6 +113,18 @@ class ProcessSettings:
         require(bool(self.nodes), f"process {self.name!r} nodes", f"a non-empty list of {', '.join(NODES)}", [])
 
 
+@dataclass(frozen=True)
+class RecordSettings:
+    """``path``: an MCAP file the world's process records every message of the graph to ("" for none)."""
+
+    path: str = ""
+
+    def __post_init__(self) -> None:
+        check_types(self, "record")
+        require(self.path == "" or self.path.endswith(".mcap"), "record.path", "a file name ending in .mcap, or \"\"",
+                self.path)
+
+
 DEFAULT_PROCESSES = (ProcessSettings("sim", ("world", "controllers")), ProcessSettings("emulator", ("emulator",)),
                      ProcessSettings("planner", ("planner",)))
 
@@ -122,6 +138,7 @@ class LaunchConfig:
     match: MatchSettings = field(default_factory=MatchSettings)
     transport: TransportSettings = field(default_factory=TransportSettings)
     process: tuple[ProcessSettings, ...] = DEFAULT_PROCESSES
+    record: RecordSettings = field(default_factory=RecordSettings)
 
     def __post_init__(self) -> None:
         names = [p.name for p in self.process]
@@ -170,7 +187,7 @@ def load_launch(path: str | Path | None = None, overrides: list[str] | tuple[str
         kw["game"] = _game(data["game"])
     if "sim" in data:
         kw["sim"] = from_dict(SimConfig, data["sim"], prefix="sim")
-    for key, cls in (("match", MatchSettings), ("transport", TransportSettings)):
+    for key, cls in (("match", MatchSettings), ("transport", TransportSettings), ("record", RecordSettings)):
         if key in data:
             kw[key] = from_dict(cls, data[key], prefix=key)
     if "process" in data:
@@ -187,9 +204,9 @@ def launch_overrides(cfg: LaunchConfig, overrides: list[str] | tuple[str, ...]) 
     out = cfg
     for item in overrides:
         head = item.split("=", 1)[0].split(".", 1)
-        if len(head) != 2 or head[0] not in ("game", "sim", "match", "transport"):
+        if len(head) != 2 or head[0] not in ("game", "sim", "match", "transport", "record"):
             raise ConfigError(f"override {item!r} is not allowed; expected game.KEY=VALUE, sim.KEY=VALUE, "
-                              "match.KEY=VALUE or transport.KEY=VALUE")
+                              "match.KEY=VALUE, transport.KEY=VALUE or record.path=FILE.mcap")
         table = getattr(out, head[0])
         try:
             new = apply_overrides(table, [item.split(".", 1)[1]])

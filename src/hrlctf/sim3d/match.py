@@ -85,12 +85,15 @@ class Sim3DMatch:
 
     The game starts from ``engine.new_state(1, seeds=seed)`` (the 2D game's reset with that seed) unless
     ``state`` (one game, e.g. from :func:`hrlctf.game.engine.state_from_positions`) is given. The policies are
-    seeded with ``seeds`` (blue, red), by default :func:`policy_seeds` of the game seed.
+    seeded with ``seeds`` (blue, red), by default :func:`policy_seeds` of the game seed. With ``record``, every
+    message of the graph goes to that MCAP file (:class:`~hrlctf.nodes.record.McapRecorder`), complete when
+    :meth:`run` (or :meth:`close`) returns.
     """
 
     def __init__(self, cfg: GameConfig, blue: Any, red: Any, seed: int = 0, sim: SimConfig | None = None,
                  pool: MapBank | None = None, engine: Engine | None = None, offscreen: tuple[int, int] = (1280, 1280),
-                 state: GameState | None = None, seeds: tuple[int, int] | None = None):
+                 state: GameState | None = None, seeds: tuple[int, int] | None = None,
+                 record: str | Path | None = None):
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**62:
             raise ValueError(f"seed = {seed!r} is not allowed; expected an integer in 0..2**62-1")
         self.cfg = cfg
@@ -113,6 +116,12 @@ class Sim3DMatch:
         self.planner = Planner(self.engine, policies, w.grid, w.names, self.sim)
         # the node graph on the in-process bus (graph.py): the components talk only in messages
         self.bus = InprocBus()
+        self.recorder = None
+        if record is not None:  # every message from the first one (``nodes`` extra: mcap, cyclonedds)
+            from ..nodes.record import McapRecorder
+
+            self.recorder = McapRecorder(record)
+            self.recorder.attach(self.bus)
         self.clock = Clock(self.sim.physics_dt)
         bus, clock = self.bus, self.clock
         self.world_node = WorldNode(bus, clock, w)
@@ -226,12 +235,23 @@ class Sim3DMatch:
                 self.decide()
             if videos:
                 frame()
+        except BaseException:
+            if self.recorder is not None:
+                self.recorder.abort()
+            raise
         finally:
             for c in cams:
                 c.close()
             for wr in writers:
                 wr.close()
-        return self.outcome(time.perf_counter() - t0)
+        out = self.outcome(time.perf_counter() - t0)
+        self.close()
+        return out
+
+    def close(self) -> None:
+        """Finish the recording, if there is one (:meth:`run` does this at the end of the match)."""
+        if self.recorder is not None:
+            self.recorder.close()
 
     def outcome(self, wall_time: float) -> Outcome:
         """The match's :class:`Outcome` (``wall_time``: seconds it took)."""
