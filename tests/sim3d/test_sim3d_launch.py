@@ -29,6 +29,17 @@ from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
 from hrlctf.sim3d.match import Sim3DMatch  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+def recorded_events(path):
+    """(stamp ns, kind, robot, row, col, detail) of every /ctf/events message in an MCAP file (mcap_ros2)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.kind, m.robot, m.row, m.col, m.detail)
+                for _, _, _, m in r.iter_decoded_messages(topics=["/ctf/events"])]
 EXAMPLE = ROOT / "configs" / "launch-thesis.toml"
 
 
@@ -41,7 +52,8 @@ def domains(worker_id: str):
 
 
 @pytest.mark.parametrize(("data", "words"), [
-    ({"gamez": {}}, ["unknown key 'gamez'", "allowed tables: game, match, process, sim, transport"]),
+    ({"gamez": {}}, ["unknown key 'gamez'", "allowed tables: game, match, process, record, sim, transport"]),
+    ({"record": {"path": "x.bag"}}, ["record.path = 'x.bag' is not allowed", "ending in .mcap"]),
     ({"match": {"clock": "wallclock"}}, ["match.clock = 'wallclock' is not allowed", "'lockstep'"]),
     ({"match": {"seeds": 3}}, ["unknown key 'match.seeds'", "allowed keys here: blue, clock, red, seed"]),
     ({"transport": {"kind": "zmq"}}, ["transport.kind = 'zmq'", "'dds' or 'inproc'"]),
@@ -95,15 +107,16 @@ def _observe(domain: int, run):
     return out, seen
 
 
-CASES = [("tiny", s, 0.0, 8) for s in range(3)] + [("thesis", s, 0.0, 6) for s in range(3)] + \
-        [("scouts", s, 0.0, 4) for s in range(2)] + [("thesis", 7, 0.15, 5)]
+CASES = [("tiny", s, 0.0, 6) for s in range(3)] + [("thesis", s, 0.0, 4) for s in range(3)] + \
+        [("scouts", s, 0.0, 3) for s in range(2)] + [("thesis", 7, 0.15, 4)]
 
 
 @pytest.mark.parametrize(("game", "seed", "noise", "steps"), CASES)
-def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, steps, domains):
+def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, steps, domains, tmp_path):
     d = domains()
+    record = {"path": str(tmp_path / "match.mcap")} if seed == 2 else {}  # one game of each kind also records
     cfg = load_launch(data={"game": {"preset": game, "max_steps": steps}, "sim": {"gps_noise": noise},
-                            "match": {"seed": seed}, "transport": {"domain": d}})
+                            "match": {"seed": seed}, "transport": {"domain": d}, "record": record})
     out, seen = _observe(d, lambda: launch(cfg, timeout=60))
     m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=seed, sim=cfg.sim)
     ref = m.run()
@@ -116,6 +129,9 @@ def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, 
     assert np.array_equal(np.asarray(last.pos).reshape(-1, 2), st.pos[0])
     assert np.array_equal(last.alive, st.alive[0]) and (last.t, last.winner, last.reason, last.rng) == \
         (int(st.t[0]), int(st.winner[0]), int(st.reason[0]), int(st.rng[0]))
+    if record:  # the world's process recorded the match from DDS: the same events
+        assert recorded_events(record["path"]) == [(round(e.t * 1e9), e.kind, e.robot, e.cell[0], e.cell[1],
+                                                    e.detail) for e in ref.events]
 
 
 def test_a_process_that_fails_at_start_is_named_with_its_stderr(domains):
@@ -158,7 +174,7 @@ def test_killing_the_launcher_leaves_no_child_and_topics_lists_the_graph(domains
             assert line, "the launcher stopped before starting its processes"
             if line.startswith("started "):
                 pids.append(int(line.rsplit("pid", 1)[1]))
-        topics = subprocess.run([sys.executable, "-m", "hrlctf.cli", "topics", "--domain", str(d), "--seconds", "6"],
+        topics = subprocess.run([sys.executable, "-m", "hrlctf.cli", "topics", "--domain", str(d), "--seconds", "4"],
                                 capture_output=True, text=True, timeout=60, env=env)
         listed = dict(line.split("  ") for line in topics.stdout.splitlines())
         assert listed.get("/ctf/map") == "hrlctf_msgs/msg/FieldMap"

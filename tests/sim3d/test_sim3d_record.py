@@ -1,5 +1,5 @@
 """Recording a match to MCAP: every topic that carried traffic, readable by rosbags' reader and by mcap_ros2, the
-events equal to the match's; the same from a launch over DDS; a failed match leaves no file."""
+events equal to the match's; from the CLI; a failed match leaves no file."""
 
 from __future__ import annotations
 
@@ -21,8 +21,6 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore  # noqa: E
 from hrlctf.cli import main  # noqa: E402
 from hrlctf.game.config import preset  # noqa: E402
 from hrlctf.nodes.record import ros2msg_schema  # noqa: E402
-from hrlctf.sim3d.launch import launch  # noqa: E402
-from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
 from hrlctf.sim3d.match import Sim3DMatch  # noqa: E402
 
 
@@ -92,13 +90,11 @@ def test_a_failed_match_leaves_no_file(tmp_path):
     assert not path.exists() and not list(tmp_path.iterdir())
 
 
-def test_the_cli_records_and_a_launch_records_the_same_events(tmp_path, worker_id):
-    inproc = tmp_path / "inproc.mcap"
-    assert main(["sim3d", "--preset", "tiny", "--seed", "2", "--no-video", "--record", str(inproc),
+def test_the_cli_records_the_match(tmp_path, capsys):
+    """(A launch over DDS records too: tests/sim3d/test_sim3d_launch.py compares its recording with the match.)"""
+    path = tmp_path / "cli.mcap"
+    assert main(["sim3d", "--preset", "tiny", "--seed", "2", "--no-video", "--record", str(path),
                  "--max-steps", "6"]) == 0
-    domain = 200 + (0 if worker_id == "master" else int(worker_id.removeprefix("gw")) % 8)
-    dds = tmp_path / "dds.mcap"
-    cfg = load_launch(data={"game": {"preset": "tiny", "max_steps": 6}, "match": {"seed": 2},
-                            "transport": {"domain": domain}, "record": {"path": str(dds)}})
-    launch(cfg, timeout=60)
-    assert _events(dds) == _events(inproc) and len(_events(dds)) > 3
+    assert f"wrote {path}" in capsys.readouterr().out
+    ref = Sim3DMatch(preset("tiny").replace(max_steps=6), "astar", "patrol", seed=2).run()  # the CLI's game
+    assert _events(path) == _expected(ref) and len(_expected(ref)) > 3

@@ -122,12 +122,14 @@ class Follower(_Member):
                             "hooks": [h[0] for h in self.hooks]})
         expect: dict[str, int] | None = None
         last = 0.0
-        deadline = time.monotonic() + self.timeout
+        heard = time.monotonic()  # the coordinator's last word
         while True:
             if expect is None and time.monotonic() - last > 0.2:
                 self._send(self._pub, "ready", detail=ready)  # again and again until the coordinator hears it
                 last = time.monotonic()
             self.bus.spin(0.02 if not self._control else 0.0)
+            if self._control:
+                heard = time.monotonic()
             while self._control:
                 m = self._control.popleft()
                 if m.kind == "expect" and expect is None:
@@ -142,7 +144,7 @@ class Follower(_Member):
                 elif m.kind == "stop":
                     self.drain()
                     return m.detail
-            if expect is None and time.monotonic() > deadline:
+            if time.monotonic() - heard > self.timeout:  # it left or hangs: do not wait for ever
                 raise LockstepError(f"{self.process}: no word from the coordinator in {self.timeout:g} s")
 
     def _report(self, rnd: int) -> None:

@@ -187,29 +187,28 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
         save_launch(cfg, path)
         children: dict[str, subprocess.Popen] = {}
         errs: dict[str, Any] = {}
+        outs: dict[str, Any] = {}
         old = {s: signal.getsignal(s) for s in (signal.SIGTERM,)}
 
         def stop_all(*_: Any) -> None:
             for p in children.values():
-                if p.poll() is None:
-                    try:
-                        os.killpg(p.pid, signal.SIGTERM)
-                    except ProcessLookupError:
-                        pass
+                _signal_group(p, signal.SIGTERM)
             raise KeyboardInterrupt
 
         signal.signal(signal.SIGTERM, stop_all)
         try:
-            for p in cfg.process:
+            for p in cfg.process:  # stdout and stderr to files: a pipe nobody reads could fill and block a child
                 errs[p.name] = open(Path(tmp) / f"{p.name}.err", "w+")  # noqa: SIM115 - closed below
+                outs[p.name] = open(Path(tmp) / f"{p.name}.out", "w+")  # noqa: SIM115 - closed below
                 children[p.name] = subprocess.Popen(
                     [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout)],
-                    stdout=subprocess.PIPE, stderr=errs[p.name], text=True, start_new_session=True,
+                    stdout=outs[p.name], stderr=errs[p.name], text=True, start_new_session=True,
                     preexec_fn=_pdeathsig)
                 if log is not None:
                     log(f"started {p.name} ({', '.join(p.nodes)}), pid {children[p.name].pid}")
             coord = cfg.process_of("world").name
-            end = time.monotonic() + timeout + cfg.game.max_steps * cfg.sim.decision_timeout
+            limit = timeout + cfg.game.max_steps * cfg.sim.decision_timeout
+            end = time.monotonic() + limit
             while True:
                 failed = [n for n, c in children.items() if c.poll() not in (None, 0)]
                 if failed:
@@ -217,25 +216,28 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 if all(c.poll() == 0 for c in children.values()):
                     break
                 if time.monotonic() > end:
-                    raise LaunchError(f"the match did not finish within {end:.0f} s")
+                    raise LaunchError(f"the match did not finish within {limit:.0f} s")
                 time.sleep(0.05)
-            out = children[coord].stdout.read().strip().splitlines()
-            data = json.loads(out[-1])
+            outs[coord].seek(0)
+            data = json.loads(outs[coord].read().strip().splitlines()[-1])
             return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
         finally:
             for c in children.values():
-                if c.poll() is None:
-                    try:
-                        os.killpg(c.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
+                _signal_group(c, signal.SIGKILL)
                 c.wait()
-                if c.stdout is not None:
-                    c.stdout.close()
-            for f in errs.values():
+            for f in [*errs.values(), *outs.values()]:
                 f.close()
             for s, h in old.items():
                 signal.signal(s, h)
+
+
+def _signal_group(p: subprocess.Popen, sig: int) -> None:
+    """Send ``sig`` to the process group of child ``p`` if it still runs."""
+    if p.poll() is None:
+        try:
+            os.killpg(p.pid, sig)
+        except ProcessLookupError:
+            pass
 
 
 def _failure(name: str, code: int, err: Any) -> str:
