@@ -117,6 +117,49 @@ def test_bad_wire_messages_are_dropped_and_the_match_goes_on():
     assert (out.winner, out.reason, out.decisions, out.events) == (ref.winner, ref.reason, ref.decisions, ref.events)
 
 
+WP = "hrlctf_msgs/Waypoint"
+
+
+@pytest.mark.parametrize(("topic", "build", "node", "words"), [
+    (("blue_g1", "waypoint"), lambda: msg_type(WP)(robot="blue_g1", seq=99, x=float("nan"), y=1.0),
+     "ground_controllers", "is not a finite point"),
+    (("blue_g1", "waypoint"), lambda: msg_type(WP)(robot="blue_g1", seq=99, x=float("inf"), y=1.0),
+     "ground_controllers", "is not a finite point"),
+    (("blue_g1", "waypoint"), lambda: msg_type(WP)(robot="blue_g1", seq=99, x=-40.0, y=1.0),
+     "ground_controllers", "lies off the field"),
+    (("blue_g1", "waypoint"), lambda: msg_type(WP)(robot="blue_g1", seq=99, x=1.5, y=1.5, row=30, col=2),
+     "ground_controllers", "cell (30, 2) is off the 20x20 map"),
+    (("blue_g1", "waypoint"), lambda: msg_type(WP)(robot="red_g2", seq=99, x=1.5, y=1.5),
+     "ground_controllers", "a waypoint for 'red_g2' on /blue_g1/waypoint"),
+    (("blue_g1", "gps/fix"), lambda: msg_type("sensor_msgs/NavSatFix")(header=wire.header(0.0, "blue_g1"),
+                                                                       latitude=float("nan")),
+     "emulator", "is not a finite point"),
+    (("blue_g1", "status"), lambda: msg_type("hrlctf_msgs/RobotStatus")(robot="green_g0"),
+     "planner", "a status of unknown robot 'green_g0'"),
+])
+def test_bad_wire_messages_warn_and_fault_and_no_node_crashes(topic, build, node, words):
+    cfg = _cfg("thesis", 4)
+    m = Sim3DMatch(cfg, "astar", "patrol", seed=0)
+    faults, warnings, acks = [], [], []
+    for name, got in (("/ctf/faults", faults), ("/ctf/nodes", warnings)):
+        t = GAME[name]
+        m.bus.subscribe(t.name, t.type, t.qos, got.append)
+    t = robot_topic(topic[0], "waypoint_ack")
+    m.bus.subscribe(t.name, t.type, t.qos, acks.append)
+    _publish(m, robot_topic(*topic), build())
+    m.bus.spin()
+    target = next(n for n in m.nodes if n.name == node)
+    assert target.dropped == 1 and words in target.warnings[0], target.warnings
+    assert [f.kind for f in faults] == ["bad_message"] and words in faults[0].detail
+    assert [w.node for w in warnings] == [node] and words in warnings[0].warning
+    if node == "ground_controllers" and "waypoint for" not in words:  # the sender hears why, in the ack
+        assert len(acks) == 1 and not acks[0].accepted and words in acks[0].reason
+    elif node == "ground_controllers":  # a waypoint addressed to another robot is not answered
+        assert acks == []
+    out = m.run()
+    assert out.decisions == 4 or out.winner in (0, 1)
+
+
 def test_a_waypoint_that_is_not_a_point_is_refused_by_the_controller():
     m = Sim3DMatch(_cfg("thesis", 4), "astar", "patrol", seed=0)
     acks = []

@@ -82,7 +82,7 @@ class Node:
         self.received = 0
         self.dropped = 0
         self.warnings: list[str] = []
-        self._status = self.publisher(GAME["/ctf/nodes"])
+        self._node_status = self.publisher(GAME["/ctf/nodes"])
         self._faults = self.publisher(GAME["/ctf/faults"])
 
     def publisher(self, topic: Topic) -> Publisher:
@@ -128,7 +128,7 @@ class Node:
 
     def status(self, state: str, warning: str = "") -> None:
         """Publish this node's :class:`NodeStatus` (a heartbeat, or a warning)."""
-        self._status.publish(_NodeStatus(header=self.header(), node=self.name, state=state, received=self.received,
+        self._node_status.publish(_NodeStatus(header=self.header(), node=self.name, state=state, received=self.received,
                                          dropped=self.dropped, warning=warning))
 
 

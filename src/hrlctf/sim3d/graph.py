@@ -26,6 +26,7 @@ control loops.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -93,7 +94,7 @@ class ControllerNode(Node):
         self.controller = controller
         self.command = command if command is not None else (lambda c, wp: c.command(wp))
         self._ack = [self.publisher(robot_topic(n, "waypoint_ack")) for n in controller.names]
-        self._status = [self.publisher(robot_topic(n, "status")) for n in controller.names]
+        self._robot_status = [self.publisher(robot_topic(n, "status")) for n in controller.names]
         n = len(controller.names)
         self._last = (np.full(n, -2, np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool))
         for i, n in enumerate(controller.names):
@@ -110,9 +111,16 @@ class ControllerNode(Node):
 
     def _waypoint(self, i: int, m: Any) -> None:
         wp = wire.waypoint_of(m)
-        if wp.robot != self.controller.names[i]:
-            raise BadMessage(f"a waypoint for {wp.robot!r} on /{self.controller.names[i]}/waypoint")
-        ack = self.command(self.controller, wp)
+        c = self.controller
+        if wp.robot != c.names[i]:
+            raise BadMessage(f"a waypoint for {wp.robot!r} on /{c.names[i]}/waypoint")
+        grid = c.world.grid
+        why = c._validate(wp) or ("" if grid.on_map(m.row, m.col) else
+                                  f"cell ({m.row}, {m.col}) is off the {grid.height}x{grid.width} map")
+        if why:  # refused in the acknowledgement, and reported as a bad message
+            self._ack[i].publish(wire.ack_msg(c._reject(wp, why), self.clock.time, m.epoch))
+            raise BadMessage(why)
+        ack = self.command(c, wp)
         self._ack[i].publish(wire.ack_msg(ack, self.clock.time, m.epoch))
         self.publish_status()
 
@@ -141,7 +149,7 @@ class ControllerNode(Node):
             a[:] = b
         for i, st in enumerate(c.statuses()):
             if changed[i]:
-                self._status[i].publish(wire.status_msg(st))
+                self._robot_status[i].publish(wire.status_msg(st))
 
 
 class EmulatorNode(Node):
@@ -183,6 +191,9 @@ class EmulatorNode(Node):
         k = self._index.get(m.header.frame_id)
         if k is None:
             raise BadMessage(f"a GPS fix of unknown robot {m.header.frame_id!r}")
+        if not all(math.isfinite(v) for v in (m.latitude, m.longitude, m.altitude)):
+            raise BadMessage(f"a GPS fix of {m.header.frame_id} at ({m.latitude}, {m.longitude}, {m.altitude}) is "
+                             "not a finite point")
         if self._fixes[k] is not None and self._fixes[k].header.stamp != m.header.stamp:
             self._localise()  # a newer tick began before the last one was complete
         if self._fixes[k] is None:
@@ -287,9 +298,13 @@ class PlannerNode(Node):
             self._on_result(pending)
 
     def _on_status(self, m: Any) -> None:
+        if m.robot not in self._wp:
+            raise BadMessage(f"a status of unknown robot {m.robot!r}; known: {', '.join(self._wp)}")
         self._statuses[m.robot] = wire.status_of(m)
 
     def _on_ack(self, m: Any) -> None:
+        if m.robot not in self.planner.sent:  # not an answer to a waypoint of ours (another sender's)
+            return
         self._send(self.planner.on_ack(wire.ack_of(m), self.clock.time))
         self._flush_faults()
 
