@@ -8,6 +8,9 @@ Measured in one run (astar vs patrol, ``--decisions`` decisions, seeds 0..``--se
   lockstep clock over Cyclone DDS on loopback: the real-time factor, the phases and waves the coordinator ran,
   and the time from the launch to the first decision's waypoints;
 * ``waypoint_ack``: Waypoint -> WaypointAck round trips to a controller-like process (p50, p99);
+* ``realtime``: ``--realtime-games`` thesis games on the realtime clock at rtf 4 (3 x ``--decisions``
+  decisions), each beside the in-process match of its seed: the real-time factor, late control ticks, and in how
+  many the winner is the in-process winner (reported, not a target: a paced match is not the lockstep match);
 * ``reliable_100B``: reliable ~100-byte messages from one process to another, per second.
 
 Prints the figures and the ratios to the issue's targets, writes JSON (default
@@ -104,6 +107,24 @@ def _lockstep(game: str, decisions: int, seeds: int, domain: int) -> dict:
     return {"sim_s": sim, "wall_s": wall, "rtf": sim / wall, "launch_to_first_decision_s": firsts}
 
 
+def _realtime(games: int, rtf: float, decisions: int, domain: int) -> dict:
+    """``games`` thesis games on the realtime clock, each beside the in-process match of its seed."""
+    from hrlctf.sim3d.match import Sim3DMatch
+
+    rows = []
+    for s in range(games):
+        cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": decisions, "map": {"bank_size": 16}},
+                                "match": {"seed": s, "clock": "realtime", "rtf": rtf}, "transport": {"domain": domain}})
+        late: list[str] = []
+        out = launch(cfg, timeout=120, log=late.append)
+        ref = Sim3DMatch(cfg.game, "astar", "patrol", seed=s, sim=cfg.sim).run()
+        rows.append({"seed": s, "winner": out.winner, "reason": out.reason, "decisions": out.decisions,
+                     "rtf": out.real_time_factor, "late_ticks": int(late[-1].rsplit(":", 1)[1]) if late else None,
+                     "inproc_winner": ref.winner, "inproc_reason": ref.reason, "inproc_decisions": ref.decisions})
+    same = sum(r["winner"] == r["inproc_winner"] for r in rows)
+    return {"rtf_target": rtf, "games": rows, "winner_agreement": same / len(rows)}
+
+
 ECHO = textwrap.dedent('''
     import sys
     from hrlctf.nodes.bus import QoS
@@ -181,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--decisions", type=int, default=20, help="decision cap of each match")
     ap.add_argument("--seeds", type=int, default=2, help="matches per scenario")
     ap.add_argument("--domain", type=int, default=90, help="DDS domain to use (loopback only)")
+    ap.add_argument("--realtime-games", type=int, default=5, help="thesis games on the realtime clock (rtf 4)")
     ap.add_argument("--baseline-src", default=None, help="a source tree to measure the in-process match of too")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "nodes_throughput.json"))
     args = ap.parse_args(argv)
@@ -198,6 +220,10 @@ def main(argv: list[str] | None = None) -> int:
               f"(target {TARGETS['lockstep_3proc_' + game]:g}x: {r['rtf'] / TARGETS['lockstep_3proc_' + game]:.2f} "
               f"of it); launch to first decision {max(r['launch_to_first_decision_s'] or [float('nan')]):.1f} s",
               flush=True)
+    rt = report["realtime"] = _realtime(args.realtime_games, 4.0, args.decisions * 3, args.domain)
+    print(f"realtime clock at rtf 4: {len(rt['games'])} thesis games, real-time factor "
+          f"{min(g['rtf'] for g in rt['games']):.2f}-{max(g['rtf'] for g in rt['games']):.2f}, late control ticks "
+          f"{[g['late_ticks'] for g in rt['games']]}, winner as in process in {rt['winner_agreement']:.0%}", flush=True)
     link = report["link"] = _link(args.domain, 500, 20_000)
     print(f"Waypoint -> Ack over loopback DDS: p50 {link['waypoint_ack_p50_ms']:.2f} ms, p99 "
           f"{link['waypoint_ack_p99_ms']:.2f} ms (targets 1 and 5 ms)")

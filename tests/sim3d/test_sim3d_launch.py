@@ -54,8 +54,9 @@ def domains(worker_id: str):
 @pytest.mark.parametrize(("data", "words"), [
     ({"gamez": {}}, ["unknown key 'gamez'", "allowed tables: game, match, process, record, sim, transport"]),
     ({"record": {"path": "x.bag"}}, ["record.path = 'x.bag' is not allowed", "ending in .mcap"]),
-    ({"match": {"clock": "wallclock"}}, ["match.clock = 'wallclock' is not allowed", "'lockstep'"]),
-    ({"match": {"seeds": 3}}, ["unknown key 'match.seeds'", "allowed keys here: blue, clock, red, seed"]),
+    ({"match": {"clock": "wallclock"}}, ["match.clock = 'wallclock' is not allowed", "'lockstep' or 'realtime'"]),
+    ({"match": {"rtf": 0.0}}, ["match.rtf", "0.01..100"]),
+    ({"match": {"seeds": 3}}, ["unknown key 'match.seeds'", "allowed keys here: blue, clock, red, rtf, seed"]),
     ({"transport": {"kind": "zmq"}}, ["transport.kind = 'zmq'", "'dds' or 'inproc'"]),
     ({"transport": {"domain": 999}}, ["transport.domain", "0..232"]),
     ({"process": [{"name": "all", "nodes": ["world", "controllers", "emulator", "planner", "radio"]}]},
@@ -132,6 +133,18 @@ def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, 
     if record:  # the world's process recorded the match from DDS: the same events
         assert recorded_events(record["path"]) == [(round(e.t * 1e9), e.kind, e.robot, e.cell[0], e.cell[1],
                                                     e.detail) for e in ref.events]
+
+
+def test_the_realtime_clock_paces_the_match(domains):
+    """``clock = "realtime"``: the world paces the physics, the others follow /clock; the match completes and never
+    runs ahead of rtf x wall time (whether it ends as the lockstep match does is reported by the benchmark)."""
+    cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 4}, "match": {"clock": "realtime", "rtf": 6.0},
+                            "transport": {"domain": domains()}})
+    lines = []
+    out = launch(cfg, timeout=60, log=lines.append)
+    assert out.decisions >= 1 and out.winner in (0, 1, 2)
+    assert out.sim_time / out.wall_time <= 6.0 * 1.05
+    assert any(x.startswith("late control ticks: ") for x in lines)
 
 
 def test_a_process_that_fails_at_start_is_named_with_its_stderr(domains):

@@ -26,7 +26,7 @@ from .bus import QoS
 from .dds import DdsBus
 from .interfaces import msg_type
 from .node import Clock, Node
-from .topics import Topic
+from .topics import CLOCK, Topic
 
 __all__ = ["CONTROL", "REPORT", "Coordinator", "Follower", "LockstepError", "START_PHASE"]
 
@@ -97,20 +97,34 @@ class _Member:
 class Follower(_Member):
     """A process that runs its nodes' timers when the coordinator says so (see the module docstring)."""
 
-    def __init__(self, process: str, bus: DdsBus, clock: Clock, nodes: list[Node], timeout: float = 30.0):
+    def __init__(self, process: str, bus: DdsBus, clock: Clock, nodes: list[Node], timeout: float = 30.0,
+                 realtime: bool = False):
         super().__init__(process, bus, clock, nodes, timeout)
         self._control: deque = deque()
         self._pub = bus.publisher(REPORT.name, REPORT.type, REPORT.qos)
         bus.subscribe(CONTROL.name, CONTROL.type, CONTROL.qos, self._on_control)
         bus.on_receive = self._advance
+        self.realtime = False  # switched on by the coordinator after the start
+        self._due: list[int] = []
+        if realtime:  # the realtime clock: this process's timers follow /clock
+            bus.subscribe(CLOCK.name, CLOCK.type, CLOCK.qos, lambda m: None)
 
     def _advance(self, m: Any) -> None:
         """Keep this process's clock at the newest stamp it has seen (a message of tick n is handled at tick n)."""
         h = getattr(m, "header", None)
-        if h is not None:
-            ticks = (h.stamp.sec * 1_000_000_000 + h.stamp.nanosec) // self.clock.dt_ns
+        st = h.stamp if h is not None else getattr(m, "clock", None)
+        if st is not None:
+            ticks = (st.sec * 1_000_000_000 + st.nanosec) // self.clock.dt_ns
             if ticks > self.clock.ticks:
                 self.clock.ticks = ticks
+
+    def _run_due(self) -> None:
+        """Realtime: run each timer whose tick the clock has passed (once, however many periods it missed)."""
+        n = self.clock.ticks
+        for i, t in enumerate(self.timers):
+            if self._due[i] <= n:
+                t.callback()
+                self._due[i] = (n // t.period + 1) * t.period
 
     def _on_control(self, m: Any) -> None:
         self._own_handled += 1
@@ -127,7 +141,7 @@ class Follower(_Member):
             if expect is None and time.monotonic() - last > 0.2:
                 self._send(self._pub, "ready", detail=ready)  # again and again until the coordinator hears it
                 last = time.monotonic()
-            self.bus.spin(0.02 if not self._control else 0.0)
+            self.bus.spin(0.002 if self.realtime else 0.02 if not self._control else 0.0)
             if self._control:
                 heard = time.monotonic()
             while self._control:
@@ -141,9 +155,14 @@ class Follower(_Member):
                     self._report(m.round)
                 elif m.kind == "query":
                     self._report(m.round)
+                elif m.kind == "realtime":
+                    self.realtime = True
+                    self._due = [(self.clock.ticks // t.period + 1) * t.period for t in self.timers]
                 elif m.kind == "stop":
                     self.drain()
                     return m.detail
+            if self.realtime:
+                self._run_due()
             if time.monotonic() - heard > self.timeout:  # it left or hangs: do not wait for ever
                 raise LockstepError(f"{self.process}: no word from the coordinator in {self.timeout:g} s")
 
@@ -253,6 +272,33 @@ class Coordinator(_Member):
                 self._quiet = nxt
                 return
             vec = nxt
+
+    def run_realtime(self, stop: Callable[[], bool], rtf: float, max_ticks: int) -> int:
+        """Pace the physics at ``rtf`` x wall-clock time, running this process's timers on their ticks (the others
+        run theirs from ``/clock``), until ``stop()``; returns the control ticks that ran late (more than one
+        period behind the wall clock)."""
+        self._send(self._pub, "realtime")
+        clock, bus, timers = self.clock, self.bus, self.timers
+        periods = sorted({t.period for t in timers})
+        dt = clock.dt_ns / 1e9
+        t0, tick0, late = time.monotonic(), clock.ticks, 0
+        while not stop():
+            n = clock.ticks
+            if n > max_ticks:
+                raise LockstepError(f"the graph ran {n} ticks without stopping; this is a bug")
+            k = min(p - n % p for p in periods)
+            due = t0 + (n + k - tick0) * dt / rtf
+            while (left := due - time.monotonic()) > 0:
+                bus.spin(min(left, 0.01))
+            if -left > k * dt / rtf:
+                late += 1
+            self.physics(k)
+            clock.ticks = n = n + k
+            for t in timers:
+                if n % t.period == 0:
+                    t.callback()
+            bus.spin()
+        return late
 
     def stop(self, why: str) -> None:
         """Tell every follower the graph is done."""

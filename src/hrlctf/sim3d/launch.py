@@ -117,7 +117,7 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
         planner.autonomous = True
         nodes.append(planner)
     if world is None:
-        member = Follower(name, bus, clock, nodes, timeout)
+        member = Follower(name, bus, clock, nodes, timeout, realtime=cfg.match.clock == "realtime")
         if on_ready is not None:
             on_ready()
         member.run()
@@ -144,6 +144,7 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     periods = sorted({tm.period for tm in co.timers} | {p for (p, _) in co._remote})
     phases = sorted({(tm.phase, tm.period) for tm in co.timers} | {(ph, p) for (p, ph) in co._remote})
     max_ticks = int((game.max_steps * sim.decision_timeout + 60.0) * 1e9) // clock.dt_ns
+    late = co.run_realtime(lambda: bool(outcome), cfg.match.rtf, max_ticks) if cfg.match.clock == "realtime" else 0
     while not outcome:
         n = clock.ticks
         if n > max_ticks:
@@ -161,6 +162,8 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
         recorder.close()
     m = outcome[-1]
     bus.close()
+    if cfg.match.clock == "realtime":
+        print(f"late control ticks: {late}", file=sys.stderr, flush=True)
     return Outcome(int(m.winner), m.reason, int(m.decisions), float(m.sim_time), wall, tuple(m.kills),
                    tuple(m.ground_left), int(m.faults))
 
@@ -220,6 +223,10 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 time.sleep(0.05)
             outs[coord].seek(0)
             data = json.loads(outs[coord].read().strip().splitlines()[-1])
+            errs[coord].seek(0)
+            late = [x for x in errs[coord].read().splitlines() if x.startswith("late control ticks:")]
+            if late and log is not None:
+                log(late[-1])
             return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
         finally:
             for c in children.values():

@@ -13,7 +13,8 @@ A launch file is TOML in the style of the other configs::
     seed = 0
     blue = "astar"          # any player the CLI knows (a heuristic, hrl, a run folder)
     red = "patrol"
-    clock = "lockstep"      # "lockstep": event for event the in-process match
+    clock = "lockstep"      # "lockstep": event for event the in-process match; "realtime": paced, /clock
+    rtf = 1.0               # realtime: simulated seconds per wall-clock second
 
     [transport]
     kind = "dds"            # "dds" (Cyclone DDS, one process per [[process]]) or "inproc" (one process)
@@ -66,16 +67,20 @@ _NAME = re.compile(r"^[a-z][a-z0-9_]{0,30}$")
 
 @dataclass(frozen=True)
 class MatchSettings:
-    """The match: seed, the two players, the clock (``lockstep``: phase by phase, the in-process order)."""
+    """The match: seed, the two players, the clock. ``lockstep``: phase by phase, the in-process order (event for
+    event the in-process match); ``realtime``: the world paces the physics at ``rtf`` x wall-clock time and the
+    other processes follow ``/clock`` (ROS 2's ``use_sim_time``), as robots would."""
 
     seed: int = 0
     blue: str = "astar"
     red: str = "patrol"
-    clock: Literal["lockstep"] = "lockstep"
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    rtf: float = 1.0
 
     def __post_init__(self) -> None:
         check_types(self, "match")
         require(0 <= self.seed < 2**62, "match.seed", "an integer in 0..2**62-1", self.seed)
+        require(0.01 <= self.rtf <= 100.0, "match.rtf", "a real-time factor in 0.01..100", self.rtf)
         for side in ("blue", "red"):
             require(bool(getattr(self, side).strip()), f"match.{side}", "a player name or a run folder",
                     getattr(self, side))
