@@ -208,3 +208,11 @@ def test_killing_the_launcher_leaves_no_child_and_topics_lists_the_graph(domains
     while any(_alive(p) for p in pids) and time.monotonic() < end:
         time.sleep(0.1)
     assert not [p for p in pids if _alive(p)]
+
+
+def test_the_node_command_names_what_is_wrong(capsys):
+    assert main(["node", "radio", "--launch", str(EXAMPLE)]) == 2
+    err = capsys.readouterr().err
+    assert "process 'radio' is not in the launch file; expected one of sim, emulator, planner" in err
+    assert main(["node", "planner", "--launch", str(EXAMPLE), "--set", "transport.kind=inproc"]) == 2
+    assert "runs in one process: use hrlctf launch" in capsys.readouterr().err

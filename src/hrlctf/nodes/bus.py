@@ -127,10 +127,6 @@ class Bus(ABC):
         """Deliver what has arrived (waiting up to ``timeout`` seconds for something); returns how many
         messages were delivered."""
 
-    def tap(self, callback: Callable[[str, Any], None]) -> None:
-        """Call ``callback(topic, msg)`` for every message published on this bus (a recorder's view)."""
-        raise NotImplementedError(f"{type(self).__name__} has no tap; subscribe to the topics instead")
-
     def close(self) -> None:  # noqa: B027 - a bus that holds nothing has nothing to release
         """Release what the bus holds."""
 
@@ -175,6 +171,8 @@ class InprocBus(Bus):
         self._queue.append((pub.topic, msg, None))
 
     def tap(self, callback: Callable[[str, Any], None]) -> None:
+        """Call ``callback(topic, msg)`` for every message published on this bus (a recorder's view; on DDS a
+        recorder subscribes to the topics instead)."""
         self._taps.append(callback)
 
     def pending(self) -> int:

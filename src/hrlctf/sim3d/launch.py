@@ -33,7 +33,6 @@ from .launch_config import (
     ProcessSettings,
     RecordSettings,
     TransportSettings,
-    load_launch,
 )
 from .messages import Outcome
 
@@ -252,11 +251,6 @@ def _failure(name: str, code: int, err: Any) -> str:
     err.seek(0)
     tail = err.read()[-1500:].strip()
     return f"process {name!r} failed (exit {code}): {tail or 'no output on stderr'}"
-
-
-def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LaunchConfig:
-    """:func:`~hrlctf.sim3d.launch_config.load_launch` (the CLI's door)."""
-    return load_launch(path, overrides)
 
 
 def _main(argv: list[str]) -> int:  # pragma: no cover - run as a child process by launch()
