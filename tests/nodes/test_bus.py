@@ -14,7 +14,7 @@ Fault = msg_type("hrlctf_msgs/msg/Fault")
 Disable = msg_type("hrlctf_msgs/msg/Disable")
 
 
-def test_delivery_is_in_publication_order_including_answers():
+def test_delivery_is_by_generation_then_subscription_then_publication_order():
     bus = InprocBus()
     a = bus.publisher("/a", "hrlctf_msgs/Fault", RELIABLE)
     b = bus.publisher("/b", "hrlctf_msgs/Fault", RELIABLE)
@@ -24,13 +24,17 @@ def test_delivery_is_in_publication_order_including_answers():
         seen.append(("a", m.detail))
         b.publish(Fault(detail="answer to " + m.detail))
 
-    bus.subscribe("/a", "hrlctf_msgs/Fault", RELIABLE, on_a)
     bus.subscribe("/b", "hrlctf_msgs/Fault", RELIABLE, lambda m: seen.append(("b", m.detail)))
+    bus.subscribe("/a", "hrlctf_msgs/Fault", RELIABLE, on_a)
+    bus.subscribe("/b", "hrlctf_msgs/Fault", RELIABLE, lambda m: seen.append(("b2", m.detail)))
     a.publish(Fault(detail="1"))
+    b.publish(Fault(detail="x"))
     a.publish(Fault(detail="2"))
-    assert seen == [] and bus.pending() == 2  # nothing is delivered before spin
-    assert bus.spin() == 4
-    assert seen == [("a", "1"), ("a", "2"), ("b", "answer to 1"), ("b", "answer to 2")]
+    assert seen == [] and bus.pending() == 3  # nothing is delivered before spin
+    assert bus.spin() == 8  # deliveries: x twice, 1 and 2 once, each answer twice
+    # generation 1 (what was queued), subscription by subscription; then generation 2 (the answers)
+    assert seen == [("b", "x"), ("a", "1"), ("a", "2"), ("b2", "x"),
+                    ("b", "answer to 1"), ("b", "answer to 2"), ("b2", "answer to 1"), ("b2", "answer to 2")]
 
 
 def test_transient_local_topics_replay_their_last_messages_to_late_subscribers():
@@ -92,6 +96,19 @@ def test_timers_run_by_phase_and_each_phase_is_delivered_before_the_next():
         Lockstep(bus, clock, [n1], lambda k: None).run(lambda: False, 20)
     with pytest.raises(ValueError, match="period 0 is not allowed"):
         n1.timer(0, 0, print)
+
+
+def test_every_timer_of_a_phase_runs_before_its_messages_are_delivered():
+    bus, clock = InprocBus(), Clock(0.005)
+    log = []
+    n1, n2 = Node("one", bus, clock), Node("two", bus, clock)
+    pub = n1.publisher(Topic("/x", "hrlctf_msgs/msg/Fault", RELIABLE))
+    n2.subscribe(Topic("/x", "hrlctf_msgs/msg/Fault", RELIABLE), lambda m: log.append("got"))
+    n1.timer(1, 0, lambda: (log.append("send"), pub.publish(Fault())))
+    n2.timer(1, 0, lambda: log.append("other"))
+    n2.timer(1, 1, lambda: log.append("next phase"))
+    Lockstep(bus, clock, [n1, n2], lambda k: None).run(lambda: len(log) >= 4, 10)
+    assert log == ["send", "other", "got", "next phase"]
 
 
 def test_a_bad_message_is_dropped_with_a_warning_and_a_fault():

@@ -47,6 +47,45 @@ def test_reliable_messages_arrive_in_order_and_latched_ones_reach_late_joiners(d
     b.close()
 
 
+def test_a_lockstep_wave_delivers_what_was_sent_before_it_and_holds_the_rest(domain):
+    a, b = DdsBus(domain, reliable_only=True), DdsBus(domain, reliable_only=True)
+    got = []
+    b.subscribe("/ctf/wave_test", "hrlctf_msgs/Fault", RELIABLE, lambda m: got.append(m.detail))
+    b.subscribe("/ctf/wave_other", "hrlctf_msgs/Fault", RELIABLE, lambda m: got.append("other " + m.detail))
+    pub = a.publisher("/ctf/wave_test", "hrlctf_msgs/Fault", RELIABLE)
+    other = a.publisher("/ctf/wave_other", "hrlctf_msgs/Fault", RELIABLE)
+    a.wait_matched({"/ctf/wave_test": 1, "/ctf/wave_other": 1}, 10)
+    dt = 2_000_000  # a 2 ms tick
+    a.begin_wave(5 * dt + 1)
+    b.begin_wave(5 * dt + 1)
+    other.publish(Fault(detail="1"))  # wave 1 of tick 5
+    pub.publish(Fault(detail="1"))
+    assert a.wait_for_acks(10)
+    b.spin(0.2)
+    assert got == []  # the same wave: held
+    a.begin_wave(5 * dt + 2)
+    pub.publish(Fault(detail="2"))  # a runs ahead into wave 2; b is still in wave 1
+    a.begin_wave(9 * dt + 1)
+    pub.publish(Fault(detail="3"))  # and into tick 9
+    assert a.wait_for_acks(10)
+    b.spin(0.2)
+    assert got == []
+    b.begin_wave(5 * dt + 2)  # subscription by subscription, not in the order the samples came
+    assert got == ["1", "other 1"]
+    b.begin_wave(9 * dt + 1)
+    assert got == ["1", "other 1", "2"]
+    a.end_waves()  # an unstamped sample (an outside program's) is delivered as it comes
+    pub.publish(Fault(detail="outside"))
+    assert b.spin_until(lambda: got[-1] == "outside", 10) and got[-1] == "outside"
+    b.end_waves()
+    assert got == ["1", "other 1", "2", "outside", "3"]
+    with pytest.raises(BusError, match="is not after the last one"):
+        a.begin_wave(3)
+        a.begin_wave(2)
+    a.close()
+    b.close()
+
+
 def test_configuration_errors_name_the_setting():
     with pytest.raises(BusError, match=r"transport.domain = 300 is not allowed; expected an integer in 0..232"):
         DdsBus(300)

@@ -43,12 +43,14 @@ def recorded_events(path):
 EXAMPLE = ROOT / "configs" / "launch-thesis.toml"
 
 
+_COUNT = iter(range(40))  # this worker's domains so far (one test's leftovers never reach the next test)
+
+
 @pytest.fixture
 def domains(worker_id: str):
     """DDS domains of this test worker's own: a fresh one per call."""
     base = 120 + 40 * (0 if worker_id == "master" else int(worker_id.removeprefix("gw")) % 2)
-    count = iter(range(40))
-    return lambda: base + next(count)
+    return lambda: base + next(_COUNT)
 
 
 @pytest.mark.parametrize(("data", "words"), [
@@ -177,8 +179,11 @@ def _alive(pid: int) -> bool:
 def test_killing_the_launcher_leaves_no_child_and_topics_lists_the_graph(domains, tmp_path):
     d = domains()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # at real time the match lasts a minute: it runs for as long as the test looks (in lockstep, on a fast
+    # machine, it can end before `echo` starts)
     proc = subprocess.Popen([sys.executable, "-m", "hrlctf.cli", "launch", str(EXAMPLE), "--set",
-                             f"transport.domain={d}", "--set", "game.max_steps=400"],
+                             f"transport.domain={d}", "--set", "game.max_steps=400", "--set", "match.clock=realtime",
+                             "--set", "match.rtf=1"],
                             stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
     pids = []
     try:

@@ -3,8 +3,11 @@
 A :class:`Bus` carries messages (dataclasses of :mod:`hrlctf.nodes.interfaces`) on named topics. Each topic has
 one type and a :class:`QoS` (ROS 2's three settings that matter here: reliability, durability, history depth).
 Publishing never calls a subscriber directly: it queues, and :meth:`Bus.spin` delivers. The in-process bus
-delivers in publication order until nothing is left (:meth:`InprocBus.spin`), so a graph of nodes on it runs the
-same, event for event, on every run; :mod:`hrlctf.nodes.dds` is the DDS bus with the same interface.
+delivers in generations (:meth:`InprocBus.spin`): what was published before a spin, then what its callbacks
+published, and so on until nothing is left; within a generation, subscription by subscription in the order they
+were made, each in publication order. That order depends on nothing but the graph, so a graph of nodes on it runs
+the same, event for event, on every run, and the lockstep clock over DDS (:mod:`hrlctf.nodes.distributed`)
+delivers in the same order across processes. :mod:`hrlctf.nodes.dds` is the DDS bus with the same interface.
 
 Messages are passed by reference in process: a subscriber must not change a message it receives.
 """
@@ -134,18 +137,21 @@ class Bus(ABC):
 class InprocBus(Bus):
     """The in-process bus: synchronous, deterministic, zero-copy.
 
-    :meth:`spin` delivers queued messages in publication order (each to its topic's subscribers in subscription
-    order) until the queue is empty, messages published by callbacks included. Nothing is lost: best-effort
-    topics deliver everything too (a seeded link model that drops and delays is the next step of the links
-    issue). ``max_deliveries`` bounds one :meth:`spin`, so a pair of nodes answering each other forever fails
-    with an error instead of hanging.
+    :meth:`spin` delivers in generations until nothing is left: first every message queued before it, then every
+    message those callbacks published, and so on. Within a generation it goes subscription by subscription, in
+    the order the subscriptions were made, each getting its messages in publication order (the order a lockstep
+    graph over DDS keeps too: within one generation, how fast a message travels changes nothing). Nothing is
+    lost: best-effort topics deliver everything too (a seeded link model that drops and delays is the next step
+    of the links issue). ``max_deliveries`` bounds one :meth:`spin`, so a pair of nodes answering each other
+    forever fails with an error instead of hanging.
     """
 
     def __init__(self, check_messages: bool = False, max_deliveries: int = 1_000_000):
         super().__init__(check_messages)
-        self._subs: dict[str, list[Callable[[Any], None]]] = {}
+        self._subs: dict[str, list[int]] = {}  # topic -> subscription indices
+        self._callbacks: list[Callable[[Any], None]] = []
         self._retained: dict[str, deque] = {}
-        self._queue: deque[tuple[str, Any]] = deque()
+        self._queue: list[tuple[str, Any, int | None]] = []  # the next generation
         self._taps: list[Callable[[str, Any], None]] = []
         self.max_deliveries = int(max_deliveries)
         self.published = 0
@@ -156,10 +162,12 @@ class InprocBus(Bus):
             self._retained[pub.topic] = deque(maxlen=pub.qos.depth)
 
     def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
-        self._subs.setdefault(topic, []).append(callback)
+        k = len(self._callbacks)
+        self._callbacks.append(callback)
+        self._subs.setdefault(topic, []).append(k)
         if qos.transient_local:
             for msg in self._retained.get(topic, ()):
-                self._queue.append((topic, msg, callback))
+                self._queue.append((topic, msg, k))
 
     def _send(self, pub: Publisher, msg: Any) -> None:
         self.published += 1
@@ -181,14 +189,23 @@ class InprocBus(Bus):
 
     def spin(self, timeout: float = 0.0) -> int:
         n = 0
-        q = self._queue
-        while q:
-            topic, msg, only = q.popleft()
-            for cb in (only,) if only is not None else self._subs.get(topic, ()):
-                cb(msg)
-            n += 1
-            if n > self.max_deliveries:
-                raise RuntimeError(f"the bus delivered {self.max_deliveries} messages in one spin without running "
-                                   f"dry (last on {topic}); nodes are answering each other in a loop")
+        subs, callbacks = self._subs, self._callbacks
+        while self._queue:
+            generation, self._queue = self._queue, []
+            inbox: dict[int, list[Any]] = {}
+            topics: dict[int, str] = {}
+            for topic, msg, only in generation:
+                for k in (only,) if only is not None else subs.get(topic, ()):
+                    inbox.setdefault(k, []).append(msg)
+                    topics[k] = topic
+            for k in sorted(inbox):
+                cb = callbacks[k]
+                for msg in inbox[k]:
+                    cb(msg)
+                n += len(inbox[k])
+                if n > self.max_deliveries:
+                    raise RuntimeError(f"the bus delivered {self.max_deliveries} messages in one spin without "
+                                       f"running dry (last on {topics[k]}); nodes are answering each other in a "
+                                       "loop")
         self.delivered += n
         return n

@@ -22,12 +22,16 @@ from xml.sax.saxutils import escape
 from .bus import Bus, BusError, Publisher, QoS
 from .dds_types import dds_type, from_dds, import_cyclonedds, to_dds
 
-__all__ = ["DdsBus", "cyclone_config", "dds_qos", "MAX_DOMAIN"]
+__all__ = ["DdsBus", "cyclone_config", "dds_qos", "MAX_DOMAIN", "LOCKSTEP_DEPTH"]
 
 MAX_DOMAIN = 232  #: the largest DDS domain id whose ports stay below 65536 (RTPS port mapping)
 _DOMAINS: dict[int, tuple[Any, str]] = {}  # a process opens each domain once (Cyclone's rule); buses share it
 _IFACE = re.compile(r"^[A-Za-z0-9_.:-]{1,15}$")
 _HOST = re.compile(r"^[A-Za-z0-9_.:\[\]-]{1,253}$")
+LOCKSTEP_DEPTH = 1000  #: the least history a reader keeps under the lockstep clock
+#: A wave holds back samples stamped from its own stamp to this much later (ns): an hour of simulated time, far
+#: beyond the next wave; an outside program's samples carry wall-clock time (decades since 1970) and pass.
+HOLD_SPAN_NS = 3600 * 10**9
 
 
 def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",), max_participants: int = 64) -> str:
@@ -52,8 +56,9 @@ def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
     )
 
 
-def dds_qos(q: QoS) -> Any:
-    """The Cyclone ``Qos`` of ``q`` (XCDR1 data representation, as ROS 2 uses)."""
+def dds_qos(q: QoS, depth: int | None = None) -> Any:
+    """The Cyclone ``Qos`` of ``q`` (XCDR1 data representation, as ROS 2 uses); ``depth`` replaces its history
+    depth (a reader's own)."""
     import_cyclonedds()
     from cyclonedds.core import Policy
     from cyclonedds.qos import Qos
@@ -62,7 +67,7 @@ def dds_qos(q: QoS) -> Any:
     return Qos(
         Policy.Reliability.Reliable(duration(seconds=1)) if q.reliable else Policy.Reliability.BestEffort,
         Policy.Durability.TransientLocal if q.transient_local else Policy.Durability.Volatile,
-        Policy.History.KeepLast(q.depth),
+        Policy.History.KeepLast(q.depth if depth is None else depth),
         Policy.DataRepresentation(use_cdrv0_representation=True),
     )
 
@@ -72,9 +77,17 @@ class DdsBus(Bus):
 
     :meth:`spin` takes every sample that has arrived (waiting up to ``timeout`` seconds for the first) and calls
     the subscribers; a sample that does not fit its type (:func:`~hrlctf.nodes.interfaces.check`) is counted in
-    :attr:`rejected` and not delivered. Samples are delivered in the order each reader received them, readers
-    in subscription order. With ``reliable_only`` (the lockstep clock) best-effort topics are sent reliably too
-    (a best-effort ROS 2 subscriber still matches a reliable writer).
+    :attr:`rejected` and not delivered. Samples are delivered reader by reader in subscription order, each in
+    the order it received them.
+
+    The lockstep clock (:mod:`hrlctf.nodes.distributed`) runs the graph in waves: :meth:`begin_wave` stamps what
+    this process sends from then on with the wave's stamp (the DDS source timestamp: the simulated time of the
+    tick plus the wave's number within it, in ns) and holds back every sample of this wave or a later one, so a
+    wave delivers exactly what the graph sent before it, in the order above, however fast each sample
+    travelled. Samples of other stamps (an outside program's) are delivered as they come. With
+    ``reliable_only`` (the lockstep clock) best-effort topics are sent reliably too (a best-effort ROS 2
+    subscriber still matches a reliable writer), and readers keep at least ``LOCKSTEP_DEPTH`` samples, so
+    nothing sent in one wave is lost before the next takes it.
     """
 
     def __init__(self, domain: int = 0, interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
@@ -102,10 +115,16 @@ class DdsBus(Bus):
         self._topics: dict[str, Any] = {}
         self._writers: dict[int, Any] = {}
         self._unacked: dict[int, Any] = {}  # writers that wrote since the last wait_for_acks
-        #: topics whose samples wait_for_acks does not wait for (the lockstep protocol's own)
-        self.unacked_exempt: set[str] = set()
+        #: topics whose samples wait_for_acks does not wait for and waves never hold (the lockstep protocol's own)
+        self.protocol_topics: set[str] = set()
         self._readers: list[tuple[Any, str, Callable[[Any], None]]] = []
         self._conds: list[Any] = []  # each reader's "unread samples" condition
+        self._inbox: list[list[tuple[int, Any]]] = []  # each reader's samples taken, not delivered: (stamp, sample)
+        self._reader_topics: list[str] = []
+        #: the wave's stamp (ns) while the lockstep clock runs waves (:meth:`begin_wave`); else None
+        self.stamp: int | None = None
+        #: topics this process has published on since the last :meth:`begin_wave`
+        self.sent_topics: set[str] = set()
         self.rejected = 0
         #: called with each message before its subscribers (the lockstep follower reads the sender's clock here)
         self.on_receive: Callable[[Any], None] | None = None
@@ -130,29 +149,57 @@ class DdsBus(Bus):
         from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState
         from cyclonedds.sub import DataReader
 
-        reader = DataReader(self.participant, self._topic(topic, msgtype), qos=dds_qos(self._qos(qos)))
+        q = self._qos(qos)
+        depth = max(q.depth, LOCKSTEP_DEPTH) if self.reliable_only else None
+        reader = DataReader(self.participant, self._topic(topic, msgtype), qos=dds_qos(q, depth))
         cond = ReadCondition(reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
         self._waitset.attach(cond)
         self._readers.append((reader, msgtype, callback))
         self._conds.append(cond)
+        self._inbox.append([])
+        self._reader_topics.append(topic)
 
     def _qos(self, q: QoS) -> QoS:
         return QoS(True, q.transient_local, q.depth) if self.reliable_only and not q.reliable else q
 
     def _send(self, pub: Publisher, msg: Any) -> None:
         w = self._writers[id(pub)]
-        w.write(to_dds(msg))
-        if pub.topic not in self.unacked_exempt:
+        if pub.topic in self.protocol_topics or self.stamp is None:
+            w.write(to_dds(msg))
+        else:
+            w.write(to_dds(msg), timestamp=self.stamp)
+            self.sent_topics.add(pub.topic)
+        if pub.topic not in self.protocol_topics:
             self._unacked[id(pub)] = w
         self.published += 1
+
+    def write_uncounted(self, pub: Publisher, msg: Any) -> None:
+        """Send ``msg`` on ``pub`` now, without a stamp and outside every count (safe from another thread)."""
+        self._writers[id(pub)].write(to_dds(msg))
+
+    def begin_wave(self, stamp: int) -> int:
+        """Start the lockstep wave ``stamp`` (ns of simulated time): send with it from now on, and deliver
+        everything sent before it. Returns how many samples were delivered."""
+        if self.stamp is not None and stamp <= self.stamp:
+            raise BusError(f"wave stamp {stamp} is not after the last one ({self.stamp})")
+        self.stamp = int(stamp)
+        self.sent_topics = set()
+        return self.spin()
+
+    def end_waves(self) -> None:
+        """Leave the lockstep waves: deliver every sample as it comes, and send without a stamp."""
+        self.stamp = None
+        self.spin()
 
     def spin(self, timeout: float = 0.0) -> int:
         from cyclonedds.util import duration
 
-        n = self._take()
+        self._take()
+        n = self._deliver()
         if n == 0 and timeout > 0:
             self._waitset.wait(duration(seconds=timeout))
-            n = self._take()
+            self._take()
+            n = self._deliver()
         return n
 
     def spin_until(self, done: Callable[[], bool], timeout: float) -> bool:
@@ -203,21 +250,37 @@ class DdsBus(Bus):
                     raise BusError(f"{topic}: {have} of its {want} readers matched within {timeout:g} s")
                 time.sleep(0.005)
 
-    def _take(self) -> int:
-        n = 0
-        for (reader, msgtype, callback), cond in zip(self._readers, self._conds, strict=True):
+    def _take(self) -> None:
+        for k, ((reader, _, _), cond) in enumerate(zip(self._readers, self._conds, strict=True)):
             if not cond.triggered:
                 continue
+            box = self._inbox[k]
             for sample in reader.take(N=256):
-                if not hasattr(sample, "__idl_typename__"):  # an invalid sample (e.g. a disposed instance)
-                    continue
-                msg = from_dds(sample, msgtype)
-                if self.check_messages:
-                    from .interfaces import check
+                if hasattr(sample, "__idl_typename__"):  # not an invalid sample (e.g. a disposed instance)
+                    box.append((sample.sample_info.source_timestamp, sample))
 
-                    if check(msg):
-                        self.rejected += 1
-                        continue
+    def _deliver(self) -> int:
+        from .interfaces import check
+
+        n = 0
+        stamp, span = self.stamp, HOLD_SPAN_NS
+        for k, (_, msgtype, callback) in enumerate(self._readers):
+            box = self._inbox[k]
+            if not box:
+                continue
+            if stamp is None or self._reader_topics[k] in self.protocol_topics:
+                ready, self._inbox[k] = box, []
+            else:  # hold back this wave's samples and the next's
+                ready = [x for x in box if not stamp <= x[0] < stamp + span]
+                if len(ready) < len(box):
+                    self._inbox[k] = [x for x in box if stamp <= x[0] < stamp + span]
+                else:
+                    self._inbox[k] = []
+            for _, sample in ready:
+                msg = from_dds(sample, msgtype)
+                if self.check_messages and check(msg):
+                    self.rejected += 1
+                    continue
                 if self.on_receive is not None:
                     self.on_receive(msg)
                 callback(msg)
@@ -228,6 +291,8 @@ class DdsBus(Bus):
     def close(self) -> None:
         """Leave the domain (readers, writers and the participant are deleted)."""
         self._readers.clear()
+        self._inbox.clear()
+        self._reader_topics.clear()
         self._writers.clear()
         self._topics.clear()
         self.participant = None

@@ -2,21 +2,25 @@
 :class:`Follower` in each other process, over a :class:`~hrlctf.nodes.dds.DdsBus`.
 
 It runs the phases of each tick in the order :class:`~hrlctf.nodes.node.Lockstep` runs them in one process, and
-a phase ends only when the whole graph is quiet: every message sent has been received and handled. Quiet is
-decided by waves (Mattern's counting method): the coordinator asks every process to drain (take and handle
-everything that arrived, then wait until its writers' samples are acknowledged by every matched reader) and to
-report how many messages it has published and handled; two waves in a row with the same counts mean nothing was
-in flight (a sample acknowledged before a process reported is in its reader's cache before the next wave, whose
-drain would have changed a count). So a lockstep match over DDS is event for event the in-process match.
+delivers in the in-process bus's generations (:class:`~hrlctf.nodes.bus.InprocBus`), by waves. A wave has a
+stamp (the tick's simulated time plus the wave's number within the tick, in ns); in a wave every process delivers
+what the graph sent before it (:meth:`~hrlctf.nodes.dds.DdsBus.begin_wave`: reader by reader in subscription
+order), sends what that makes it send with the wave's stamp, waits until every sample is acknowledged by every
+reader, and reports. The first wave of a phase runs its timers; a phase ends with the first wave in which nobody
+sent anything. So a wave is one generation of the in-process bus, and however fast each sample travels, a
+lockstep match over DDS is event for event the in-process match. A wave that only the coordinator's own readers
+need (nobody else sent, and nobody else reads what it sent) runs in the coordinator alone.
 
 Start-up: each follower announces its readers and timers ("ready"), the coordinator sends the number of readers
 of every topic in the graph ("expect"), and each process waits until each of its writers has matched them all
-("matched"), so no reliable sample is published before its readers exist.
+and what it sent while starting is acknowledged ("matched"), so no reliable sample is published before its
+readers exist and every process has what the others sent before the first wave.
 """
 
 from __future__ import annotations
 
 import json
+import threading
 import time
 from collections import deque
 from collections.abc import Callable
@@ -28,17 +32,46 @@ from .interfaces import msg_type
 from .node import Clock, Node
 from .topics import CLOCK, Topic
 
-__all__ = ["CONTROL", "REPORT", "Coordinator", "Follower", "LockstepError", "START_PHASE"]
+__all__ = ["ALIVE", "CONTROL", "REPORT", "Coordinator", "Follower", "Heartbeat", "LockstepError", "START_PHASE"]
 
 CONTROL = Topic("/ctf/lockstep/control", "hrlctf_msgs/msg/Lockstep", QoS(transient_local=True, depth=1000))
 REPORT = Topic("/ctf/lockstep/report", "hrlctf_msgs/msg/Lockstep", QoS(transient_local=True, depth=1000))
+#: Each process's heartbeat (:class:`Heartbeat`): it is alive, if busy.
+ALIVE = Topic("/ctf/lockstep/alive", "hrlctf_msgs/msg/Lockstep", QoS(reliable=False, depth=1))
 #: Phases at and above this run the nodes' start hooks (phase - START_PHASE is the hook's order).
 START_PHASE = 1000
 _Lockstep = msg_type(CONTROL.type)
+_Time = msg_type("builtin_interfaces/msg/Time")
 
 
 class LockstepError(RuntimeError):
     """A process did not answer in time, or left."""
+
+
+class Heartbeat:
+    """Says "alive" on :data:`ALIVE` every ``period`` seconds from a thread of its own, so the others wait for this
+    process while it is busy (a first call that compiles, a long decision) and give up only once it is silent for
+    their timeout. ``coordinator`` marks the coordinator's heartbeat."""
+
+    def __init__(self, bus: DdsBus, process: str, coordinator: bool = False, period: float = 1.0):
+        bus.protocol_topics.add(ALIVE.name)
+        self._bus = bus
+        self._pub = bus.publisher(ALIVE.name, ALIVE.type, ALIVE.qos)
+        self._msg = _Lockstep(kind="alive", process=process, detail="coordinator" if coordinator else "")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(float(period),), name="hrlctf-heartbeat",
+                                        daemon=True)
+        self._bus.write_uncounted(self._pub, self._msg)
+        self._thread.start()
+
+    def _run(self, period: float) -> None:
+        while not self._stop.wait(period):
+            self._bus.write_uncounted(self._pub, self._msg)
+
+    def close(self) -> None:
+        """Stop beating."""
+        self._stop.set()
+        self._thread.join()
 
 
 class _Member:
@@ -52,35 +85,39 @@ class _Member:
         self.timeout = float(timeout)
         self.timers = sorted((t for n in nodes for t in n.timers), key=lambda t: t.phase)
         self.hooks = sorted((h for n in nodes for h in getattr(n, "start_hooks", ())), key=lambda h: h[0])
-        bus.unacked_exempt |= {CONTROL.name, REPORT.name}  # only the graph's own messages must be in before a report
+        bus.protocol_topics |= {CONTROL.name, REPORT.name, ALIVE.name}  # never held, never waited for
         self._own = 0  # protocol messages published / handled here (not counted)
         self._own_handled = 0
 
-    def _send(self, pub: Any, kind: str, **kw: Any) -> None:
+    def _send(self, pub: Any, kind: str, stamp: int | None = None, **kw: Any) -> None:
         self._own += 1
         header = _Lockstep().header
-        header.stamp = self.clock.stamp()
+        if stamp is None:
+            header.stamp = self.clock.stamp()
+        else:
+            header.stamp = _Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
         pub.publish(_Lockstep(header=header, kind=kind, process=self.process, **kw))
 
     def counts(self) -> tuple[int, int]:
         """(published, handled) messages of the graph's own topics so far."""
         return self.bus.published - self._own, self.bus.delivered - self._own_handled
 
-    def drain(self) -> None:
-        """Handle everything that has arrived and wait until every sample sent is acknowledged."""
-        end = time.monotonic() + self.timeout
-        while True:
-            n = self.bus.spin()
-            if not self.bus.wait_for_acks(max(0.0, end - time.monotonic())):
-                raise LockstepError(f"{self.process}: samples not acknowledged within {self.timeout:g} s")
-            if n == 0 and self.bus.spin() == 0:
-                return
-            if time.monotonic() > end:
-                raise LockstepError(f"{self.process}: still busy after {self.timeout:g} s")
+    def settle(self) -> None:
+        """Wait until every sample this process sent is acknowledged by every reader."""
+        if not self.bus.wait_for_acks(self.timeout):
+            raise LockstepError(f"{self.process}: samples not acknowledged within {self.timeout:g} s")
+
+    def wave(self, tick: int, stamp: int, phase: int | None = None) -> None:
+        """Wave ``stamp``: deliver what was sent before it, run the timers of ``phase`` due at ``tick`` (or its
+        start hooks) if one is given, and wait until what that sent is acknowledged."""
+        self.clock.ticks = max(self.clock.ticks, tick)
+        self.bus.begin_wave(stamp)
+        if phase is not None:
+            self.run_phase(tick, phase)
+        self.settle()
 
     def run_phase(self, tick: int, phase: int) -> None:
         """Run this process's timers of ``phase`` due at ``tick`` (or the start hooks)."""
-        self.clock.ticks = max(self.clock.ticks, tick)
         if phase >= START_PHASE:
             for order, hook in self.hooks:
                 if order == phase - START_PHASE:
@@ -91,7 +128,7 @@ class _Member:
                 t.callback()
 
     def readers(self) -> dict[str, int]:
-        return self.bus.reader_counts(exclude=(CONTROL.name, REPORT.name))
+        return self.bus.reader_counts(exclude=(CONTROL.name, REPORT.name, ALIVE.name))
 
 
 class Follower(_Member):
@@ -103,6 +140,8 @@ class Follower(_Member):
         self._control: deque = deque()
         self._pub = bus.publisher(REPORT.name, REPORT.type, REPORT.qos)
         bus.subscribe(CONTROL.name, CONTROL.type, CONTROL.qos, self._on_control)
+        bus.subscribe(ALIVE.name, ALIVE.type, ALIVE.qos, self._on_alive)
+        self._heard = time.monotonic()  # the coordinator's last word
         bus.on_receive = self._advance
         self.realtime = False  # switched on by the coordinator after the start
         self._due: list[int] = []
@@ -128,7 +167,13 @@ class Follower(_Member):
 
     def _on_control(self, m: Any) -> None:
         self._own_handled += 1
+        self._heard = time.monotonic()
         self._control.append(m)
+
+    def _on_alive(self, m: Any) -> None:
+        self._own_handled += 1
+        if m.detail == "coordinator":
+            self._heard = time.monotonic()
 
     def run(self) -> str:
         """Follow the coordinator until it stops the graph; returns its reason."""
@@ -136,40 +181,36 @@ class Follower(_Member):
                             "hooks": [h[0] for h in self.hooks]})
         expect: dict[str, int] | None = None
         last = 0.0
-        heard = time.monotonic()  # the coordinator's last word
         while True:
             if expect is None and time.monotonic() - last > 0.2:
                 self._send(self._pub, "ready", detail=ready)  # again and again until the coordinator hears it
                 last = time.monotonic()
             self.bus.spin(0.002 if self.realtime else 0.02 if not self._control else 0.0)
-            if self._control:
-                heard = time.monotonic()
+            if time.monotonic() - self._heard > self.timeout:  # it left or hangs: do not wait for ever
+                raise LockstepError(f"{self.process}: no word from the coordinator in {self.timeout:g} s")
             while self._control:
                 m = self._control.popleft()
                 if m.kind == "expect" and expect is None:
                     expect = json.loads(m.detail)
                     self.bus.wait_matched(expect, self.timeout)
+                    self.settle()
                     self._send(self._pub, "matched")
-                elif m.kind == "phase":
-                    self.run_phase(int(m.tick), int(m.phase))
-                    self._report(m.round)
-                elif m.kind == "query":
-                    self._report(m.round)
+                elif m.kind in ("phase", "wave"):
+                    st = m.header.stamp
+                    self.wave(int(m.tick), st.sec * 1_000_000_000 + st.nanosec,
+                              int(m.phase) if m.kind == "phase" else None)
+                    p, h = self.counts()
+                    self._send(self._pub, "report", round=m.round, published=p, handled=h)
                 elif m.kind == "realtime":
+                    self.bus.end_waves()
                     self.realtime = True
                     self._due = [(self.clock.ticks // t.period + 1) * t.period for t in self.timers]
                 elif m.kind == "stop":
-                    self.drain()
+                    self.bus.end_waves()
+                    self.settle()
                     return m.detail
             if self.realtime:
                 self._run_due()
-            if time.monotonic() - heard > self.timeout:  # it left or hangs: do not wait for ever
-                raise LockstepError(f"{self.process}: no word from the coordinator in {self.timeout:g} s")
-
-    def _report(self, rnd: int) -> None:
-        self.drain()
-        p, h = self.counts()
-        self._send(self._pub, "report", round=rnd, published=p, handled=h)
 
 
 class Coordinator(_Member):
@@ -184,16 +225,28 @@ class Coordinator(_Member):
         self._ready: dict[str, dict] = {}
         self._matched: set[str] = set()
         self._round = 0
-        self.waves = 0
+        self.waves = 0  #: waves the followers took part in
+        self.local_waves = 0  #: waves in this process alone
         self.phases = 0
         self._pub = bus.publisher(CONTROL.name, CONTROL.type, CONTROL.qos)
         bus.subscribe(REPORT.name, REPORT.type, REPORT.qos, self._on_report)
+        bus.subscribe(ALIVE.name, ALIVE.type, ALIVE.qos, self._on_alive)
+        self._heard: dict[str, float] = {}  # each follower's last word
         self._remote: dict[tuple[int, int], list[str]] = {}
         self._remote_hooks: dict[int, list[str]] = {}
-        self._quiet: tuple | None = None
+        self._remote_readers: set[str] = set()  # topics some other process reads
+        self._sent: dict[str, int] = {f: 0 for f in self.followers}  # each follower's published count
+        self._tick = -1
+        self._wave_no = 0
+        self._remote_sent = False
+
+    def _on_alive(self, m: Any) -> None:
+        self._own_handled += 1
+        self._heard[m.process] = time.monotonic()
 
     def _on_report(self, m: Any) -> None:
         self._own_handled += 1
+        self._heard[m.process] = time.monotonic()
         if m.kind == "ready" and m.process in self.followers:
             self._ready[m.process] = json.loads(m.detail)
         elif m.kind == "matched":
@@ -201,83 +254,94 @@ class Coordinator(_Member):
         elif m.kind == "report":
             self._reports[m.process] = m
 
-    def _wait(self, done: Callable[[], bool], what: Callable[[], str]) -> None:
-        if not self.bus.spin_until(done, self.timeout):
-            raise LockstepError(f"{what()} within {self.timeout:g} s")
+    def _wait(self, done: Callable[[], bool], what: str, waiting_for: Callable[[], list[str]]) -> None:
+        """Spin until ``done()``; fail once a process still ``waiting_for`` has been silent for the timeout."""
+        start = time.monotonic()
+        while not done():
+            self.bus.spin(0.05)
+            now = time.monotonic()
+            silent = [f for f in waiting_for() if now - max(start, self._heard.get(f, 0.0)) > self.timeout]
+            if silent:
+                raise LockstepError(f"{what} from {silent}: silent for {self.timeout:g} s")
 
     def start(self) -> None:
         """Wait until every follower is ready and every writer has matched every reader."""
-        self._wait(lambda: set(self._ready) == set(self.followers),
-                   lambda: f"no ready from {sorted(set(self.followers) - set(self._ready))}")
-        expect = dict(self.readers())
+        self._wait(lambda: set(self._ready) == set(self.followers), "no ready",
+                   lambda: sorted(set(self.followers) - set(self._ready)))
+        own = self.readers()
+        expect = dict(own)
         for info in self._ready.values():
             for topic, n in info["readers"].items():
                 expect[topic] = expect.get(topic, 0) + n
+                self._remote_readers.add(topic)
             for period, phase in info["timers"]:
-                self._remote.setdefault((period, phase), [])
+                self._remote.setdefault((period, phase), []).append(None)
             for h in info["hooks"]:
-                self._remote_hooks.setdefault(h, [])
-        for name, info in self._ready.items():
-            for period, phase in info["timers"]:
-                self._remote[(period, phase)].append(name)
-            for h in info["hooks"]:
-                self._remote_hooks[h].append(name)
+                self._remote_hooks.setdefault(h, []).append(None)
         self._send(self._pub, "expect", detail=json.dumps(expect))
         self.bus.wait_matched(expect, self.timeout)
-        self._wait(lambda: self._matched >= set(self.followers),
-                   lambda: f"no match confirmed by {sorted(set(self.followers) - self._matched)}")
-        self._quiet = self._vector()
+        self.settle()
+        self._wait(lambda: self._matched >= set(self.followers), "no match confirmed",
+                   lambda: sorted(set(self.followers) - self._matched))
 
-    def _vector(self) -> tuple:
-        return tuple([self.counts()] + [(r.published, r.handled) for r in (self._reports.get(f) for f in
-                                                                           self.followers) if r is not None])
+    def _stamp(self, tick: int) -> int:
+        """The next wave's stamp: the tick's time plus the wave's number within the tick."""
+        if tick != self._tick:
+            self._tick, self._wave_no = tick, 0
+        self._wave_no += 1
+        if self._wave_no >= self.clock.dt_ns:
+            raise LockstepError(f"tick {tick} needed {self._wave_no} waves; nodes are answering each other in a loop")
+        return tick * self.clock.dt_ns + self._wave_no
 
-    def _wave(self, kind: str, **kw: Any) -> tuple:
+    def _run_wave(self, tick: int, phase: int | None, remote: bool) -> bool:
+        """One wave, with the followers if ``remote``; returns whether anybody sent anything in it."""
+        stamp = self._stamp(tick)
+        if not remote:
+            self.local_waves += 1
+            self.wave(tick, stamp, phase)
+            return bool(self.bus.sent_topics)
         self._round += 1
         rnd = self._round
-        self._send(self._pub, kind, round=rnd, **kw)
+        if phase is None:
+            self._send(self._pub, "wave", stamp, round=rnd, tick=tick)
+        else:
+            self._send(self._pub, "phase", stamp, round=rnd, tick=tick, phase=phase)
+        self.wave(tick, stamp, phase)
+
         def missing() -> list[str]:
             return [f for f in self.followers if f not in self._reports or self._reports[f].round != rnd]
 
-        self._wait(lambda: not missing(), lambda: f"no report for round {rnd} from {missing()}")
-        self.drain()
+        self._wait(lambda: not missing(), f"no report for round {rnd}", missing)
         self.waves += 1
-        return self._vector()
+        sent = bool(self.bus.sent_topics)
+        for f in self.followers:
+            p = int(self._reports[f].published)
+            if p != self._sent[f]:
+                sent, self._sent[f] = True, p
+                self._remote_sent = True
+        return sent
 
     def phase(self, tick: int, phase: int) -> None:
-        """Run ``phase`` of ``tick`` everywhere and wait until the graph is quiet."""
+        """Run ``phase`` of ``tick`` everywhere, wave after wave, until a wave in which nobody sent anything."""
         self.phases += 1
         if phase >= START_PHASE:
             remote = bool(self._remote_hooks.get(phase - START_PHASE))
         else:
-            remote = any(tick % p == 0 and ph == phase and names for (p, ph), names in self._remote.items())
-        before = self._quiet
-        if remote:
-            self.run_phase(tick, phase)  # (no phase has timers in two processes; these run first if one did)
-            self.drain()
-            vec = self._wave("phase", tick=tick, phase=phase)  # the followers run it, then report
-        else:
-            self.run_phase(tick, phase)
-            self.drain()
-            vec = self._vector()
-            if vec[0][0] == before[0][0]:  # nothing was published: nothing can be in flight
-                self._quiet = vec
-                return
-        while True:
-            if [c[0] for c in vec] == [c[0] for c in before]:  # nobody published since the graph was last quiet
-                self._quiet = vec
-                return
-            nxt = self._wave("query", tick=tick)
-            if nxt == vec:
-                self._quiet = nxt
-                return
-            vec = nxt
+            remote = any(tick % p == 0 and ph == phase for (p, ph) in self._remote)
+        self._remote_sent = False
+        sent = self._run_wave(tick, phase, remote)
+        while sent:
+            # the next wave needs the followers if one of them sent, or reads what this process sent
+            remote = self._remote_sent or bool(self.bus.sent_topics & self._remote_readers)
+            self._remote_sent = False
+            sent = self._run_wave(tick, None, remote)
 
     def run_realtime(self, stop: Callable[[], bool], rtf: float, max_ticks: int) -> int:
         """Pace the physics at ``rtf`` x wall-clock time, running this process's timers on their ticks (the others
         run theirs from ``/clock``), until ``stop()``; returns the control ticks that ran late (more than one
         period behind the wall clock)."""
         self._send(self._pub, "realtime")
+        self.bus.end_waves()
         clock, bus, timers = self.clock, self.bus, self.timers
         periods = sorted({t.period for t in timers})
         dt = clock.dt_ns / 1e9
@@ -302,5 +366,6 @@ class Coordinator(_Member):
 
     def stop(self, why: str) -> None:
         """Tell every follower the graph is done."""
+        self.bus.end_waves()
         self._send(self._pub, "stop", detail=why)
         self.bus.wait_for_acks(self.timeout)

@@ -3,10 +3,10 @@
 A :class:`Node` declares what it publishes and subscribes to (:class:`~hrlctf.nodes.topics.Topic` s), its
 parameters, and its timers on the node clock. The clock counts integer physics ticks (:class:`Clock`); a timer
 fires every ``period`` ticks, in its ``phase``: the phases of one tick run in a fixed order, each followed by
-delivering every message it produced, so a graph run by :class:`Lockstep` is event for event the same on every
-run. A message a handler cannot use (it raises :class:`BadMessage`) is dropped and reported: the node's
-``dropped`` count, a warning on ``/ctf/nodes`` and a ``bad_message`` fault on ``/ctf/faults``; the node keeps
-running.
+delivering every message it produced (in the bus's generations, :class:`~hrlctf.nodes.bus.InprocBus`), so a
+graph run by :class:`Lockstep` is event for event the same on every run. A message a handler cannot use (it
+raises :class:`BadMessage`) is dropped and reported: the node's ``dropped`` count, a warning on ``/ctf/nodes``
+and a ``bad_message`` fault on ``/ctf/faults``; the node keeps running.
 """
 
 from __future__ import annotations
@@ -77,7 +77,8 @@ class Node:
         self.publishers: dict[str, Publisher] = {}
         self.subscriptions: list[str] = []
         self.timers: list[Timer] = []
-        #: (order, callback): run once when the graph starts, by order across all nodes, each delivered before the next
+        #: (order, callback): run once when the graph starts, by order across all nodes; the messages of one
+        #: order are delivered before the next order runs
         self.start_hooks: list[tuple[int, Callable[[], None]]] = []
         self.received = 0
         self.dropped = 0
@@ -135,9 +136,10 @@ class Node:
 class Lockstep:
     """Runs the timers of ``nodes`` on one clock in one process.
 
-    ``physics(k)`` advances the world ``k`` ticks (the clock is advanced here); then every timer due at the new
-    tick runs, by phase, and the bus delivers everything after each. :meth:`run` stops when ``stop()`` is true
-    after a phase (checked after every phase), or raises after ``max_ticks``.
+    ``physics(k)`` advances the world ``k`` ticks (the clock is advanced here); then the timers due at the new
+    tick run phase by phase: every timer of a phase (in the order they were made), then the bus delivers
+    everything (:meth:`Bus.spin`). :meth:`run` stops when ``stop()`` is true after a phase, or raises after
+    ``max_ticks``.
     """
 
     def __init__(self, bus: Bus, clock: Clock, nodes: list[Node], physics: Callable[[int], None]):
@@ -177,8 +179,9 @@ class Lockstep:
                 n = clock.ticks
                 rest = sorted(rest + [t for t in extra if n % t.period == 0], key=lambda t: t.phase)
             while rest:
-                t = rest.pop(0)
-                t.callback()
+                phase = rest[0].phase
+                while rest and rest[0].phase == phase:
+                    rest.pop(0).callback()
                 bus.spin()
                 if stop():
                     self._rest = [r for r in rest if r not in extra] or None

@@ -70,6 +70,24 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
                 ) -> Outcome | None:
     """Build and run the nodes of process ``name``; the coordinator's process returns the match's outcome."""
     from ..nodes.dds import DdsBus
+    from ..nodes.distributed import Heartbeat
+
+    procs = {p.name: p for p in cfg.process}
+    if name not in procs:
+        raise ConfigError(f"process {name!r} is not in the launch file; expected one of {', '.join(procs)}")
+    proc = procs[name]
+    t = cfg.transport
+    bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True)  # lockstep: no sample may be lost
+    beat = Heartbeat(bus, name, coordinator="world" in proc.nodes)  # the others wait while this one builds
+    try:
+        return _run_nodes(cfg, proc, bus, on_ready, timeout)
+    finally:
+        beat.close()
+        bus.close()
+
+
+def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Callable[[], None] | None,
+               timeout: float) -> Outcome | None:
     from ..nodes.distributed import START_PHASE, Coordinator, Follower
     from ..nodes.node import Clock
     from ..nodes.topics import GAME
@@ -81,13 +99,8 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     from .planner import Planner, mount_policy
     from .world import FieldGrid, World, robot_names
 
-    procs = {p.name: p for p in cfg.process}
-    if name not in procs:
-        raise ConfigError(f"process {name!r} is not in the launch file; expected one of {', '.join(procs)}")
-    proc = procs[name]
+    name = proc.name
     game, sim, seed = cfg.game, cfg.sim, cfg.match.seed
-    t = cfg.transport
-    bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True)  # lockstep: no sample may be lost
     clock = Clock(sim.physics_dt)
     nodes: list[Any] = []
     engine = Engine(game, parallel=False)
@@ -120,7 +133,6 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
         if on_ready is not None:
             on_ready()
         member.run()
-        bus.close()
         return None
     recorder = None
     if cfg.record.path:
@@ -160,7 +172,6 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     if recorder is not None:
         recorder.close()
     m = outcome[-1]
-    bus.close()
     if cfg.match.clock == "realtime":
         print(f"late control ticks: {late}", file=sys.stderr, flush=True)
     return Outcome(int(m.winner), m.reason, int(m.decisions), float(m.sim_time), wall, tuple(m.kills),
@@ -209,7 +220,10 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 if log is not None:
                     log(f"started {p.name} ({', '.join(p.nodes)}), pid {children[p.name].pid}")
             coord = cfg.process_of("world").name
-            limit = timeout + cfg.game.max_steps * cfg.sim.decision_timeout
+            # a guard against a process that hangs while its heartbeat goes on: the start (compiling, on a cold
+            # cache) and the longest game, at 1/4 of real time (lockstep) or at its rtf (realtime)
+            longest = cfg.game.max_steps * cfg.sim.decision_timeout + 60.0
+            limit = 5 * timeout + longest * (1 / cfg.match.rtf if cfg.match.clock == "realtime" else 4)
             end = time.monotonic() + limit
             while True:
                 failed = [n for n, c in children.items() if c.poll() not in (None, 0)]
