@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -74,6 +75,7 @@ def _inproc(game: str, decisions: int, seeds: int, src: str | None) -> dict:
 
 def _lockstep(game: str, decisions: int, seeds: int, domain: int) -> dict:
     sim = wall = 0.0
+    phases = waves = alone = 0
     firsts = []
     for s in range(seeds):
         cfg = load_launch(data={"game": {"preset": game, "max_steps": decisions, "map": {"bank_size": 16}},
@@ -96,15 +98,22 @@ def _lockstep(game: str, decisions: int, seeds: int, domain: int) -> dict:
         th = threading.Thread(target=observe, daemon=True)
         th.start()
         t0 = time.perf_counter()
-        out = launch(cfg, timeout=120)
+        lines: list[str] = []
+        out = launch(cfg, timeout=120, log=lines.append)
         stop.set()
+        for x in lines:  # "lockstep: P phases, W waves with the followers, L waves alone"
+            if x.startswith("lockstep: "):
+                w = [int(v) for v in re.findall(r"\d+", x)]
+                phases, waves, alone = phases + w[0], waves + w[1], alone + w[2]
         th.join()
         bus.close()
         sim += out.sim_time
         wall += out.wall_time
         if first:
             firsts.append(first[0] - t0)
-    return {"sim_s": sim, "wall_s": wall, "rtf": sim / wall, "launch_to_first_decision_s": firsts}
+    return {"sim_s": sim, "wall_s": wall, "rtf": sim / wall, "launch_to_first_decision_s": firsts,
+            "phases": phases, "waves_with_followers": waves, "waves_alone": alone,
+            "waves_per_sim_s": waves / sim if sim else 0.0}
 
 
 def _realtime(games: int, rtf: float, decisions: int, domain: int) -> dict:
@@ -115,8 +124,9 @@ def _realtime(games: int, rtf: float, decisions: int, domain: int) -> dict:
     for s in range(games):
         cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": decisions, "map": {"bank_size": 16}},
                                 "match": {"seed": s, "clock": "realtime", "rtf": rtf}, "transport": {"domain": domain}})
-        late: list[str] = []
-        out = launch(cfg, timeout=120, log=late.append)
+        lines: list[str] = []
+        out = launch(cfg, timeout=120, log=lines.append)
+        late = [x for x in lines if x.startswith("late control ticks:")]
         ref = Sim3DMatch(cfg.game, "astar", "patrol", seed=s, sim=cfg.sim).run()
         rows.append({"seed": s, "winner": out.winner, "reason": out.reason, "decisions": out.decisions,
                      "rtf": out.real_time_factor, "late_ticks": int(late[-1].rsplit(":", 1)[1]) if late else None,
@@ -218,8 +228,9 @@ def main(argv: list[str] | None = None) -> int:
         r = report[f"lockstep_3proc_{game}"] = _lockstep(game, args.decisions, args.seeds, args.domain)
         print(f"{game:7s} lockstep, 3 processes over DDS: real-time factor {r['rtf']:6.1f}x "
               f"(target {TARGETS['lockstep_3proc_' + game]:g}x: {r['rtf'] / TARGETS['lockstep_3proc_' + game]:.2f} "
-              f"of it); launch to first decision {max(r['launch_to_first_decision_s'] or [float('nan')]):.1f} s",
-              flush=True)
+              f"of it); launch to first decision {max(r['launch_to_first_decision_s'] or [float('nan')]):.1f} s; "
+              f"{r['phases']} phases, {r['waves_with_followers']} waves with the followers "
+              f"({r['waves_per_sim_s']:.0f} per simulated second), {r['waves_alone']} alone", flush=True)
     rt = report["realtime"] = _realtime(args.realtime_games, 4.0, args.decisions * 3, args.domain)
     print(f"realtime clock at rtf 4: {len(rt['games'])} thesis games, real-time factor "
           f"{min(g['rtf'] for g in rt['games']):.2f}-{max(g['rtf'] for g in rt['games']):.2f}, late control ticks "

@@ -61,6 +61,9 @@ def domains(worker_id: str):
     ({"match": {"seeds": 3}}, ["unknown key 'match.seeds'", "allowed keys here: blue, clock, red, rtf, seed"]),
     ({"transport": {"kind": "zmq"}}, ["transport.kind = 'zmq'", "'dds' or 'inproc'"]),
     ({"transport": {"domain": 999}}, ["transport.domain", "0..232"]),
+    ({"transport": {"isolate": True, "interface": "eth0"}}, ["transport.interface = 'eth0'", "'lo' with transport.isolate"]),
+    ({"transport": {"isolate": True, "kind": "inproc"}}, ["transport.isolate", "transport.kind = 'inproc'"]),
+    ({"transport": {"isolate": True, "peers": ["10.0.0.2"]}}, ["transport.peers", "loopback addresses"]),
     ({"process": [{"name": "all", "nodes": ["world", "controllers", "emulator", "planner", "radio"]}]},
      ["process 'all' nodes", "world, controllers, emulator, planner", "radio"]),
     ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner"]}, {"name": "b", "nodes": ["controllers"]}]},
@@ -149,6 +152,29 @@ def test_the_realtime_clock_paces_the_match(domains):
     assert any(x.startswith("late control ticks: ") for x in lines)
 
 
+def test_an_isolated_graph_plays_the_same_match_and_nothing_outside_hears_it(domains):
+    from hrlctf.nodes import netns
+
+    why = netns.available()
+    if why is not None:
+        pytest.skip(why)
+    d = domains()
+    cfg = load_launch(data={"game": {"preset": "tiny", "max_steps": 6}, "match": {"seed": 1},
+                            "transport": {"domain": d, "isolate": True}})
+    spaces = []
+
+    def log(line):
+        if line.startswith("started "):
+            spaces.append(netns.namespace_of(int(line.rsplit("pid", 1)[1])))
+
+    out, seen = _observe(d, lambda: launch(cfg, timeout=60, log=log))  # an observer outside, on the same domain
+    ref = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=1, sim=cfg.sim).run()
+    assert (out.winner, out.reason, out.decisions, out.kills, out.sim_time) == \
+        (ref.winner, ref.reason, ref.decisions, ref.kills, ref.sim_time)
+    assert len(spaces) == 3 and len(set(spaces)) == 1 and spaces[0] != netns.namespace_of()
+    assert out.decisions > 0 and seen["/ctf/events"] == [] and seen["/ctf/state"] == []
+
+
 def test_a_process_that_fails_at_start_is_named_with_its_stderr(domains):
     cfg = load_launch(data={"game": {"preset": "tiny"}, "match": {"red": "no_such_player"},
                             "transport": {"domain": domains()}})
@@ -166,6 +192,8 @@ def test_inproc_transport_and_the_cli(capsys):
     assert code == 0 and "(astar vs patrol)" in out and "real-time factor" in out
     assert main(["launch", str(EXAMPLE), "--set", "match.clock=fast"]) == 2
     assert "match.clock = 'fast' is not allowed" in capsys.readouterr().err
+    assert main(["launch", str(EXAMPLE), "--isolate", "--set", "transport.kind=inproc"]) == 2  # --isolate is the key
+    assert "transport.isolate = True is not allowed" in capsys.readouterr().err
 
 
 def _alive(pid: int) -> bool:

@@ -59,12 +59,17 @@ def add_launch(sub: Subparsers) -> None:
     )
     p.add_argument("file", metavar="FILE.toml", help="the launch file")
     _launch_args(p)
+    p.add_argument("--isolate", action="store_true",
+                   help="run the processes in a network namespace of their own that holds only lo (Linux, root "
+                        "or CAP_SYS_ADMIN; the same as --set transport.isolate=true)")
     p.set_defaults(func=_cmd_launch)
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
     from ..sim3d.launch import LaunchError, launch
 
+    if args.isolate:
+        args.set = [*args.set, "transport.isolate=true"]
     try:
         cfg = _load(args)
         out = launch(cfg, timeout=args.timeout, log=lambda s: print(s, file=sys.stderr))

@@ -232,8 +232,9 @@ class Coordinator(_Member):
         bus.subscribe(REPORT.name, REPORT.type, REPORT.qos, self._on_report)
         bus.subscribe(ALIVE.name, ALIVE.type, ALIVE.qos, self._on_alive)
         self._heard: dict[str, float] = {}  # each follower's last word
-        self._remote: dict[tuple[int, int], list[str]] = {}
-        self._remote_hooks: dict[int, list[str]] = {}
+        #: (period, phase) of the followers' timers, and the orders of their start hooks
+        self.remote_timers: set[tuple[int, int]] = set()
+        self.remote_hooks: set[int] = set()
         self._remote_readers: set[str] = set()  # topics some other process reads
         self._sent: dict[str, int] = {f: 0 for f in self.followers}  # each follower's published count
         self._tick = -1
@@ -274,10 +275,8 @@ class Coordinator(_Member):
             for topic, n in info["readers"].items():
                 expect[topic] = expect.get(topic, 0) + n
                 self._remote_readers.add(topic)
-            for period, phase in info["timers"]:
-                self._remote.setdefault((period, phase), []).append(None)
-            for h in info["hooks"]:
-                self._remote_hooks.setdefault(h, []).append(None)
+            self.remote_timers |= {(int(period), int(phase)) for period, phase in info["timers"]}
+            self.remote_hooks |= {int(h) for h in info["hooks"]}
         self._send(self._pub, "expect", detail=json.dumps(expect))
         self.bus.wait_matched(expect, self.timeout)
         self.settle()
@@ -325,9 +324,9 @@ class Coordinator(_Member):
         """Run ``phase`` of ``tick`` everywhere, wave after wave, until a wave in which nobody sent anything."""
         self.phases += 1
         if phase >= START_PHASE:
-            remote = bool(self._remote_hooks.get(phase - START_PHASE))
+            remote = phase - START_PHASE in self.remote_hooks
         else:
-            remote = any(tick % p == 0 and ph == phase for (p, ph) in self._remote)
+            remote = any(tick % p == 0 and ph == phase for (p, ph) in self.remote_timers)
         self._remote_sent = False
         sent = self._run_wave(tick, phase, remote)
         while sent:

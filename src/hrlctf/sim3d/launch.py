@@ -150,10 +150,10 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     if on_ready is not None:
         on_ready()
     t0 = time.perf_counter()
-    for order in sorted({h[0] for h in co.hooks} | set(co._remote_hooks)):  # the start: first fixes, first decision
+    for order in sorted({h[0] for h in co.hooks} | co.remote_hooks):  # the start: first fixes, first decision
         co.phase(0, START_PHASE + order)
-    periods = sorted({tm.period for tm in co.timers} | {p for (p, _) in co._remote})
-    phases = sorted({(tm.phase, tm.period) for tm in co.timers} | {(ph, p) for (p, ph) in co._remote})
+    periods = sorted({tm.period for tm in co.timers} | {p for (p, _) in co.remote_timers})
+    phases = sorted({(tm.phase, tm.period) for tm in co.timers} | {(ph, p) for (p, ph) in co.remote_timers})
     max_ticks = int((game.max_steps * sim.decision_timeout + 60.0) * 1e9) // clock.dt_ns
     late = co.run_realtime(lambda: bool(outcome), cfg.match.rtf, max_ticks) if cfg.match.clock == "realtime" else 0
     while not outcome:
@@ -174,8 +174,20 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     m = outcome[-1]
     if cfg.match.clock == "realtime":
         print(f"late control ticks: {late}", file=sys.stderr, flush=True)
+    print(f"lockstep: {co.phases} phases, {co.waves} waves with the followers, {co.local_waves} waves alone",
+          file=sys.stderr, flush=True)
     return Outcome(int(m.winner), m.reason, int(m.decisions), float(m.sim_time), wall, tuple(m.kills),
                    tuple(m.ground_left), int(m.faults))
+
+
+def _preexec(cfg: LaunchConfig, children: dict[str, subprocess.Popen]) -> Callable[[], None]:
+    """The child's ``preexec_fn``: die with the parent, and (``transport.isolate``) the graph's network namespace:
+    the first child makes it, the others join it."""
+    if not cfg.transport.isolate:
+        return _pdeathsig
+    from ..nodes import netns
+
+    return netns.join(next(iter(children.values())).pid, _pdeathsig) if children else netns.first(_pdeathsig)
 
 
 def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
@@ -195,6 +207,12 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
 
         m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=cfg.match.seed, sim=cfg.sim)
         return m.run()
+    if cfg.transport.isolate:
+        from ..nodes import netns
+
+        why = netns.available()
+        if why is not None:
+            raise LaunchError(f"transport.isolate = true: {why}")
     with tempfile.TemporaryDirectory(prefix="hrlctf-launch-") as tmp:
         path = Path(tmp) / "launch.json"
         save_launch(cfg, path)
@@ -216,7 +234,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 children[p.name] = subprocess.Popen(
                     [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout)],
                     stdout=outs[p.name], stderr=errs[p.name], text=True, start_new_session=True,
-                    preexec_fn=_pdeathsig)
+                    preexec_fn=_preexec(cfg, children))
                 if log is not None:
                     log(f"started {p.name} ({', '.join(p.nodes)}), pid {children[p.name].pid}")
             coord = cfg.process_of("world").name
@@ -237,9 +255,10 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
             outs[coord].seek(0)
             data = json.loads(outs[coord].read().strip().splitlines()[-1])
             errs[coord].seek(0)
-            late = [x for x in errs[coord].read().splitlines() if x.startswith("late control ticks:")]
-            if late and log is not None:
-                log(late[-1])
+            if log is not None:
+                for x in errs[coord].read().splitlines():
+                    if x.startswith(("late control ticks:", "lockstep: ")):
+                        log(x)
             return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
         finally:
             for c in children.values():

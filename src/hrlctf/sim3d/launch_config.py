@@ -89,17 +89,27 @@ class MatchSettings:
 @dataclass(frozen=True)
 class TransportSettings:
     """How the processes talk: ``dds`` (Cyclone DDS on ``domain`` over ``interface``, unicast ``peers``) or
-    ``inproc`` (everything in one process on the in-process bus)."""
+    ``inproc`` (everything in one process on the in-process bus). ``isolate``: the processes share a network
+    namespace of their own that holds only ``lo`` (:mod:`hrlctf.nodes.netns`; Linux, root or CAP_SYS_ADMIN), so
+    nothing outside the graph reaches its sockets."""
 
     kind: Literal["dds", "inproc"] = "dds"
     domain: int = 0
     interface: str = "lo"
     peers: tuple[str, ...] = ("127.0.0.1",)
+    isolate: bool = False
 
     def __post_init__(self) -> None:
         check_types(self, "transport")
         require(0 <= self.domain <= 232, "transport.domain", "an integer in 0..232", self.domain)
         require(bool(self.peers), "transport.peers", "a non-empty list of addresses", list(self.peers))
+        if self.isolate:
+            require(self.kind == "dds", "transport.isolate", "false with transport.kind = 'inproc' (one process "
+                    "opens no socket)", self.isolate)
+            require(self.interface == "lo", "transport.interface", "'lo' with transport.isolate = true (the "
+                    "namespace holds nothing else)", self.interface)
+            require(all(p in ("127.0.0.1", "localhost") for p in self.peers), "transport.peers",
+                    "loopback addresses (127.0.0.1) with transport.isolate = true", list(self.peers))
 
 
 @dataclass(frozen=True)
