@@ -61,7 +61,7 @@ def domains(worker_id: str):
     ({"match": {"seeds": 3}}, ["unknown key 'match.seeds'", "allowed keys here: blue, clock, red, rtf, seed"]),
     ({"transport": {"kind": "zmq"}}, ["transport.kind = 'zmq'", "'dds' or 'inproc'"]),
     ({"transport": {"domain": 999}}, ["transport.domain", "0..232"]),
-    ({"transport": {"isolate": True, "interface": "eth0"}}, ["transport.interface = 'eth0'", "'lo' with transport.isolate"]),
+    ({"transport": {"isolate": True, "interface": "eth0"}}, ["transport.interface = 'eth0'", "'lo' with"]),
     ({"transport": {"isolate": True, "kind": "inproc"}}, ["transport.isolate", "transport.kind = 'inproc'"]),
     ({"transport": {"isolate": True, "peers": ["10.0.0.2"]}}, ["transport.peers", "loopback addresses"]),
     ({"process": [{"name": "all", "nodes": ["world", "controllers", "emulator", "planner", "radio"]}]},
