@@ -7,6 +7,7 @@ Measured in one run (astar vs patrol, ``--decisions`` decisions, seeds 0..``--se
 * ``lockstep_3proc``: ``hrlctf launch`` with the default grouping (world + controllers, emulator, planner), the
   lockstep clock over Cyclone DDS on loopback: the real-time factor, the phases and waves the coordinator ran,
   and the time from the launch to the first decision's waypoints;
+  (with ``--lockstep-baseline-src DIR``, also the lockstep matches of another source tree, in a child process);
 * ``waypoint_ack``: Waypoint -> WaypointAck round trips to a controller-like process (p50, p99);
 * ``realtime``: ``--realtime-games`` thesis games on the realtime clock at rtf 4 (3 x ``--decisions``
   decisions), each beside the in-process match of its seed: the real-time factor, late control ticks, and in how
@@ -116,6 +117,17 @@ def _lockstep(game: str, decisions: int, seeds: int, domain: int) -> dict:
             "waves_per_sim_s": waves / sim if sim else 0.0}
 
 
+def _lockstep_of(src: str, game: str, decisions: int, seeds: int, domain: int) -> dict:
+    """:func:`_lockstep` of the source tree ``src``, in a child process (waves: 0 where that tree does not print
+    them)."""
+    here = Path(__file__).resolve()
+    code = (f"import json, runpy, sys; sys.path.insert(0, {str(here.parent)!r}); m = runpy.run_path({str(here)!r}); "
+            f"print(json.dumps(m['_lockstep']({game!r}, {decisions}, {seeds}, {domain})))")
+    env = {**os.environ, "PYTHONPATH": str(Path(src) / "src")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def _realtime(games: int, rtf: float, decisions: int, domain: int) -> dict:
     """``games`` thesis games on the realtime clock, each beside the in-process match of its seed."""
     from hrlctf.sim3d.match import Sim3DMatch
@@ -214,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--domain", type=int, default=90, help="DDS domain to use (loopback only)")
     ap.add_argument("--realtime-games", type=int, default=5, help="thesis games on the realtime clock (rtf 4)")
     ap.add_argument("--baseline-src", default=None, help="a source tree to measure the in-process match of too")
+    ap.add_argument("--lockstep-baseline-src", default=None,
+                    help="a source tree to measure the lockstep match of too (in a child process, right after)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "nodes_throughput.json"))
     args = ap.parse_args(argv)
     report: dict = {"benchmark": "nodes_throughput", "decisions": args.decisions, "seeds": args.seeds,
@@ -231,6 +245,11 @@ def main(argv: list[str] | None = None) -> int:
               f"of it); launch to first decision {max(r['launch_to_first_decision_s'] or [float('nan')]):.1f} s; "
               f"{r['phases']} phases, {r['waves_with_followers']} waves with the followers "
               f"({r['waves_per_sim_s']:.0f} per simulated second), {r['waves_alone']} alone", flush=True)
+        if args.lockstep_baseline_src:
+            b = report[f"lockstep_3proc_{game}_baseline"] = _lockstep_of(args.lockstep_baseline_src, game,
+                                                                         args.decisions, args.seeds, args.domain)
+            print(f"{game:7s} lockstep, baseline tree: real-time factor {b['rtf']:6.1f}x (ratio "
+                  f"{r['rtf'] / b['rtf']:.2f}); {b['waves_with_followers']} waves with the followers", flush=True)
     rt = report["realtime"] = _realtime(args.realtime_games, 4.0, args.decisions * 3, args.domain)
     print(f"realtime clock at rtf 4: {len(rt['games'])} thesis games, real-time factor "
           f"{min(g['rtf'] for g in rt['games']):.2f}-{max(g['rtf'] for g in rt['games']):.2f}, late control ticks "
