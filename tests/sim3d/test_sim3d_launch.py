@@ -186,6 +186,22 @@ def test_a_process_that_fails_at_start_is_named_with_its_stderr(domains):
     assert time.monotonic() - t0 < 25  # the launcher did not wait for the others' timeout
 
 
+def test_a_domain_that_already_holds_a_graph_is_refused_with_the_reason(domains):
+    from hrlctf.nodes.interfaces import msg_type
+
+    d = domains()
+    other = DdsBus(d)  # another graph's emulator, as far as the map goes
+    t = GAME["/ctf/map"]
+    other.publisher(t.name, t.type, t.qos).publish(msg_type(t.type)())
+    cfg = load_launch(data={"game": {"preset": "tiny", "max_steps": 3}, "transport": {"domain": d}})
+    try:
+        with pytest.raises(LaunchError) as e:
+            launch(cfg, timeout=30)
+    finally:
+        other.close()
+    assert "2 writers of /ctf/map" in str(e.value) and "another graph runs there" in str(e.value), str(e.value)
+
+
 def test_inproc_transport_and_the_cli(capsys):
     code = main(["launch", str(EXAMPLE), "--set", "transport.kind=inproc", "--set", "game.max_steps=3"])
     out = capsys.readouterr().out

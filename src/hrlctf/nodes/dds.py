@@ -250,6 +250,11 @@ class DdsBus(Bus):
                     raise BusError(f"{topic}: {have} of its {want} readers matched within {timeout:g} s")
                 time.sleep(0.005)
 
+    def writers_of(self, topic: str) -> int:
+        """How many writers the readers of ``topic`` here have matched (the most of any one reader)."""
+        return max((r.get_subscription_matched_status().current_count for r, _, _ in self._readers
+                    if r.topic.name == "rt" + topic), default=0)
+
     def _take(self) -> None:
         for k, ((reader, _, _), cond) in enumerate(zip(self._readers, self._conds, strict=True)):
             if not cond.triggered:

@@ -66,6 +66,15 @@ def _latched(bus: Any, topic: Any, timeout: float, what: str) -> Any:
     return got[-1]
 
 
+def _alone(bus: Any, what: str) -> None:
+    """Refuse a domain where another graph runs: its map or state would be taken for ours."""
+    for topic in ("/ctf/map", "/ctf/state"):
+        n = bus.writers_of(topic)
+        if n > 1:
+            raise LaunchError(f"{what}: {n} writers of {topic} on DDS domain {bus.domain_id}; another graph runs "
+                              "there: give this one another transport.domain")
+
+
 def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: Callable[[], None] | None = None
                 ) -> Outcome | None:
     """Build and run the nodes of process ``name``; the coordinator's process returns the match's outcome."""
@@ -112,6 +121,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     if "world" in proc.nodes or "planner" in proc.nodes:
         fm = _latched(bus, GAME["/ctf/map"], timeout, name)
         snap = _latched(bus, GAME["/ctf/state"], timeout, name)
+        _alone(bus, name)
         mirror = wire.mirror_state(fm)
         wire.apply_snapshot(mirror, snap)
     if "world" in proc.nodes:
