@@ -150,6 +150,7 @@ class InprocBus(Bus):
         super().__init__(check_messages)
         self._subs: dict[str, list[int]] = {}  # topic -> subscription indices
         self._callbacks: list[Callable[[Any], None]] = []
+        self._sub_topics: list[str] = []  # each subscription's topic
         self._retained: dict[str, deque] = {}
         self._queue: list[tuple[str, Any, int | None]] = []  # the next generation
         self._taps: list[Callable[[str, Any], None]] = []
@@ -164,6 +165,7 @@ class InprocBus(Bus):
     def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
         k = len(self._callbacks)
         self._callbacks.append(callback)
+        self._sub_topics.append(topic)
         self._subs.setdefault(topic, []).append(k)
         if qos.transient_local:
             for msg in self._retained.get(topic, ()):
@@ -193,11 +195,9 @@ class InprocBus(Bus):
         while self._queue:
             generation, self._queue = self._queue, []
             inbox: dict[int, list[Any]] = {}
-            topics: dict[int, str] = {}
             for topic, msg, only in generation:
                 for k in (only,) if only is not None else subs.get(topic, ()):
                     inbox.setdefault(k, []).append(msg)
-                    topics[k] = topic
             for k in sorted(inbox):
                 cb = callbacks[k]
                 for msg in inbox[k]:
@@ -205,7 +205,7 @@ class InprocBus(Bus):
                 n += len(inbox[k])
                 if n > self.max_deliveries:
                     raise RuntimeError(f"the bus delivered {self.max_deliveries} messages in one spin without "
-                                       f"running dry (last on {topics[k]}); nodes are answering each other in a "
-                                       "loop")
+                                       f"running dry (last on {self._sub_topics[k]}); nodes are answering each "
+                                       "other in a loop")
         self.delivered += n
         return n

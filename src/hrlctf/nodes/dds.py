@@ -232,8 +232,7 @@ class DdsBus(Bus):
     def reader_counts(self, exclude: Sequence[str] = ()) -> dict[str, int]:
         """Readers on this bus per topic (a subscription is one reader)."""
         out: dict[str, int] = {}
-        for reader, _, _ in self._readers:
-            name = reader.topic.name[2:]  # rt/... -> /...
+        for name in self._reader_topics:
             if name not in exclude:
                 out[name] = out.get(name, 0) + 1
         return out
@@ -252,8 +251,9 @@ class DdsBus(Bus):
 
     def writers_of(self, topic: str) -> int:
         """How many writers the readers of ``topic`` here have matched (the most of any one reader)."""
-        return max((r.get_subscription_matched_status().current_count for r, _, _ in self._readers
-                    if r.topic.name == "rt" + topic), default=0)
+        return max((r.get_subscription_matched_status().current_count
+                    for (r, _, _), name in zip(self._readers, self._reader_topics, strict=True) if name == topic),
+                   default=0)
 
     def _take(self) -> None:
         for k, ((reader, _, _), cond) in enumerate(zip(self._readers, self._conds, strict=True)):
@@ -273,14 +273,12 @@ class DdsBus(Bus):
             box = self._inbox[k]
             if not box:
                 continue
-            if stamp is None or self._reader_topics[k] in self.protocol_topics:
-                ready, self._inbox[k] = box, []
-            else:  # hold back this wave's samples and the next's
-                ready = [x for x in box if not stamp <= x[0] < stamp + span]
-                if len(ready) < len(box):
-                    self._inbox[k] = [x for x in box if stamp <= x[0] < stamp + span]
-                else:
-                    self._inbox[k] = []
+            ready, held = box, []
+            if stamp is not None and self._reader_topics[k] not in self.protocol_topics:
+                ready = []  # hold back this wave's samples and later ones
+                for x in box:
+                    (held if stamp <= x[0] < stamp + span else ready).append(x)
+            self._inbox[k] = held
             for _, sample in ready:
                 msg = from_dds(sample, msgtype)
                 if self.check_messages and check(msg):

@@ -29,7 +29,7 @@ from typing import Any
 from .bus import QoS
 from .dds import DdsBus
 from .interfaces import msg_type
-from .node import Clock, Node
+from .node import Clock, Node, ns_of, time_msg
 from .topics import CLOCK, Topic
 
 __all__ = ["ALIVE", "CONTROL", "REPORT", "Coordinator", "Follower", "Heartbeat", "LockstepError", "START_PHASE"]
@@ -41,7 +41,6 @@ ALIVE = Topic("/ctf/lockstep/alive", "hrlctf_msgs/msg/Lockstep", QoS(reliable=Fa
 #: Phases at and above this run the nodes' start hooks (phase - START_PHASE is the hook's order).
 START_PHASE = 1000
 _Lockstep = msg_type(CONTROL.type)
-_Time = msg_type("builtin_interfaces/msg/Time")
 
 
 class LockstepError(RuntimeError):
@@ -95,7 +94,7 @@ class _Member:
         if stamp is None:
             header.stamp = self.clock.stamp()
         else:
-            header.stamp = _Time(sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
+            header.stamp = time_msg(stamp)
         pub.publish(_Lockstep(header=header, kind=kind, process=self.process, **kw))
 
     def counts(self) -> tuple[int, int]:
@@ -153,7 +152,7 @@ class Follower(_Member):
         h = getattr(m, "header", None)
         st = h.stamp if h is not None else getattr(m, "clock", None)
         if st is not None:
-            ticks = (st.sec * 1_000_000_000 + st.nanosec) // self.clock.dt_ns
+            ticks = ns_of(st) // self.clock.dt_ns
             if ticks > self.clock.ticks:
                 self.clock.ticks = ticks
 
@@ -196,9 +195,7 @@ class Follower(_Member):
                     self.settle()
                     self._send(self._pub, "matched")
                 elif m.kind in ("phase", "wave"):
-                    st = m.header.stamp
-                    self.wave(int(m.tick), st.sec * 1_000_000_000 + st.nanosec,
-                              int(m.phase) if m.kind == "phase" else None)
+                    self.wave(int(m.tick), ns_of(m.header.stamp), int(m.phase) if m.kind == "phase" else None)
                     p, h = self.counts()
                     self._send(self._pub, "report", round=m.round, published=p, handled=h)
                 elif m.kind == "realtime":
@@ -239,7 +236,6 @@ class Coordinator(_Member):
         self._sent: dict[str, int] = {f: 0 for f in self.followers}  # each follower's published count
         self._tick = -1
         self._wave_no = 0
-        self._remote_sent = False
 
     def _on_alive(self, m: Any) -> None:
         self._own_handled += 1
@@ -269,8 +265,7 @@ class Coordinator(_Member):
         """Wait until every follower is ready and every writer has matched every reader."""
         self._wait(lambda: set(self._ready) == set(self.followers), "no ready",
                    lambda: sorted(set(self.followers) - set(self._ready)))
-        own = self.readers()
-        expect = dict(own)
+        expect = self.readers()
         for info in self._ready.values():
             for topic, n in info["readers"].items():
                 expect[topic] = expect.get(topic, 0) + n
@@ -292,13 +287,14 @@ class Coordinator(_Member):
             raise LockstepError(f"tick {tick} needed {self._wave_no} waves; nodes are answering each other in a loop")
         return tick * self.clock.dt_ns + self._wave_no
 
-    def _run_wave(self, tick: int, phase: int | None, remote: bool) -> bool:
-        """One wave, with the followers if ``remote``; returns whether anybody sent anything in it."""
+    def _run_wave(self, tick: int, phase: int | None, remote: bool) -> tuple[bool, bool]:
+        """One wave, with the followers if ``remote``; returns whether anybody sent anything in it, and whether a
+        follower did."""
         stamp = self._stamp(tick)
         if not remote:
             self.local_waves += 1
             self.wave(tick, stamp, phase)
-            return bool(self.bus.sent_topics)
+            return bool(self.bus.sent_topics), False
         self._round += 1
         rnd = self._round
         if phase is None:
@@ -312,13 +308,12 @@ class Coordinator(_Member):
 
         self._wait(lambda: not missing(), f"no report for round {rnd}", missing)
         self.waves += 1
-        sent = bool(self.bus.sent_topics)
+        followers_sent = False
         for f in self.followers:
             p = int(self._reports[f].published)
             if p != self._sent[f]:
-                sent, self._sent[f] = True, p
-                self._remote_sent = True
-        return sent
+                followers_sent, self._sent[f] = True, p
+        return followers_sent or bool(self.bus.sent_topics), followers_sent
 
     def phase(self, tick: int, phase: int) -> None:
         """Run ``phase`` of ``tick`` everywhere, wave after wave, until a wave in which nobody sent anything."""
@@ -327,13 +322,11 @@ class Coordinator(_Member):
             remote = phase - START_PHASE in self.remote_hooks
         else:
             remote = any(tick % p == 0 and ph == phase for (p, ph) in self.remote_timers)
-        self._remote_sent = False
-        sent = self._run_wave(tick, phase, remote)
+        sent, followers_sent = self._run_wave(tick, phase, remote)
         while sent:
             # the next wave needs the followers if one of them sent, or reads what this process sent
-            remote = self._remote_sent or bool(self.bus.sent_topics & self._remote_readers)
-            self._remote_sent = False
-            sent = self._run_wave(tick, None, remote)
+            remote = followers_sent or bool(self.bus.sent_topics & self._remote_readers)
+            sent, followers_sent = self._run_wave(tick, None, remote)
 
     def run_realtime(self, stop: Callable[[], bool], rtf: float, max_ticks: int) -> int:
         """Pace the physics at ``rtf`` x wall-clock time, running this process's timers on their ticks (the others

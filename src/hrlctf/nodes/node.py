@@ -19,12 +19,22 @@ from .bus import Bus, Publisher
 from .interfaces import msg_type
 from .topics import GAME, Topic
 
-__all__ = ["BadMessage", "Clock", "Timer", "Node", "Lockstep"]
+__all__ = ["BadMessage", "Clock", "Timer", "Node", "Lockstep", "time_msg", "ns_of"]
 
 _NodeStatus = msg_type("hrlctf_msgs/msg/NodeStatus")
 _Fault = msg_type("hrlctf_msgs/msg/Fault")
 _Time = msg_type("builtin_interfaces/msg/Time")
 _Header = msg_type("std_msgs/msg/Header")
+
+
+def time_msg(ns: int) -> Any:
+    """The ROS 2 ``builtin_interfaces/Time`` of ``ns`` nanoseconds."""
+    return _Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def ns_of(stamp: Any) -> int:
+    """The nanoseconds of a ``builtin_interfaces/Time``."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 class BadMessage(ValueError):
@@ -51,8 +61,7 @@ class Clock:
 
     def stamp(self) -> Any:
         """The ROS 2 ``builtin_interfaces/Time`` of now."""
-        ns = self.ns
-        return _Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        return time_msg(self.ns)
 
 
 @dataclass

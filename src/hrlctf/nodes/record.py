@@ -17,6 +17,7 @@ from ..atomic_file import atomic_file
 from .bus import Bus, InprocBus
 from .dds_types import serialize
 from .interfaces import definition_text, spec, type_name
+from .node import ns_of
 from .topics import Topic
 
 __all__ = ["McapRecorder", "ros2msg_schema"]
@@ -74,9 +75,9 @@ class McapRecorder:
         """Record ``msg`` on ``topic``."""
         h = getattr(msg, "header", None)
         if h is not None:
-            self._t = max(self._t, h.stamp.sec * 1_000_000_000 + h.stamp.nanosec)
+            self._t = max(self._t, ns_of(h.stamp))
         elif hasattr(msg, "clock"):
-            self._t = max(self._t, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+            self._t = max(self._t, ns_of(msg.clock))
         ch = self._channel(topic, type(msg).__msgtype__)
         self._writer.add_message(ch, log_time=self._t, data=serialize(msg), publish_time=self._t,
                                  sequence=self.messages)

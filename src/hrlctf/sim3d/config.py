@@ -126,6 +126,11 @@ class SimConfig:
         """Physics steps between two runs of a component at ``rate_hz`` (at least 1)."""
         return max(1, int(round(1.0 / (rate_hz * self.physics_dt))))
 
+    def max_sim_time(self, max_steps: int) -> float:
+        """The simulated seconds past which a match of ``max_steps`` decisions is a bug: every decision timing
+        out, and a minute more."""
+        return max_steps * self.decision_timeout + 60.0
+
 
 def sim_config(overrides: list[str] | tuple[str, ...] = (), base: SimConfig | None = None) -> SimConfig:
     """``base`` (default :class:`SimConfig`) with ``key=value`` overrides (e.g. ``cell_size=2``); errors name the

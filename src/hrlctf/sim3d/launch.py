@@ -164,7 +164,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         co.phase(0, START_PHASE + order)
     periods = sorted({tm.period for tm in co.timers} | {p for (p, _) in co.remote_timers})
     phases = sorted({(tm.phase, tm.period) for tm in co.timers} | {(ph, p) for (p, ph) in co.remote_timers})
-    max_ticks = int((game.max_steps * sim.decision_timeout + 60.0) * 1e9) // clock.dt_ns
+    max_ticks = int(sim.max_sim_time(game.max_steps) * 1e9) // clock.dt_ns
     late = co.run_realtime(lambda: bool(outcome), cfg.match.rtf, max_ticks) if cfg.match.clock == "realtime" else 0
     while not outcome:
         n = clock.ticks
@@ -250,7 +250,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
             coord = cfg.process_of("world").name
             # a guard against a process that hangs while its heartbeat goes on: the start (compiling, on a cold
             # cache) and the longest game, at 1/4 of real time (lockstep) or at its rtf (realtime)
-            longest = cfg.game.max_steps * cfg.sim.decision_timeout + 60.0
+            longest = cfg.sim.max_sim_time(cfg.game.max_steps)
             limit = 5 * timeout + longest * (1 / cfg.match.rtf if cfg.match.clock == "realtime" else 4)
             end = time.monotonic() + limit
             while True:

@@ -138,7 +138,7 @@ class Sim3DMatch:
         self.on_decision: Callable[[Sim3DMatch], np.ndarray | None] | None = None
         self.lockstep = Lockstep(bus, clock, self.nodes, self.world_node.step)
         self._started = False
-        self.max_sim_time = cfg.max_steps * self.sim.decision_timeout + 60.0
+        self.max_sim_time = self.sim.max_sim_time(cfg.max_steps)
 
     @property
     def step_count(self) -> int:

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..game.state import GameState, StepResult, UnitLayout
 from ..nodes.interfaces import msg_type
-from ..nodes.node import BadMessage
+from ..nodes.node import BadMessage, ns_of, time_msg
 from .messages import Ack, Disable, Fault, GameEvent, GpsFix, Outcome, RobotStatus, Waypoint
 from .world import FieldGrid
 
@@ -24,7 +24,6 @@ __all__ = [
     "outcome_msg", "field_map", "snapshot", "apply_snapshot", "mirror_state", "result_msg", "result_of",
 ]
 
-_Time = msg_type("builtin_interfaces/msg/Time")
 _Header = msg_type("std_msgs/msg/Header")
 _NavSatFix = msg_type("sensor_msgs/msg/NavSatFix")
 _NavSatStatus = msg_type("sensor_msgs/msg/NavSatStatus")
@@ -42,13 +41,12 @@ _DecisionResult = msg_type("hrlctf_msgs/msg/DecisionResult")
 
 def stamp(t: float) -> Any:
     """The ROS 2 ``builtin_interfaces/Time`` of ``t`` seconds (rounded to the nanosecond)."""
-    ns = round(t * 1e9)
-    return _Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return time_msg(round(t * 1e9))
 
 
 def seconds(st: Any) -> float:
     """The seconds of stamp ``st`` (exactly ``ns / 1e9``)."""
-    return (st.sec * 1_000_000_000 + st.nanosec) / 1e9
+    return ns_of(st) / 1e9
 
 
 def header(t: float, frame: str = "field") -> Any:
