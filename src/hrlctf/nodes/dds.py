@@ -86,8 +86,9 @@ class DdsBus(Bus):
     wave delivers exactly what the graph sent before it, in the order above, however fast each sample
     travelled. Samples of other stamps (an outside program's) are delivered as they come. With
     ``reliable_only`` (the lockstep clock) best-effort topics are sent reliably too (a best-effort ROS 2
-    subscriber still matches a reliable writer), and readers keep at least ``LOCKSTEP_DEPTH`` samples, so
-    nothing sent in one wave is lost before the next takes it.
+    subscriber still matches a reliable writer), and readers and writers keep at least ``LOCKSTEP_DEPTH``
+    samples, so nothing sent in one wave is lost before the next takes it, nor replaced in a writer's history
+    before a lost packet is resent.
     """
 
     def __init__(self, domain: int = 0, interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
@@ -143,7 +144,9 @@ class DdsBus(Bus):
         from cyclonedds.pub import DataWriter
 
         topic = self._topic(pub.topic, pub.type)
-        self._writers[id(pub)] = DataWriter(self.participant, topic, qos=dds_qos(self._qos(pub.qos)))
+        q = self._qos(pub.qos)  # lockstep: a deep history, so a sample to resend is never replaced by a newer one
+        depth = max(q.depth, LOCKSTEP_DEPTH) if self.reliable_only else None
+        self._writers[id(pub)] = DataWriter(self.participant, topic, qos=dds_qos(q, depth))
 
     def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
         from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState
