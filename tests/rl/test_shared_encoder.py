@@ -131,16 +131,18 @@ def test_short_tiny_training_improves_the_attack_and_scout_subrewards(tmp_path):
     """Round-robin training of the three tiny partial games raises the scout and attack sub-rewards over their
     random start, while the defend head trains beside them on the same encoder.
 
-    The defend sub-reward (-1 at the defender's elimination, +-1 at the end) does not rise measurably within 48
-    rounds on the tiny map (z = 0.45 when measured), so only the other two are asserted; the defend head's
+    The defend sub-reward (-1 at the defender's elimination, +-1 at the end) does not rise measurably within 64
+    rounds on the tiny map (z = 1.4 when measured), so only the other two are asserted; the defend head's
     training is checked by its parameters moving.
 
-    A sub-reward's samples are its per-game, per-step values; the first and the last 6 of 96 rounds give 1536 each
-    (8 games x 32 steps x 6 rounds). The last window's mean must beat the first's, in standard errors of the
-    difference (Welch: sqrt(var_first / 1536 + var_last / 1536)), by 3 for scout (a one-sided 0.13 % false-pass
-    rate if training did nothing) and by 1.645 for attack (5 %), whose gain at this budget is small (z 2-4 over
-    the arithmetic paths measured). Training runs on one thread, so the result does not depend on the thread
-    count other tests left behind."""
+    A sub-reward's samples are its per-game, per-step values (8 games x 32 steps a round). The first 8 of 64
+    rounds (the random start, 2048 samples) are compared with the second half (rounds 32-63, 8192 samples): the
+    second half's mean must beat the first's by 3 standard errors of the difference (Welch:
+    sqrt(var_first / n_first + var_last / n_last)), a one-sided 0.13 % false-pass rate if training did nothing.
+    Measured: attack 5.8, scout 8.9. The attack sub-reward rises within the first ten rounds and then stays
+    noisy, so a comparison of the last few rounds with the first few (z 1.6 at 96 rounds) tests the noise of
+    the last window rather than the learning. Training runs on one thread, so the result does not depend on the
+    thread count other tests left behind."""
     base = _cfgs(total_steps=10**9)
     cfgs = {n: apply_overrides(c, ["ppo.num_envs=8", "ppo.rollout_steps=32", "ppo.lr=2e-3"]) for n, c in base.items()}
     g = SharedEncoderTraining(cfgs, tmp_path)
@@ -154,7 +156,7 @@ def test_short_tiny_training_improves_the_attack_and_scout_subrewards(tmp_path):
             return r
 
         tr._sub_reward = counting
-    rounds, window = 96, 8 * 32 * 6
+    rounds, per_round = 64, 8 * 32
     head0 = {k: v.clone() for k, v in g.trainers["defend"].net.state_dict().items()
              if k.split(".")[0] not in ENCODER_PARTS}  # the defend head's own parameters
     before = torch.get_num_threads()
@@ -168,10 +170,11 @@ def test_short_tiny_training_improves_the_attack_and_scout_subrewards(tmp_path):
     gains = {}
     for n in ("attack", "scout"):
         v = np.concatenate(vals[n])
-        first, last = v[:window], v[-window:]
+        first, last = v[:8 * per_round], v[rounds // 2 * per_round:]
+        assert v.size == rounds * per_round
         se = np.sqrt(first.var(ddof=1) / first.size + last.var(ddof=1) / last.size)
         gains[n] = (last.mean() - first.mean()) / se
-    assert gains["scout"] > 3 and gains["attack"] > 1.645, gains
+    assert gains["scout"] > 3 and gains["attack"] > 3, gains
 
 
 def test_reproduction_trains_its_subpolicies_on_one_encoder_by_default(tmp_path):
