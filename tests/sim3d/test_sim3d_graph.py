@@ -169,3 +169,27 @@ def test_a_waypoint_that_is_not_a_point_is_refused_by_the_controller():
              msg_type("hrlctf_msgs/Waypoint")(robot="blue_g1", seq=99, x=float("nan"), y=1.0))
     m.bus.spin()
     assert len(acks) == 1 and not acks[0].accepted and "not a finite point" in acks[0].reason
+
+
+def test_a_planner_that_hears_the_state_before_the_map_plays_on_it():
+    """DDS keeps no order across topics, so a joining planner may get the latched snapshot before the latched map:
+    it keeps the newest snapshot until the map comes, then mirrors the game and mounts its policies."""
+    from hrlctf.nodes.bus import InprocBus
+    from hrlctf.nodes.node import Clock
+    from hrlctf.sim3d.graph import PlannerNode
+    from hrlctf.sim3d.match import policy_seeds
+
+    m = Sim3DMatch(_cfg("thesis", 3), "astar", "patrol", seed=1)
+    m.start()
+    em = m.emulator
+    bus = InprocBus()
+    node = PlannerNode(bus, Clock(m.sim.physics_dt), m.planner, policy_seeds(1))
+    faults = []
+    bus.subscribe(GAME["/ctf/faults"].name, GAME["/ctf/faults"].type, GAME["/ctf/faults"].qos, faults.append)
+    pub = {k: bus.publisher(GAME[k].name, GAME[k].type, GAME[k].qos) for k in ("/ctf/map", "/ctf/state")}
+    pub["/ctf/state"].publish(wire.snapshot(em.state, 0, 0.0))
+    bus.spin()
+    assert node.state is None and not faults
+    pub["/ctf/map"].publish(wire.field_map(em.state, em.grid, em.names, 0.0))
+    bus.spin()
+    assert _state_equal(node.state, em.state) and node._mounted and not faults

@@ -275,6 +275,7 @@ class PlannerNode(Node):
         self._nfaults = 0
         self._snap_decision = -1
         self._pending: Any = None
+        self._early: Any = None  # the newest snapshot that came before the map
 
     def _on_map(self, m: Any) -> None:
         if list(m.robots) != self.planner.names:
@@ -283,10 +284,14 @@ class PlannerNode(Node):
         air = np.asarray(m.is_air, bool)
         self._order = [n for n, a in zip(m.robots, air, strict=True) if not a] + \
                       [n for n, a in zip(m.robots, air, strict=True) if a]
+        if self._early is not None:
+            early, self._early = self._early, None
+            self._on_state(early)
 
     def _on_state(self, m: Any) -> None:
-        if self.state is None:
-            raise BadMessage("a GameSnapshot before the FieldMap")
+        if self.state is None:  # DDS keeps no order across topics: a joining node may get the state first
+            self._early = m
+            return
         wire.apply_snapshot(self.state, m)
         self.done = bool(m.done)
         self._snap_decision = int(m.decision)
