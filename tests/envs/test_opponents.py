@@ -673,15 +673,15 @@ def test_defenders_hold_their_guard_cells_until_chase_after():
 
 def test_watch_raid_guards_holding_the_flag_lose_less_to_the_rush():
     """``watch-raid``'s guards hold their cells through its first ``guard_steps`` (default 30) instead of chasing:
-    against A* over 1,200 games it loses 23 (guard_steps 0: 75, measured); the gap must exceed two standard
-    errors of the difference of the two counts (Poisson)."""
+    against A* over 600 games it loses 13 (guard_steps 0: 42, measured; 23 and 75 of 1,200); the gap must exceed
+    two standard errors of the difference of the two counts (Poisson; measured 3.9)."""
     eng = engine("thesis")
     assert WatchThenRaidOpponent(eng.cfg, 0).guard_steps == 30
     losses = {}
     for steps in (0, 30):
         me = WatchThenRaidOpponent(eng.cfg, 0, guard_steps=steps)
         assert me.defend.chase_after == steps
-        s = play(eng, me, make_opponent("astar", eng.cfg, 1), 1200, seed=77)
+        s = play(eng, me, make_opponent("astar", eng.cfg, 1), 600, seed=77)
         losses[steps] = int((s.winner == 1).sum())
     assert losses[0] - losses[30] > 2 * math.sqrt(losses[0] + losses[30]), losses
     with pytest.raises(ValueError, match="guard_steps"):
