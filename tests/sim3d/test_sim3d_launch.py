@@ -69,6 +69,14 @@ def domains(worker_id: str):
     ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner"]}, {"name": "b", "nodes": ["controllers"]}]},
      ["node 'controllers'", "the process of the world ('a')"]),
     ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator"]}]}, ["node 'planner'", "exactly one"]),
+    ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator"]}, {"name": "b", "nodes": ["planner"],
+                                                                              "outside": True}]},
+     ["match.clock = 'lockstep' is not allowed", "'realtime' with an outside process ('b')"]),
+    ({"match": {"clock": "realtime"}, "process": [{"name": "a", "nodes": ["world", "controllers"], "outside": True},
+                                                  {"name": "b", "nodes": ["emulator", "planner"]}]},
+     ["process 'a' outside", "the world's process runs the clock"]),
+    ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator", "planner"], "outside": "yes"}]},
+     ["outside"]),
     ({"game": {"preset": "thesis", "max_step": 4}}, ["unknown key 'game.max_step'"]),
     ({"sim": {"gps_noise": -1.0}}, ["sim.gps_noise"]),
 ])
@@ -265,3 +273,49 @@ def test_the_node_command_names_what_is_wrong(capsys):
     assert "process 'radio' is not in the launch file; expected one of sim, emulator, planner" in err
     assert main(["node", "planner", "--launch", str(EXAMPLE), "--set", "transport.kind=inproc"]) == 2
     assert "runs in one process: use hrlctf launch" in capsys.readouterr().err
+    from hrlctf.sim3d.launch import run_process
+
+    cfg = load_launch(data={"match": {"clock": "realtime"}, "process": [
+        {"name": "sim", "nodes": ["world", "controllers", "emulator"]},
+        {"name": "planner", "nodes": ["planner"], "outside": True}]})
+    with pytest.raises(ConfigError, match="process 'planner' has outside = true in the launch file: a program of "
+                                          "your own runs its nodes \\(planner\\)"):
+        run_process(cfg, "planner")
+
+
+def test_an_outside_planner_replaces_ours_and_the_match_completes(domains):
+    """The thesis's node swap: a planner written with plain cyclonedds and the ROS 2 type names (tests/sim3d/
+    outside_planner.py) plays the match in place of ours; the robots go where it sends them."""
+    from hrlctf.nodes.dds import cyclone_config
+
+    d = domains()
+    cfg = load_launch(data={"game": {"preset": "tiny", "max_steps": 4}, "match": {"seed": 2, "clock": "realtime",
+                                                                                  "rtf": 2.0},
+                            "transport": {"domain": d},
+                            "process": [{"name": "sim", "nodes": ["world", "controllers"]},
+                                        {"name": "emulator", "nodes": ["emulator"]},
+                                        {"name": "planner", "nodes": ["planner"], "outside": True}]})
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("outside_planner.py")), str(d), "240"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "CYCLONEDDS_URI": cyclone_config()})
+    try:
+        lines: list[str] = []
+        out, seen = _observe(d, lambda: launch(cfg, timeout=60, log=lines.append))
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, stderr[-2000:]
+    assert "process planner (planner) is outside: start your program for it" in lines
+    rows = [json.loads(x) for x in stdout.splitlines()]
+    names = rows[0]["robots"]
+    assert rows[-1] == {"outcome": True, "winner": out.winner, "reason": out.reason, "decisions": out.decisions}
+    played = rows[1:-1]
+    assert out.decisions >= 1 and [r["decision"] for r in played] == list(range(out.decisions))
+    assert [r["t"] for r in played] == list(range(1, out.decisions + 1))
+    last = seen["/ctf/state"][-1]  # every living robot stands where the outside planner sent it last
+    cells = np.asarray(last.pos).reshape(-1, 2)
+    for k, n in enumerate(names):
+        if last.alive[k] and n in played[-1]["moved"]:
+            assert list(cells[k]) == played[-1]["moved"][n], (n, played)

@@ -87,9 +87,9 @@ def add_node(sub: Subparsers) -> None:
     """``hrlctf node``."""
     p = sub.add_parser(
         "node", help="run one process of a launch file (its nodes) and join the others over DDS",
-        description="Run the nodes of one [[process]] of a launch file, e.g. on another host or to put an outside "
-                    "implementation in place of another process. The process with the world coordinates the "
-                    "lockstep clock and prints the outcome.",
+        description="Run the nodes of one [[process]] of a launch file, e.g. on another host. The process with "
+                    "the world coordinates the clock and prints the outcome. To run a program of your own in place "
+                    "of a process, mark it outside = true (realtime clock; docs/nodes.md).",
         epilog="example: hrlctf node planner --launch configs/launch-thesis.toml",
     )
     p.add_argument("process", help="the [[process]] name (default grouping: sim, emulator, planner)")

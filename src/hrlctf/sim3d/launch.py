@@ -8,7 +8,8 @@ and the planner build theirs from the map and the state it publishes.
 
 :func:`launch` starts one child process per ``[[process]]``, each in its own process group and killed with its
 parent, waits for them, and returns the outcome; a child that fails is named with the tail of its stderr, and
-the others are stopped. Ctrl-C or SIGTERM stops every child.
+the others are stopped. Ctrl-C or SIGTERM stops every child. A process marked ``outside`` is left to a program of
+the user's (realtime clock): it is not started and the clock does not wait for it.
 """
 
 from __future__ import annotations
@@ -85,6 +86,9 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     if name not in procs:
         raise ConfigError(f"process {name!r} is not in the launch file; expected one of {', '.join(procs)}")
     proc = procs[name]
+    if proc.outside:
+        raise ConfigError(f"process {name!r} has outside = true in the launch file: a program of your own runs its "
+                          f"nodes ({', '.join(proc.nodes)}); set outside = false to run hrlctf's")
     t = cfg.transport
     bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True)  # lockstep: no sample may be lost
     beat = Heartbeat(bus, name, coordinator="world" in proc.nodes)  # the others wait while this one builds
@@ -154,7 +158,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     outcome: list[Any] = []
     o = GAME["/ctf/outcome"]
     bus.subscribe(o.name, o.type, o.qos, outcome.append)
-    followers = [p.name for p in cfg.process if p.name != name]
+    followers = [p.name for p in cfg.process if p.name != name and not p.outside]
     co = Coordinator(name, bus, clock, nodes, followers, world.step, timeout)
     co.start()
     if on_ready is not None:
@@ -239,6 +243,10 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
         signal.signal(signal.SIGTERM, stop_all)
         try:
             for p in cfg.process:  # stdout and stderr to files: a pipe nobody reads could fill and block a child
+                if p.outside:
+                    if log is not None:
+                        log(f"process {p.name} ({', '.join(p.nodes)}) is outside: start your program for it")
+                    continue
                 errs[p.name] = open(Path(tmp) / f"{p.name}.err", "w+")  # noqa: SIM115 - closed below
                 outs[p.name] = open(Path(tmp) / f"{p.name}.out", "w+")  # noqa: SIM115 - closed below
                 children[p.name] = subprocess.Popen(

@@ -25,6 +25,7 @@ A launch file is TOML in the style of the other configs::
     [[process]]             # the grouping (default: world + controllers, emulator, planner)
     name = "sim"
     nodes = ["world", "controllers"]
+    # outside = true        # a program of your own runs these nodes (realtime clock): not started here
 
     [record]
     path = "match.mcap"     # every message, recorded by the world's process (MCAP, ROS 2 schemas, CDR)
@@ -114,10 +115,14 @@ class TransportSettings:
 
 @dataclass(frozen=True)
 class ProcessSettings:
-    """One process of the graph: its ``name`` and the ``nodes`` it runs."""
+    """One process of the graph: its ``name`` and the ``nodes`` it runs. ``outside``: a program of your own
+    stands in for these nodes (the thesis's node swap): the launcher does not start the process and the clock
+    does not wait for it; the program only needs the nodes' topics (docs/nodes.md). Realtime clock only: the
+    lockstep clock's protocol is hrlctf's own."""
 
     name: str
     nodes: tuple[str, ...]
+    outside: bool = False
 
     def __post_init__(self) -> None:
         check_types(self, "process")
@@ -168,6 +173,13 @@ class LaunchConfig:
         require(home["controllers"] == home["world"], "node 'controllers'",
                 f"the process of the world ({home['world']!r}): the controllers drive its physics directly",
                 home["controllers"])
+        outside = [p.name for p in self.process if p.outside]
+        if outside:
+            require(home["world"] not in outside, f"process {home['world']!r} outside",
+                    "false: the world's process runs the clock", True)
+            require(self.match.clock == "realtime", "match.clock",
+                    f"'realtime' with an outside process ({outside[0]!r}): an outside program does not follow "
+                    "the lockstep clock's protocol", self.match.clock)
 
     def process_of(self, node: str) -> ProcessSettings:
         """The process that runs ``node``."""
