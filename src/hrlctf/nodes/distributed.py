@@ -29,7 +29,7 @@ from typing import Any
 from .bus import QoS
 from .dds import DdsBus
 from .interfaces import msg_type
-from .node import Clock, Node, ns_of, time_msg
+from .node import Clock, Node, ns_of, ticks_to_next, time_msg
 from .topics import CLOCK, Topic
 
 __all__ = ["ALIVE", "CONTROL", "REPORT", "Coordinator", "Follower", "Heartbeat", "LockstepError", "START_PHASE"]
@@ -342,7 +342,7 @@ class Coordinator(_Member):
             n = clock.ticks
             if n > max_ticks:
                 raise LockstepError(f"the graph ran {n} ticks without stopping; this is a bug")
-            k = min(p - n % p for p in periods)
+            k = ticks_to_next(n, periods)
             due = t0 + (n + k - tick0) * dt / rtf
             while (left := due - time.monotonic()) > 0:
                 bus.spin(min(left, 0.01))

@@ -11,7 +11,7 @@ and a ``bad_message`` fault on ``/ctf/faults``; the node keeps running.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -19,7 +19,7 @@ from .bus import Bus, Publisher
 from .interfaces import msg_type
 from .topics import GAME, Topic
 
-__all__ = ["BadMessage", "Clock", "Timer", "Node", "Lockstep", "time_msg", "ns_of"]
+__all__ = ["BadMessage", "Clock", "Timer", "Node", "Lockstep", "time_msg", "ns_of", "ticks_to_next"]
 
 _NodeStatus = msg_type("hrlctf_msgs/msg/NodeStatus")
 _Fault = msg_type("hrlctf_msgs/msg/Fault")
@@ -142,6 +142,11 @@ class Node:
                                          dropped=self.dropped, warning=warning))
 
 
+def ticks_to_next(n: int, periods: Iterable[int]) -> int:
+    """Ticks from tick ``n`` to the next tick at which a timer of one of ``periods`` is due."""
+    return min(p - n % p for p in periods)
+
+
 class Lockstep:
     """Runs the timers of ``nodes`` on one clock in one process.
 
@@ -180,7 +185,7 @@ class Lockstep:
                 if n > max_ticks:
                     raise RuntimeError(f"the graph ran {n} ticks ({clock.time:.0f} simulated seconds) without "
                                        "stopping; this is a bug")
-                k = min(p - n % p for p in periods)
+                k = ticks_to_next(n, periods)
                 self.physics(k)
                 n = clock.ticks = n + k
                 rest = [t for t in timers if n % t.period == 0]

@@ -102,7 +102,7 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
 def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Callable[[], None] | None,
                timeout: float) -> Outcome | None:
     from ..nodes.distributed import START_PHASE, Coordinator, Follower
-    from ..nodes.node import Clock
+    from ..nodes.node import Clock, ticks_to_next
     from ..nodes.topics import GAME
     from . import wire
     from .controllers import GroundController, QuadController
@@ -174,7 +174,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         n = clock.ticks
         if n > max_ticks:
             raise LaunchError(f"the match ran {clock.time:.0f} simulated seconds without ending; this is a bug")
-        k = min(p - n % p for p in periods)
+        k = ticks_to_next(n, periods)
         world.step(k)
         n += k
         for ph in sorted({ph for ph, p in phases if n % p == 0}):
