@@ -77,6 +77,7 @@ def domains(worker_id: str):
      ["process 'a' outside", "the world's process runs the clock"]),
     ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator", "planner"], "outside": "yes"}]},
      ["outside"]),
+    ({"sim": {"links": {"loss": 0.1}}}, ["sim.links", "a perfect link (all zero) with transport.kind = 'dds'"]),
     ({"game": {"preset": "thesis", "max_step": 4}}, ["unknown key 'game.max_step'"]),
     ({"sim": {"gps_noise": -1.0}}, ["sim.gps_noise"]),
 ])

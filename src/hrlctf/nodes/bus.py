@@ -14,6 +14,7 @@ Messages are passed by reference in process: a subscriber must not change a mess
 
 from __future__ import annotations
 
+import heapq
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .interfaces import check, msg_type, type_name
+from .links import on_radio
 
 __all__ = ["QoS", "SENSOR", "RELIABLE", "LATCHED", "EVENTS", "Bus", "Publisher", "InprocBus", "BusError"]
 
@@ -141,13 +143,23 @@ class InprocBus(Bus):
     message those callbacks published, and so on. Within a generation it goes subscription by subscription, in
     the order the subscriptions were made, each getting its messages in publication order (the order a lockstep
     graph over DDS keeps too: within one generation, how fast a message travels changes nothing). Nothing is
-    lost: best-effort topics deliver everything too (a seeded link model that drops and delays is the next step
-    of the links issue). ``max_deliveries`` bounds one :meth:`spin`, so a pair of nodes answering each other
-    forever fails with an error instead of hanging.
+    lost: best-effort topics deliver everything too. ``max_deliveries`` bounds one :meth:`spin`, so a pair of
+    nodes answering each other forever fails with an error instead of hanging.
+
+    With ``link`` (a :class:`~hrlctf.nodes.links.LinkModel`) and the graph's ``clock``, each message on a radio
+    topic reaches each of its subscribers as the model decides: lost, once or twice, corrupted, and delayed by
+    whole ticks (a delayed copy joins the first :meth:`spin` at or after its tick).
     """
 
-    def __init__(self, check_messages: bool = False, max_deliveries: int = 1_000_000):
+    def __init__(self, check_messages: bool = False, max_deliveries: int = 1_000_000, link: Any = None,
+                 clock: Any = None):
         super().__init__(check_messages)
+        if link is not None and clock is None:
+            raise ValueError("a bus with a link model needs the graph's clock (its delays are in ticks)")
+        self.link = link
+        self.clock = clock
+        self._later: list[tuple[int, int, str, Any, int]] = []  # delayed copies: (tick, order, topic, msg, sub)
+        self._order = 0
         self._subs: dict[str, list[int]] = {}  # topic -> subscription indices
         self._callbacks: list[Callable[[Any], None]] = []
         self._sub_topics: list[str] = []  # each subscription's topic
@@ -178,6 +190,16 @@ class InprocBus(Bus):
             retained.append(msg)
         for t in self._taps:
             t(pub.topic, msg)
+        if self.link is not None and on_radio(pub.topic):
+            now = self.clock.ticks
+            for k in self._subs.get(pub.topic, ()):
+                for delay, m in self.link.fates(msg):
+                    if delay == 0:
+                        self._queue.append((pub.topic, m, k))
+                    else:
+                        heapq.heappush(self._later, (now + delay, self._order, pub.topic, m, k))
+                        self._order += 1
+            return
         self._queue.append((pub.topic, msg, None))
 
     def tap(self, callback: Callable[[str, Any], None]) -> None:
@@ -186,12 +208,16 @@ class InprocBus(Bus):
         self._taps.append(callback)
 
     def pending(self) -> int:
-        """Messages published and not delivered yet."""
-        return len(self._queue)
+        """Messages published and not delivered yet (delayed copies included)."""
+        return len(self._queue) + len(self._later)
 
     def spin(self, timeout: float = 0.0) -> int:
         n = 0
         subs, callbacks = self._subs, self._callbacks
+        later = self._later
+        while later and later[0][0] <= self.clock.ticks:  # delayed copies now due, in the order they are due
+            _, _, topic, msg, k = heapq.heappop(later)
+            self._queue.append((topic, msg, k))
         while self._queue:
             generation, self._queue = self._queue, []
             inbox: dict[int, list[Any]] = {}

@@ -8,10 +8,11 @@ raises :class:`~hrlctf.game.config.ConfigError` naming the first bad field and t
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from ..game.config import ConfigError, apply_overrides, check_types, require
+from ..nodes.links import LinkConfig
 
 __all__ = ["SimConfig", "sim_config", "GROUND_ROBOT_WIDTH", "MIN_CELL_SIZE"]
 
@@ -37,6 +38,10 @@ class SimConfig:
     Timing: physics runs at ``physics_dt``; the ground waypoint followers at ``ground_rate_hz``, the UAV
     attitude loop at ``uav_rate_hz`` (its position loop at ``uav_position_rate_hz``), GPS at
     ``gps_rate_hz`` (the emulator localises every fix), the planner's checks at ``planner_rate_hz``.
+
+    Links: the planner sends a waypoint again (the same number) when no acknowledgement came within
+    ``ack_timeout`` s, at most ``max_retries`` times, then reports it unacknowledged; ``links`` models the radio
+    (:class:`~hrlctf.nodes.links.LinkConfig`: loss, delay, jitter, duplicates, bit errors).
 
     Noise: with ``gps_noise > 0`` the controllers filter the GPS (``gps_filter``) and the emulator localises the
     median of each robot's last three fixes, so a fix far off does not move a robot to another cell.
@@ -74,6 +79,9 @@ class SimConfig:
     stall_time: float = 2.0  #: seconds without progress before a robot is reported stalled
     interaction: Literal["change", "decision"] = "change"
     dead: Literal["ghost", "stop"] = "ghost"  #: ghost: a dead robot stops and no longer collides; stop: it stays solid
+    ack_timeout: float = 0.25  #: seconds the planner waits for a waypoint's acknowledgement before sending it again
+    max_retries: int = 5  #: times a waypoint is sent again before it is reported unacknowledged
+    links: LinkConfig = field(default_factory=LinkConfig)  #: the radio between base and robots (perfect by default)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -117,6 +125,9 @@ class SimConfig:
                self.decision_timeout)
         _check(0.2 <= self.stall_time <= self.decision_timeout, "stall_time",
                f"a number of seconds in 0.2..decision_timeout ({self.decision_timeout:g})", self.stall_time)
+        _check(0.01 <= self.ack_timeout <= self.decision_timeout, "ack_timeout",
+               f"a number of seconds in 0.01..decision_timeout ({self.decision_timeout:g})", self.ack_timeout)
+        _check(0 <= self.max_retries <= 100, "max_retries", "an integer in 0..100", self.max_retries)
 
     def replace(self, **changes: Any) -> SimConfig:
         """A validated copy with fields replaced."""

@@ -85,6 +85,10 @@ class ControllerNode(Node):
     :class:`QuadController`): acknowledges waypoints, obeys Disable, runs the control loop on its timer(s), and
     publishes each robot's status when it changes (and every ``status_period`` ticks).
 
+    A waypoint is executed once: within a planner's epoch, one whose number was answered already gets the same
+    answer again without being executed, and an older one is ignored as stale; a new epoch (a restarted
+    planner) starts afresh.
+
     ``command(controller, waypoint) -> Ack`` delivers a waypoint (by default ``controller.command``; the match
     passes its ``link`` so a test can model a bad radio link)."""
 
@@ -97,6 +101,11 @@ class ControllerNode(Node):
         self._robot_status = [self.publisher(robot_topic(n, "status")) for n in controller.names]
         n = len(controller.names)
         self._last = (np.full(n, -2, np.int64), np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool))
+        self._answered: list[tuple[int, int, Ack] | None] = [None] * n
+        #: (robot, epoch, seq) of every waypoint executed, in order; repeats answered again, stale ones ignored
+        self.executed: list[tuple[str, int, int]] = []
+        self.repeats = 0
+        self.stale = 0
         for i, n in enumerate(controller.names):
             self.subscribe(robot_topic(n, "waypoint"), lambda m, i=i: self._waypoint(i, m))
             self.subscribe(robot_topic(n, "disable"), lambda m, i=i: self._disable(i, m))
@@ -114,13 +123,27 @@ class ControllerNode(Node):
         c = self.controller
         if wp.robot != c.names[i]:
             raise BadMessage(f"a waypoint for {wp.robot!r} on /{c.names[i]}/waypoint")
+        last = self._answered[i]  # (epoch, seq, ack) of the newest waypoint answered
+        if last is not None and m.epoch == last[0] and wp.seq <= last[1]:
+            if wp.seq == last[1]:  # sent again (its answer was lost, or the link repeated it): the same answer
+                self.repeats += 1
+                self._ack[i].publish(wire.ack_msg(last[2], self.clock.time, m.epoch))
+            else:  # an older one, late: never executed over a newer one
+                self.stale += 1
+                self.warnings.append(f"{self.name}: stale waypoint #{wp.seq} for {wp.robot} (#{last[1]} is newer)")
+            return
         grid = c.world.grid
         why = c._validate(wp) or ("" if grid.on_map(m.row, m.col) else
                                   f"cell ({m.row}, {m.col}) is off the {grid.height}x{grid.width} map")
         if why:  # refused in the acknowledgement, and reported as a bad message
-            self._ack[i].publish(wire.ack_msg(c._reject(wp, why), self.clock.time, m.epoch))
+            ack = c._reject(wp, why)
+            self._answered[i] = (m.epoch, wp.seq, ack)
+            self._ack[i].publish(wire.ack_msg(ack, self.clock.time, m.epoch))
             raise BadMessage(why)
         ack = self.command(c, wp)
+        self._answered[i] = (m.epoch, wp.seq, ack)
+        if ack.accepted:
+            self.executed.append((wp.robot, int(m.epoch), wp.seq))
         self._ack[i].publish(wire.ack_msg(ack, self.clock.time, m.epoch))
         self.publish_status()
 
@@ -308,7 +331,7 @@ class PlannerNode(Node):
         self._statuses[m.robot] = wire.status_of(m)
 
     def _on_ack(self, m: Any) -> None:
-        if m.robot not in self.planner.sent:  # not an answer to a waypoint of ours (another sender's)
+        if m.robot not in self.planner.sent or m.epoch != self.planner.epoch:  # not an answer to a waypoint of ours
             return
         self._send(self.planner.on_ack(wire.ack_of(m), self.clock.time))
         self._flush_faults()
@@ -323,7 +346,7 @@ class PlannerNode(Node):
 
     def _send(self, waypoints: list[Waypoint]) -> None:
         for wp in waypoints:
-            self._wp[wp.robot].publish(wire.waypoint_msg(wp))
+            self._wp[wp.robot].publish(wire.waypoint_msg(wp, self.planner.epoch))
 
     def _flush_faults(self) -> None:
         faults = self.planner.faults
@@ -339,9 +362,11 @@ class PlannerNode(Node):
         self._flush_faults()
 
     def release(self) -> None:
-        """Send the held waypoints whose target cell is free now."""
+        """Send the held waypoints whose target cell is free now, and again those not acknowledged in time."""
         if self.decision > self.closed and not self.done:
-            self._send(self.planner.release(self.state))
+            t = self.clock.time
+            self._send(self.planner.release(self.state, t) + self.planner.resend(t))
+            self._flush_faults()
 
     def check(self) -> None:
         """Close the decision when it is due (every robot arrived, stalled or late)."""

@@ -173,6 +173,9 @@ class LaunchConfig:
         require(home["controllers"] == home["world"], "node 'controllers'",
                 f"the process of the world ({home['world']!r}): the controllers drive its physics directly",
                 home["controllers"])
+        require(self.transport.kind == "inproc" or self.sim.links.perfect, "sim.links",
+                "a perfect link (all zero) with transport.kind = 'dds': the link model impairs the in-process bus; "
+                "over DDS the network is the link", to_dict(self.sim.links))
         outside = [p.name for p in self.process if p.outside]
         if outside:
             require(home["world"] not in outside, f"process {home['world']!r} outside",

@@ -35,6 +35,7 @@ from ..game.engine import Engine
 from ..game.maps import MapBank
 from ..game.state import GameState, StepResult
 from ..nodes.bus import InprocBus
+from ..nodes.links import LinkModel
 from ..nodes.node import Clock, Lockstep, Node, Timer
 from .config import SimConfig
 from .controllers import GroundController, QuadController
@@ -115,14 +116,16 @@ class Sim3DMatch:
         policies = [mount_policy(blue, cfg, 0), mount_policy(red, cfg, 1)]
         self.planner = Planner(self.engine, policies, w.grid, w.names, self.sim)
         # the node graph on the in-process bus (graph.py): the components talk only in messages
-        self.bus = InprocBus()
+        self.clock = Clock(self.sim.physics_dt)
+        #: the radio's model (None: a perfect link); its ``counts`` say what it did
+        self.link_model = None if self.sim.links.perfect else LinkModel(self.sim.links, self.sim.physics_dt)
+        self.bus = InprocBus(link=self.link_model, clock=self.clock)
         self.recorder = None
         if record is not None:  # every message from the first one (``nodes`` extra: mcap, cyclonedds)
             from ..nodes.record import McapRecorder
 
             self.recorder = McapRecorder(record)
             self.recorder.attach(self.bus)
-        self.clock = Clock(self.sim.physics_dt)
         bus, clock = self.bus, self.clock
         self.world_node = WorldNode(bus, clock, w)
         link = lambda c, wp: self.link(c, wp)  # noqa: E731 - looked up per call, so a test may replace it

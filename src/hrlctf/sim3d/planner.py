@@ -10,7 +10,11 @@ each alive robot is sent a :class:`~hrlctf.sim3d.messages.Waypoint` to the centr
 back until the emulator has localised that unit out of it, so robots do not drive into each other.
 
 Every controller answers with an :class:`~hrlctf.sim3d.messages.Ack` echoing the target it received; a
-rejected waypoint is a fault, and a corrupted one (the echo differs from what was sent) is flagged and sent again.
+rejected waypoint is a fault, and a corrupted one (the echo differs from what was sent) is flagged and sent again
+under a new number. A waypoint whose acknowledgement does not come within ``sim.ack_timeout`` s is sent again under
+the same number (the controller executes a number once and answers a repeat with the same answer), at most
+``sim.max_retries`` times; then it is an ``"unacked"`` fault and the decision no longer waits for that robot.
+Answers to older numbers (late, or repeated by the link) are ignored.
 The planner then monitors the robots' :class:`~hrlctf.sim3d.messages.RobotStatus`: the next decision is due
 when every alive robot has reached its waypoint or is stalled, or after ``sim.decision_timeout`` seconds;
 stalled robots and robots that time out are flagged as :class:`~hrlctf.sim3d.messages.Fault`.
@@ -67,6 +71,15 @@ class Planner:
         self.last_actions = np.zeros((1, len(names)), np.int8)
         self.max_resends = 3
         self._resends: dict[str, int] = {}
+        self.epoch = 0  #: this planner's run (on every waypoint; a restarted planner takes a new one)
+        self.sent_t: dict[str, float] = {}  # when each outstanding waypoint was last sent
+        self._retries: dict[str, int] = {}  # sends again of each outstanding waypoint's number
+        self.unacked: set[str] = set()  # robots whose waypoint was given up this decision
+        #: (robot, seq) of every waypoint whose receipt was confirmed: an answer echoing it, or a status
+        #: following it
+        self.answered: set[tuple[str, int]] = set()
+        #: (robot, seq) of every waypoint a fault was reported for
+        self.reported: set[tuple[str, int]] = set()
 
     def mount(self, state: GameState, seeds: Sequence[int]) -> None:
         """Seed and reset both policies on the game ``state``; a policy whose observations do not fit this game
@@ -108,6 +121,9 @@ class Planner:
         self.held.clear()
         self.acks.clear()
         self._resends.clear()
+        self.sent_t.clear()
+        self._retries.clear()
+        self.unacked.clear()
         lay = state.layout
         alt = self.sim.uav_altitude
         for k in np.flatnonzero(state.alive[0]):
@@ -117,10 +133,11 @@ class Planner:
             self._seq += 1
             wp = Waypoint(self.names[k], self._seq, float(x), float(y), alt if lay.is_air[k] else 0.0, (r, c), t)
             self.held[wp.robot] = wp
-        return self.release(state)
+        return self.release(state, t)
 
-    def release(self, state: GameState) -> list[Waypoint]:
-        """Held waypoints whose target cell no other alive unit of the robot's layer holds any more."""
+    def release(self, state: GameState, t: float | None = None) -> list[Waypoint]:
+        """Held waypoints whose target cell no other alive unit of the robot's layer holds any more (sent at
+        ``t``, by default the decision's time)."""
         if not self.held:
             return []
         pos, alive, air = state.pos[0], state.alive[0], state.layout.is_air
@@ -136,8 +153,31 @@ class Planner:
                 continue
             del self.held[name]
             self.sent[name] = wp
+            self.sent_t[name] = self.decision_t if t is None else t
             out.append(wp)
         return out
+
+    def resend(self, t: float) -> list[Waypoint]:
+        """The waypoints to send again at ``t`` under the same number: sent at least ``sim.ack_timeout`` s ago
+        and not acknowledged. One already sent again ``sim.max_retries`` times is given up instead: an
+        ``"unacked"`` fault, and :meth:`due` no longer waits for that robot."""
+        out = []
+        for name, wp in self.sent.items():
+            if name in self.unacked or self._acked(name) or t - self.sent_t[name] < self.sim.ack_timeout - 1e-9:
+                continue
+            tries = self._retries.get(name, 0)
+            if tries >= self.sim.max_retries:
+                self.unacked.add(name)
+                self._fault(Fault(t, name, "unacked", f"waypoint #{wp.seq} to cell {wp.cell} sent {tries + 1} "
+                                  f"times, never acknowledged"), wp.seq)
+                continue
+            self._retries[name] = tries + 1
+            self.sent_t[name] = t
+            out.append(wp)
+        return out
+
+    def _acked(self, name: str) -> bool:
+        return (name, self.sent[name].seq) in self.answered
 
     def on_ack(self, ack: Ack, t: float) -> list[Waypoint]:
         """Record a controller's answer and return the waypoints to send again.
@@ -146,9 +186,11 @@ class Planner:
         means the message was corrupted on the way: a ``"corrupt"`` fault, and the waypoint is sent again under
         a new number (at most :attr:`max_resends` times per decision; then it counts as rejected).
         """
-        self.acks[ack.robot] = ack
         sent = self.sent.get(ack.robot)
-        if sent is not None and (ack.seq != sent.seq or not all(
+        done = self.acks.get(ack.robot)
+        if sent is None or ack.seq < sent.seq or (done is not None and done.seq == sent.seq == ack.seq):
+            return []  # nothing outstanding, an answer to an older number, or a repeated answer
+        if (ack.seq != sent.seq or not all(
                 abs(a - b) <= 1e-6 for a, b in ((ack.x, sent.x), (ack.y, sent.y), (ack.z, sent.z)))):
             tries = self._resends.get(ack.robot, 0)
             what = (f"sent #{sent.seq} to ({sent.x:.2f}, {sent.y:.2f}, {sent.z:.2f}), acknowledged #{ack.seq} "
@@ -156,19 +198,25 @@ class Planner:
             self._fault(Fault(t, ack.robot, "corrupt", what), ack.seq)
             if tries >= self.max_resends:
                 self.acks[ack.robot] = Ack(ack.robot, sent.seq, False, f"corrupted {tries + 1} times: {what}")
+                self.answered.add((ack.robot, sent.seq))
                 self._fault(Fault(t, ack.robot, "rejected", self.acks[ack.robot].reason), sent.seq)
                 return []
             self._resends[ack.robot] = tries + 1
             self._seq += 1
             again = Waypoint(sent.robot, self._seq, sent.x, sent.y, sent.z, sent.cell, t)
             self.sent[ack.robot] = again
+            self.sent_t[ack.robot] = t
+            self._retries.pop(ack.robot, None)
             return [again]
+        self.acks[ack.robot] = ack
+        self.answered.add((ack.robot, ack.seq))
         if not ack.accepted:
             self._fault(Fault(t, ack.robot, "rejected", ack.reason), ack.seq)
         return []
 
     def _fault(self, f: Fault, seq: int) -> None:
         key = (f.robot, seq, f.kind)
+        self.reported.add((f.robot, seq))
         if key not in self._flagged:
             self._flagged.add(key)
             self.faults.append(f)
@@ -185,8 +233,10 @@ class Planner:
             wp = self.sent.get(st.robot) or self.held.get(st.robot)
             if wp is None:
                 continue
+            if st.robot in self.sent and st.seq == wp.seq:
+                self.answered.add((st.robot, wp.seq))  # the robot follows it: received, whatever its answer
             ack = self.acks.get(st.robot)
-            if ack is not None and not ack.accepted:
+            if (ack is not None and not ack.accepted) or st.robot in self.unacked:
                 continue
             if st.robot in self.held or st.seq != wp.seq or not st.reached:
                 if st.stalled and st.seq == wp.seq:

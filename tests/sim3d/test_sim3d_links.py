@@ -1,0 +1,175 @@
+"""The radio between base and robots, in process: the seeded link model (loss, delay, jitter, duplicates, bit
+errors), the waypoint protocol over it (the same number sent again until acknowledged, executed once), and whole
+matches over lossy links."""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+from collections import Counter
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+pytest.importorskip("mujoco", reason="the sim3d extra is not installed (pip install -e '.[sim3d]')")
+
+from hrlctf.game.config import ConfigError, preset  # noqa: E402
+from hrlctf.nodes.bus import InprocBus  # noqa: E402
+from hrlctf.nodes.interfaces import msg_type  # noqa: E402
+from hrlctf.nodes.links import LinkConfig, LinkModel, _flip, on_radio  # noqa: E402
+from hrlctf.nodes.node import Clock  # noqa: E402
+from hrlctf.nodes.topics import robot_topic  # noqa: E402
+from hrlctf.sim3d import wire  # noqa: E402
+from hrlctf.sim3d.config import SimConfig, sim_config  # noqa: E402
+from hrlctf.sim3d.match import Sim3DMatch  # noqa: E402
+from hrlctf.sim3d.messages import Waypoint  # noqa: E402
+
+
+@pytest.mark.parametrize(("over", "words"), [
+    (["links.loss=1.5"], ["sim.links.loss = 1.5 is not allowed", "a probability in 0..1"]),
+    (["links.delay=-0.1"], ["sim.links.delay = -0.1", "0..10"]),
+    (["links.delay=0.02", "links.jitter=0.05"], ["sim.links.jitter = 0.05", "0..delay (0.02)"]),
+    (["links.duplicate=2"], ["sim.links.duplicate"]),
+    (["links.lose=0.1"], ["unknown key 'sim.links.lose'", "corrupt, delay, duplicate, jitter, loss, seed"]),
+    (["ack_timeout=0"], ["sim.ack_timeout", "0.01..decision_timeout"]),
+    (["max_retries=-1"], ["sim.max_retries", "0..100"]),
+])
+def test_bad_link_settings_name_the_field(over, words):
+    with pytest.raises(ConfigError) as e:
+        sim_config(over)
+    assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_the_radio_carries_the_robots_commands_not_their_sensors():
+    assert on_radio("/blue_g0/waypoint") and on_radio("/red_a1/status") and on_radio("/blue_g0/disable")
+    assert not on_radio("/blue_g0/gps/fix") and not on_radio("/ctf/state") and not on_radio("/clock")
+
+
+def test_the_link_model_loses_duplicates_and_delays_at_its_rates():
+    n, dt = 20_000, 0.005
+    cfg = LinkConfig(loss=0.1, delay=0.02, jitter=0.005, duplicate=0.05, seed=7)
+    model = LinkModel(cfg, dt)
+    fates = [model.fates(object()) for _ in range(n)]
+    lost = sum(not f for f in fates)
+    twice = sum(len(f) == 2 for f in fates)
+    for count, p, m in ((lost, 0.1, n), (twice, 0.05, n - lost)):  # binomial: within 4 standard deviations
+        assert abs(count - p * m) < 4 * math.sqrt(m * p * (1 - p)), (count, p, m)
+    ticks = [d for f in fates for d, _ in f]
+    assert min(ticks) == round(0.015 / dt) and max(ticks) == round(0.025 / dt)  # delay +- jitter, in ticks
+    assert model.counts["lost"] == lost and model.counts["duplicated"] == twice
+    again = LinkModel(cfg, dt)  # the same seed: the same fates
+    assert [[d for d, _ in again.fates(object())] for _ in range(n)] == [[d for d, _ in f] for f in fates]
+
+
+def test_a_bit_error_flips_one_bit_of_one_float_field():
+    msg = wire.waypoint_msg(Waypoint("blue_g0", 3, 1.5, 2.5, 0.0, (4, 5), 1.0))
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        bad = _flip(msg, rng)
+        diffs = [f for f in ("x", "y", "z") if struct.pack("<d", getattr(bad, f)) != struct.pack("<d", getattr(msg, f))]
+        assert len(diffs) == 1
+        a, b = (int.from_bytes(struct.pack("<d", getattr(m, diffs[0])), "little") for m in (msg, bad))
+        assert bin(a ^ b).count("1") == 1
+        assert (bad.robot, bad.seq, bad.row, bad.col) == (msg.robot, msg.seq, msg.row, msg.col)
+
+
+def test_the_bus_delivers_delayed_copies_at_their_tick_in_the_order_they_are_due():
+    clock = Clock(0.01)
+    model = LinkModel(LinkConfig(delay=0.05, jitter=0.05, seed=1), 0.01)
+    bus = InprocBus(link=model, clock=clock)
+    t = robot_topic("blue_g0", "waypoint")
+    Wp = msg_type(t.type)
+    got, other = [], []
+    bus.subscribe(t.name, t.type, t.qos, lambda m: got.append((m.seq, clock.ticks)))
+    bus.subscribe("/ctf/test", t.type, t.qos, other.append)
+    pub, side = bus.publisher(t.name, t.type, t.qos), bus.publisher("/ctf/test", t.type, t.qos)
+    for seq in range(40):
+        pub.publish(Wp(robot="blue_g0", seq=seq))
+    side.publish(Wp(robot="blue_g0", seq=99))
+    bus.spin()
+    assert len(other) == 1  # not a radio topic: delivered at once
+    for _ in range(12):
+        clock.ticks += 1
+        bus.spin()
+    assert sorted(s for s, _ in got) == list(range(40)) and bus.pending() == 0
+    assert all(0 <= tick <= 10 for _, tick in got)
+    assert [tick for _, tick in got] == sorted(tick for _, tick in got)  # due order
+    assert [s for s, _ in got] != sorted(s for s, _ in got)  # the jitter reordered them
+    with pytest.raises(ValueError, match="needs the graph's clock"):
+        InprocBus(link=model)
+
+
+def _match(game: str, steps: int, seed: int, links: LinkConfig) -> Sim3DMatch:
+    c = preset(game)
+    return Sim3DMatch(c.replace(max_steps=steps, map=replace(c.map, bank_size=8)), "astar", "patrol", seed=seed,
+                      sim=SimConfig(links=links))
+
+
+def test_a_controller_executes_a_waypoint_once_and_ignores_older_ones():
+    m = _match("tiny", 3, 0, LinkConfig())
+    node = next(n for n in m.nodes if hasattr(n, "executed"))
+    name = m.world.names[0]
+    t = robot_topic(name, "waypoint")
+    pub = m.bus.publisher(t.name, t.type, t.qos)
+    acks = []
+    a = robot_topic(name, "waypoint_ack")
+    m.bus.subscribe(a.name, a.type, a.qos, acks.append)
+    x, y = m.world.cell_center(*m.initial_state.pos[0, 0])
+
+    def send(epoch, seq):
+        pub.publish(wire.waypoint_msg(Waypoint(name, seq, float(x), float(y), 0.0, tuple(m.initial_state.pos[0, 0]),
+                                               0.0), epoch))
+        m.bus.spin()
+
+    send(5, 10)
+    send(5, 10)  # again: answered again, not executed again
+    send(5, 9)  # older: stale
+    send(6, 1)  # a new epoch (a restarted planner): executed
+    assert [e for e in node.executed if e[0] == name] == [(name, 5, 10), (name, 6, 1)]
+    assert [(k.epoch, k.seq, k.accepted) for k in acks] == [(5, 10, True), (5, 10, True), (6, 1, True)]
+    assert node.repeats == 1 and node.stale == 1 and "stale waypoint #9" in node.warnings[-1]
+
+
+def test_a_waypoint_never_answered_is_sent_again_under_its_number_then_reported():
+    sim = SimConfig(ack_timeout=0.3, max_retries=2)
+    m = _match("tiny", 3, 0, LinkConfig())
+    p = m.planner
+    p.sim = sim
+    wps = p.decide(m.emulator.state, 0.0)
+    name, seq = wps[0].robot, wps[0].seq
+    for other in wps[1:]:
+        p.answered.add((other.robot, other.seq))
+    assert p.resend(0.2) == []  # not yet due
+    assert [(w.robot, w.seq) for w in p.resend(0.3)] == [(name, seq)]  # the same number
+    assert p.resend(0.5) == [] and [(w.robot, w.seq) for w in p.resend(0.6)] == [(name, seq)]
+    assert p.resend(0.9) == [] and name in p.unacked  # 1 + 2 sends, then given up
+    f = p.faults[-1]
+    assert (f.robot, f.kind) == (name, "unacked") and f"#{seq}" in f.detail and "sent 3 times" in f.detail
+    assert (name, seq) in p.reported
+
+
+@pytest.mark.parametrize(("game", "steps", "seed"), [("tiny", 12, 2), ("thesis", 8, 1), ("thesis", 8, 2),
+                                                     ("scouts", 6, 0)])
+@pytest.mark.parametrize("loss", [0.01, 0.1])
+def test_matches_over_a_lossy_link_answer_or_report_every_waypoint_and_execute_each_once(game, steps, seed, loss):
+    links = LinkConfig(loss=loss, delay=0.02, jitter=0.005, duplicate=0.01, seed=seed)
+    m = _match(game, steps, seed, links)
+    sent = []
+    m.bus.tap(lambda topic, msg: sent.append((msg.robot, msg.seq)) if topic.endswith("/waypoint") else None)
+    out = m.run()
+    assert out.decisions == steps or out.reason != "time limit"  # the match completes
+    p = m.planner
+    assert set(sent) <= p.answered | p.reported  # 100 % of waypoints acknowledged or reported
+    executed = [e for n in m.nodes if hasattr(n, "executed") for e in n.executed]
+    assert len(executed) == len(set(executed))  # none executed twice
+    by_robot: dict[str, list[int]] = {}
+    for robot, _, seq in executed:
+        by_robot.setdefault(robot, []).append(seq)
+    assert all(s == sorted(s) for s in by_robot.values())  # a stale one never overrides a newer one
+    counts = m.link_model.counts
+    assert counts["delayed"] == counts["sent"] - counts["lost"] + counts["duplicated"]  # every copy 15-25 ms late
+    if loss == 0.1 and game != "tiny":  # the protocol was exercised: messages lost, waypoints sent again
+        assert counts["lost"] > 0 and len(sent) > len(set(sent)), (counts, Counter(sent).most_common(3))
