@@ -155,6 +155,8 @@ def test_a_waypoint_never_answered_is_sent_again_under_its_number_then_reported(
                                                      ("scouts", 6, 0)])
 @pytest.mark.parametrize("loss", [0.01, 0.1])
 def test_matches_over_a_lossy_link_answer_or_report_every_waypoint_and_execute_each_once(game, steps, seed, loss):
+    """Also: every Disable is confirmed by the robot's status (sent again until it is) within 1 s, and the
+    world, the simulator's side of the radio, ghosts the dead robot whatever the link does."""
     links = LinkConfig(loss=loss, delay=0.02, jitter=0.005, duplicate=0.01, seed=seed)
     m = _match(game, steps, seed, links)
     sent = []
@@ -169,7 +171,20 @@ def test_matches_over_a_lossy_link_answer_or_report_every_waypoint_and_execute_e
     for robot, _, seq in executed:
         by_robot.setdefault(robot, []).append(seq)
     assert all(s == sorted(s) for s in by_robot.values())  # a stale one never overrides a newer one
+    for robot, (first, confirmed) in m.emulator_node.disabled.items():  # every Disable obeyed within 1 s
+        assert (confirmed if confirmed is not None else out.sim_time) - first <= 1.0, (robot, first, confirmed)
     counts = m.link_model.counts
     assert counts["delayed"] == counts["sent"] - counts["lost"] + counts["duplicated"]  # every copy 15-25 ms late
     if loss == 0.1 and game != "tiny":  # the protocol was exercised: messages lost, waypoints sent again
         assert counts["lost"] > 0 and len(sent) > len(set(sent)), (counts, Counter(sent).most_common(3))
+
+
+def test_a_lost_disable_is_sent_again_until_the_status_confirms_it_and_the_world_never_misses_it():
+    m = _match("thesis", 12, 3, LinkConfig(loss=0.1, delay=0.02, jitter=0.005, duplicate=0.01, seed=3))
+    sent = Counter()
+    m.bus.tap(lambda topic, msg: sent.update([msg.robot]) if topic.endswith("/disable") else None)
+    m.run()
+    d = m.emulator_node.disabled
+    assert d and not m.emulator_node.unconfirmed and all(c is not None for _, c in d.values())
+    assert any(n > 1 for n in sent.values())  # at least one was sent again
+    assert all(not m.world.enabled[m.world.names.index(robot)] for robot in d)  # the world ghosted every one

@@ -104,12 +104,14 @@ class Bus(ABC):
         self._add_publisher(pub)
         return pub
 
-    def subscribe(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
+    def subscribe(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None],
+                  radio: bool = True) -> None:
         """Call ``callback(msg)`` for every message on ``topic`` from now on (and for the retained ones when both
-        sides are transient local)."""
+        sides are transient local). ``radio=False``: the subscriber is on the simulator's side (the world), which
+        a link model never impairs."""
         full = self._declare(topic, msgtype)
         self.topics.setdefault(topic, (full, qos))
-        self._add_subscription(topic, full, qos, callback)
+        self._add_subscription(topic, full, qos, callback, radio)
 
     def _publish(self, pub: Publisher, msg: Any) -> None:
         if self.check_messages and self.check_published:
@@ -122,7 +124,8 @@ class Bus(ABC):
     def _add_publisher(self, pub: Publisher) -> None: ...
 
     @abstractmethod
-    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None: ...
+    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None],
+                          radio: bool = True) -> None: ...
 
     @abstractmethod
     def _send(self, pub: Publisher, msg: Any) -> None: ...
@@ -160,6 +163,7 @@ class InprocBus(Bus):
         self.clock = clock
         self._later: list[tuple[int, int, str, Any, int]] = []  # delayed copies: (tick, order, topic, msg, sub)
         self._order = 0
+        self._wired: set[int] = set()  # subscriptions the link never impairs (the simulator's side)
         self._subs: dict[str, list[int]] = {}  # topic -> subscription indices
         self._callbacks: list[Callable[[Any], None]] = []
         self._sub_topics: list[str] = []  # each subscription's topic
@@ -174,8 +178,11 @@ class InprocBus(Bus):
         if pub.qos.transient_local and pub.topic not in self._retained:
             self._retained[pub.topic] = deque(maxlen=pub.qos.depth)
 
-    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
+    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None],
+                          radio: bool = True) -> None:
         k = len(self._callbacks)
+        if not radio:
+            self._wired.add(k)
         self._callbacks.append(callback)
         self._sub_topics.append(topic)
         self._subs.setdefault(topic, []).append(k)
@@ -193,6 +200,9 @@ class InprocBus(Bus):
         if self.link is not None and on_radio(pub.topic):
             now = self.clock.ticks
             for k in self._subs.get(pub.topic, ()):
+                if k in self._wired:
+                    self._queue.append((pub.topic, msg, k))
+                    continue
                 for delay, m in self.link.fates(msg):
                     if delay == 0:
                         self._queue.append((pub.topic, m, k))

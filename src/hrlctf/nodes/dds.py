@@ -148,7 +148,8 @@ class DdsBus(Bus):
         depth = max(q.depth, LOCKSTEP_DEPTH) if self.reliable_only else None
         self._writers[id(pub)] = DataWriter(self.participant, topic, qos=dds_qos(q, depth))
 
-    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None]) -> None:
+    def _add_subscription(self, topic: str, msgtype: str, qos: QoS, callback: Callable[[Any], None],
+                          radio: bool = True) -> None:  # the network is the link: ``radio`` changes nothing
         from cyclonedds.core import InstanceState, ReadCondition, SampleState, ViewState
         from cyclonedds.sub import DataReader
 

@@ -78,6 +78,10 @@ class Timer:
 class Node:
     """A node named ``name`` on ``bus`` with ``parameters``."""
 
+    #: whether the node hears its robot topics over the base-robot radio (a link model impairs them); the world,
+    #: the simulator itself, is not
+    on_radio = True
+
     def __init__(self, name: str, bus: Bus, clock: Clock, parameters: dict[str, Any] | None = None):
         self.name = name
         self.bus = bus
@@ -113,7 +117,7 @@ class Node:
                 self.drop(topic.name, str(e), getattr(msg, "robot", ""))
 
         self.subscriptions.append(topic.name)
-        self.bus.subscribe(topic.name, topic.type, topic.qos, deliver)
+        self.bus.subscribe(topic.name, topic.type, topic.qos, deliver, radio=self.on_radio)
 
     def timer(self, period: int, phase: int, callback: Callable[[], None], name: str = "") -> Timer:
         """Run ``callback`` every ``period`` ticks in ``phase`` (lower phases first within a tick)."""

@@ -8,8 +8,8 @@ node               subscribes                                  publishes
 =================  ==========================================  ==============================================
 world              ``/<robot>/disable``                        ``/clock``, ``/<robot>/gps/fix``
 controllers        ``/<robot>/waypoint``, ``/<robot>/disable``  ``/<robot>/waypoint_ack``, ``/<robot>/status``
-emulator           ``/<robot>/gps/fix``, ``/ctf/decision/close``  ``/ctf/map``, ``/ctf/state``, ``/ctf/events``,
-                                                               ``/<robot>/disable``, ``/ctf/decision/result``,
+emulator           ``/<robot>/gps/fix``, ``/<robot>/status``,  ``/ctf/map``, ``/ctf/state``, ``/ctf/events``,
+                   ``/ctf/decision/close``                     ``/<robot>/disable``, ``/ctf/decision/result``,
                                                                ``/ctf/outcome``
 planner            ``/ctf/map``, ``/ctf/state``, ``/<robot>/status``,  ``/<robot>/waypoint``, ``/ctf/faults``,
                    ``/<robot>/waypoint_ack``, ``/ctf/decision/result``  ``/ctf/decision/close``
@@ -53,6 +53,8 @@ PHASES = {"sense": 0, "release": 1, "check": 2, "ground": 3, "uav_position": 4, 
 class WorldNode(Node):
     """The physics: publishes the clock and each robot's GPS fix at ``sim.gps_rate_hz``; ghosts robots that are
     disabled."""
+
+    on_radio = False  # the simulator's side: what it hears is never impaired
 
     def __init__(self, bus: Bus, clock: Clock, world: World, name: str = "world"):
         super().__init__(name, bus, clock)
@@ -178,7 +180,8 @@ class ControllerNode(Node):
 class EmulatorNode(Node):
     """The game (:class:`CTFEmulator`): localises each tick's GPS fixes, runs combat and capture, sends Disable to
     robots that die, publishes the map once and a snapshot after every change, and closes decisions on request.
-    ``on_result(result)`` is called with every closed decision's :class:`StepResult`."""
+    ``on_result(result)`` is called with every closed decision's :class:`StepResult`. A Disable is confirmed by
+    the robot's status (``enabled`` false) and sent again every ``sim.ack_timeout`` s until it is."""
 
     def __init__(self, bus: Bus, clock: Clock, emulator: CTFEmulator, name: str = "emulator"):
         super().__init__(name, bus, clock)
@@ -198,6 +201,13 @@ class EmulatorNode(Node):
         for n in names:
             self.subscribe(robot_topic(n, "gps/fix"), self._fix)
         self.subscribe(GAME["/ctf/decision/close"], self._close)
+        #: robot -> (Disable message, when last sent): sent again every ``sim.ack_timeout`` s until a status
+        #: says the robot is disabled
+        self.unconfirmed: dict[str, tuple[Any, float]] = {}
+        #: robot -> (first sent, confirmed) times of each Disable
+        self.disabled: dict[str, tuple[float, float | None]] = {}
+        for n in names:
+            self.subscribe(robot_topic(n, "status"), self._on_status)
         self.faults = 0
         self.subscribe(GAME["/ctf/faults"], self._count_fault)
         self._t0 = time.perf_counter()
@@ -225,7 +235,20 @@ class EmulatorNode(Node):
         if self._pending == len(self._fixes):
             self._localise()
 
+    def _on_status(self, m: Any) -> None:
+        if m.robot in self.unconfirmed and not m.enabled:
+            del self.unconfirmed[m.robot]
+            self.disabled[m.robot] = (self.disabled[m.robot][0], self.clock.time)
+
+    def _resend_disables(self) -> None:
+        t = self.clock.time
+        for robot, (msg, last) in list(self.unconfirmed.items()):
+            if t - last >= self.emulator.sim.ack_timeout - 1e-9:
+                self.unconfirmed[robot] = (msg, t)
+                self._disable[robot].publish(msg)
+
     def _localise(self) -> None:
+        self._resend_disables()
         fixes = [wire.fix_of(m) for m in self._fixes if m is not None]
         self._fixes = [None] * len(self._fixes)
         self._pending = 0
@@ -241,7 +264,10 @@ class EmulatorNode(Node):
     def _send(self, out: list) -> None:
         for m in out:
             if isinstance(m, Disable):
-                self._disable[m.robot].publish(wire.disable_msg(m))
+                msg = wire.disable_msg(m)
+                self.unconfirmed[m.robot] = (msg, self.clock.time)
+                self.disabled.setdefault(m.robot, (self.clock.time, None))
+                self._disable[m.robot].publish(msg)
             else:
                 self._events.publish(wire.event_msg(m))
 
