@@ -477,27 +477,38 @@ def test_a_team_of_uavs_only_flies(bank):
 
 
 def test_corrupted_waypoints_are_detected_and_sent_again():
+    """Bit errors on the radio (sim.links.corrupt): an acknowledgement whose echo differs from the waypoint sent
+    is a ``corrupt`` fault, and the waypoint goes again under a new number; none is executed twice."""
+    from hrlctf.nodes.links import LinkConfig
+
     cfg = _tiny_cfg(6)
-    m = Sim3DMatch(cfg, "astar", "patrol", seed=3)
-    hits = {"n": 0}
-
-    def noisy_link(controller, wp):  # a bit error on the first two messages to blue_g0: x is off by 3 cells
-        if wp.robot == "blue_g0" and hits["n"] < 2:
-            hits["n"] += 1
-            wp = Waypoint(wp.robot, wp.seq, wp.x + 3.0, wp.y, wp.z, wp.cell, wp.t)
-        return controller.command(wp)
-
-    m.link = noisy_link
+    m = Sim3DMatch(cfg, "astar", "patrol", seed=3, sim=SimConfig(links=LinkConfig(corrupt=0.3, seed=1)))
+    sent = []
+    m.bus.tap(lambda topic, msg: sent.append((msg.robot, msg.seq)) if topic.endswith("/waypoint") else None)
     out = m.run()
+    assert out.decisions >= 1 and m.link_model.counts["corrupted"] > 0
     corrupt = [f for f in m.faults if f.kind == "corrupt"]
-    assert len(corrupt) == 2 and all(f.robot == "blue_g0" for f in corrupt)
-    assert not [f for f in m.faults if f.kind != "corrupt"]  # resent, followed, no other trouble
-    out2, _ = run_match(cfg, "astar", "patrol", seed=3)
-    assert (out.winner, out.reason, out.decisions) == (out2.winner, out2.reason, out2.decisions)
+    assert corrupt
+    for f in corrupt:  # each one was followed by a waypoint to that robot under a newer number
+        acked = int(f.detail.split("#")[1].split()[0])
+        assert any(r == f.robot and seq > acked for r, seq in sent), (f, sent)
+    executed = [e for n in m.nodes if hasattr(n, "executed") for e in n.executed]
+    assert len(executed) == len(set(executed))
 
-    m = Sim3DMatch(cfg, "astar", "patrol", seed=3)
-    m.link = lambda c, wp: c.command(Waypoint(wp.robot, wp.seq + 1, wp.x, wp.y, wp.z, wp.cell, wp.t))  # always bad
-    m.start()
-    kinds = [f.kind for f in m.faults]
-    assert kinds.count("rejected") == len(m.world.names)  # each robot: 1 + 3 resends, then given up
-    assert kinds.count("corrupt") == 4 * len(m.world.names)
+
+def test_a_waypoint_corrupted_every_time_is_given_up_after_three_new_numbers():
+    m = Sim3DMatch(_tiny_cfg(6), "astar", "patrol", seed=3)
+    p = m.planner
+    wp = p.decide(m.emulator.state, 0.0)[0]
+    first = wp
+    for i in range(4):  # every answer echoes another number
+        out = p.on_ack(Ack(wp.robot, wp.seq + 1, True, "", wp.x, wp.y, wp.z), 0.1 * (i + 1))
+        if i < 3:
+            assert len(out) == 1 and out[0].seq > wp.seq and (out[0].x, out[0].y, out[0].cell) == \
+                (first.x, first.y, first.cell)
+            wp = out[0]
+        else:
+            assert out == []
+    kinds = [f.kind for f in p.faults if f.robot == first.robot]
+    assert kinds.count("corrupt") == 4 and kinds.count("rejected") == 1  # 1 + 3 new numbers, then given up
+    assert p.acks[first.robot].accepted is False and "corrupted 4 times" in p.acks[first.robot].reason

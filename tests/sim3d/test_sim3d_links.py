@@ -180,7 +180,7 @@ def test_matches_over_a_lossy_link_answer_or_report_every_waypoint_and_execute_e
 
 
 def test_a_lost_disable_is_sent_again_until_the_status_confirms_it_and_the_world_never_misses_it():
-    m = _match("thesis", 12, 3, LinkConfig(loss=0.1, delay=0.02, jitter=0.005, duplicate=0.01, seed=3))
+    m = _match("thesis", 12, 3, LinkConfig(loss=0.4, delay=0.02, jitter=0.005, seed=3))  # a very bad link
     sent = Counter()
     m.bus.tap(lambda topic, msg: sent.update([msg.robot]) if topic.endswith("/disable") else None)
     m.run()
@@ -188,3 +188,25 @@ def test_a_lost_disable_is_sent_again_until_the_status_confirms_it_and_the_world
     assert d and not m.emulator_node.unconfirmed and all(c is not None for _, c in d.values())
     assert any(n > 1 for n in sent.values())  # at least one was sent again
     assert all(not m.world.enabled[m.world.names.index(robot)] for robot in d)  # the world ghosted every one
+
+
+def test_a_robot_silent_for_the_status_timeout_is_reported_and_not_waited_for():
+    from hrlctf.sim3d.messages import RobotStatus
+
+    m = _match("tiny", 3, 0, LinkConfig())
+    p = m.planner
+    p.sim = SimConfig(status_timeout=1.0)
+    wps = {w.robot: w for w in p.decide(m.emulator.state, 0.0)}
+    assert len(wps) == 2
+    quiet, other = list(wps)
+
+    def status(name, t, reached):
+        return RobotStatus(name, t, 0.0, 0.0, 0.0, 0.0, wps[name].seq, reached, False, True, 0.0)
+
+    assert not p.due([status(quiet, 0.0, False), status(other, 0.5, True)], m.emulator.state, 0.5)  # moving
+    assert p.due([status(quiet, 0.0, False), status(other, 1.1, True)], m.emulator.state, 1.1)  # silent 1.1 s
+    f = p.faults[-1]
+    assert (f.robot, f.kind) == (quiet, "silent") and "no status for 1.1 s" in f.detail
+    assert not p.due([status(quiet, 1.2, False), status(other, 1.2, True)], m.emulator.state, 1.2)  # back: waited for
+    with pytest.raises(ConfigError, match="sim.status_timeout"):
+        SimConfig(status_timeout=0.2)

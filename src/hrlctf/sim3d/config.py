@@ -81,6 +81,7 @@ class SimConfig:
     dead: Literal["ghost", "stop"] = "ghost"  #: ghost: a dead robot stops and no longer collides; stop: it stays solid
     ack_timeout: float = 0.25  #: seconds the planner waits for a waypoint's acknowledgement before sending it again
     max_retries: int = 5  #: times a waypoint is sent again before it is reported unacknowledged
+    status_timeout: float = 1.0  #: seconds without a robot's status before it is reported silent (not waited for)
     links: LinkConfig = field(default_factory=LinkConfig)  #: the radio between base and robots (perfect by default)
 
     def __post_init__(self) -> None:
@@ -128,6 +129,9 @@ class SimConfig:
         _check(0.01 <= self.ack_timeout <= self.decision_timeout, "ack_timeout",
                f"a number of seconds in 0.01..decision_timeout ({self.decision_timeout:g})", self.ack_timeout)
         _check(0 <= self.max_retries <= 100, "max_retries", "an integer in 0..100", self.max_retries)
+        _check(0.5 <= self.status_timeout <= self.decision_timeout, "status_timeout",
+               f"a number of seconds in 0.5..decision_timeout ({self.decision_timeout:g}); a controller reports "
+               "every 0.25 s", self.status_timeout)
 
     def replace(self, **changes: Any) -> SimConfig:
         """A validated copy with fields replaced."""

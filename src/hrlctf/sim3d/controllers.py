@@ -77,9 +77,8 @@ class _Base:
         w = self.world
         if not all(math.isfinite(v) for v in (wp.x, wp.y, wp.z)):
             return f"waypoint ({wp.x}, {wp.y}, {wp.z}) is not a finite point"
-        r, c = w.to_cell(wp.x, wp.y)
-        if not bool(w.on_map(r, c)):
-            x0, x1, y0, y1 = w.grid.bounds()
+        x0, x1, y0, y1 = w.grid.bounds()  # far off (a bit error in the exponent) is off before any cell sum
+        if not (x0 - 1 <= wp.x <= x1 + 1 and y0 - 1 <= wp.y <= y1 + 1) or not bool(w.on_map(*w.to_cell(wp.x, wp.y))):
             return f"waypoint ({wp.x:.2f}, {wp.y:.2f}) lies off the field (x in {x0:g}..{x1:g}, y in {y0:g}..{y1:g} m)"
         return ""
 

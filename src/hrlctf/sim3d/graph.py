@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -45,6 +44,9 @@ from .planner import Planner
 from .world import World
 
 __all__ = ["PHASES", "WorldNode", "ControllerNode", "EmulatorNode", "PlannerNode"]
+
+#: How often (Hz) a controller reports every robot's status, changed or not (the planner's liveness check).
+STATUS_RATE_HZ = 4.0
 
 #: The order of the phases within one tick.
 PHASES = {"sense": 0, "release": 1, "check": 2, "ground": 3, "uav_position": 4, "uav_attitude": 5, "frame": 6}
@@ -85,20 +87,18 @@ class WorldNode(Node):
 class ControllerNode(Node):
     """The waypoint followers of one controller's robots (a :class:`GroundController` or a
     :class:`QuadController`): acknowledges waypoints, obeys Disable, runs the control loop on its timer(s), and
-    publishes each robot's status when it changes (and every ``status_period`` ticks).
+    publishes each robot's status when it changes (and every ``status_period`` ticks; by default at
+    :data:`STATUS_RATE_HZ`).
 
     A waypoint is executed once: within a planner's epoch, one whose number was answered already gets the same
     answer again without being executed, and an older one is ignored as stale; a new epoch (a restarted
     planner) starts afresh.
 
-    ``command(controller, waypoint) -> Ack`` delivers a waypoint (by default ``controller.command``; the match
-    passes its ``link`` so a test can model a bad radio link)."""
+    A bad radio is the bus's link model (:mod:`hrlctf.nodes.links`)."""
 
-    def __init__(self, bus: Bus, clock: Clock, controller: _Base, name: str,
-                 command: Callable[[_Base, Waypoint], Ack] | None = None, status_period: int = 100):
+    def __init__(self, bus: Bus, clock: Clock, controller: _Base, name: str, status_period: int | None = None):
         super().__init__(name, bus, clock)
         self.controller = controller
-        self.command = command if command is not None else (lambda c, wp: c.command(wp))
         self._ack = [self.publisher(robot_topic(n, "waypoint_ack")) for n in controller.names]
         self._robot_status = [self.publisher(robot_topic(n, "status")) for n in controller.names]
         n = len(controller.names)
@@ -117,7 +117,8 @@ class ControllerNode(Node):
         elif isinstance(controller, QuadController):
             self.timer(sim.period_steps(sim.uav_position_rate_hz), PHASES["uav_position"], self._quad_position)
             self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], controller.update_attitude)
-        self.timer(status_period, PHASES["frame"], lambda: self.publish_status(every=True), "status")
+        every = status_period if status_period is not None else sim.period_steps(STATUS_RATE_HZ)
+        self.timer(every, PHASES["frame"], lambda: self.publish_status(every=True), "status")
         self.publish_status(every=True)
 
     def _waypoint(self, i: int, m: Any) -> None:
@@ -142,7 +143,7 @@ class ControllerNode(Node):
             self._answered[i] = (m.epoch, wp.seq, ack)
             self._ack[i].publish(wire.ack_msg(ack, self.clock.time, m.epoch))
             raise BadMessage(why)
-        ack = self.command(c, wp)
+        ack = c.command(wp)
         self._answered[i] = (m.epoch, wp.seq, ack)
         if ack.accepted:
             self.executed.append((wp.robot, int(m.epoch), wp.seq))

@@ -128,9 +128,8 @@ class Sim3DMatch:
             self.recorder.attach(self.bus)
         bus, clock = self.bus, self.clock
         self.world_node = WorldNode(bus, clock, w)
-        link = lambda c, wp: self.link(c, wp)  # noqa: E731 - looked up per call, so a test may replace it
         self.nodes: list[Node] = [self.world_node]
-        self.nodes += [ControllerNode(bus, clock, c, name, link) for c, name in
+        self.nodes += [ControllerNode(bus, clock, c, name) for c, name in
                        ((self.ground, "ground_controllers"), (self.quads, "uav_controllers")) if len(c)]
         self.emulator_node = EmulatorNode(bus, clock, self.emulator)
         self.planner_node = PlannerNode(bus, clock, self.planner,
@@ -149,11 +148,6 @@ class Sim3DMatch:
         return self.clock.ticks
 
     # ---------------------------------------------------------------- messaging
-    def link(self, controller: Any, wp: Any) -> Any:
-        """Deliver waypoint ``wp`` to ``controller`` and return its :class:`Ack` (the radio link: in one process a
-        direct call; override it to model delays or corruption)."""
-        return controller.command(wp)
-
     def decide(self, actions: np.ndarray | None = None) -> None:
         """Take the next decision now (the first one through :meth:`start`): the policies' actions, or ``actions``
         ((1, U) world frame), resolved into waypoints and sent to the controllers."""

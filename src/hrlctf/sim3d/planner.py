@@ -14,7 +14,8 @@ rejected waypoint is a fault, and a corrupted one (the echo differs from what wa
 under a new number. A waypoint whose acknowledgement does not come within ``sim.ack_timeout`` s is sent again under
 the same number (the controller executes a number once and answers a repeat with the same answer), at most
 ``sim.max_retries`` times; then it is an ``"unacked"`` fault and the decision no longer waits for that robot.
-Answers to older numbers (late, or repeated by the link) are ignored.
+Answers to older numbers (late, or repeated by the link) are ignored. A robot whose last status is older than
+``sim.status_timeout`` s is a ``"silent"`` fault and is not waited for until its status comes back.
 The planner then monitors the robots' :class:`~hrlctf.sim3d.messages.RobotStatus`: the next decision is due
 when every alive robot has reached its waypoint or is stalled, or after ``sim.decision_timeout`` seconds;
 stalled robots and robots that time out are flagged as :class:`~hrlctf.sim3d.messages.Fault`.
@@ -235,6 +236,9 @@ class Planner:
                 continue
             if st.robot in self.sent and st.seq == wp.seq:
                 self.answered.add((st.robot, wp.seq))  # the robot follows it: received, whatever its answer
+            if t - st.t > self.sim.status_timeout:  # nothing heard for a while: not waited for until it speaks
+                self._fault(Fault(t, st.robot, "silent", f"no status for {t - st.t:.1f} s"), wp.seq)
+                continue
             ack = self.acks.get(st.robot)
             if (ack is not None and not ack.accepted) or st.robot in self.unacked:
                 continue
