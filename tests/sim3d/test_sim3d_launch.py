@@ -245,15 +245,19 @@ def test_killing_the_launcher_leaves_no_child_and_topics_lists_the_graph(domains
             assert line, "the launcher stopped before starting its processes"
             if line.startswith("started "):
                 pids.append(int(line.rsplit("pid", 1)[1]))
-        topics = subprocess.run([sys.executable, "-m", "hrlctf.cli", "topics", "--domain", str(d), "--seconds", "4"],
-                                capture_output=True, text=True, timeout=60, env=env)
-        listed = dict(line.split("  ") for line in topics.stdout.splitlines())
-        assert listed.get("/ctf/map") == "hrlctf_msgs/msg/FieldMap"
-        assert listed.get("/blue_g0/gps/fix") == "sensor_msgs/msg/NavSatFix"
-        assert listed.get("/red_g3/status") == "hrlctf_msgs/msg/RobotStatus"
-        assert listed.get("/clock") == "rosgraph_msgs/msg/Clock"
+        want = {"/ctf/map": "hrlctf_msgs/msg/FieldMap", "/blue_g0/gps/fix": "sensor_msgs/msg/NavSatFix",
+                "/red_g3/status": "hrlctf_msgs/msg/RobotStatus", "/clock": "rosgraph_msgs/msg/Clock"}
+        listed: dict[str, str] = {}
+        end = time.monotonic() + 90  # the processes were started, not built: the world's can take a while
+        while not want.items() <= listed.items() and time.monotonic() < end:
+            topics = subprocess.run([sys.executable, "-m", "hrlctf.cli", "topics", "--domain", str(d), "--seconds",
+                                     "3"], capture_output=True, text=True, timeout=60, env=env)
+            listed = dict(line.split("  ") for line in topics.stdout.splitlines())
+        assert {k: listed.get(k) for k in want} == want, listed
+        # the samples flow once the match runs (after every process is built: on a cold cache, a minute)
         echo = subprocess.run([sys.executable, "-m", "hrlctf.cli", "echo", "/blue_g0/status", "--domain", str(d),
-                               "--count", "2", "--seconds", "20"], capture_output=True, text=True, timeout=60, env=env)
+                               "--count", "2", "--seconds", "90"], capture_output=True, text=True, timeout=150, env=env)
+        assert echo.stdout, echo.stderr[-1500:]
         first = json.loads(echo.stdout.splitlines()[0])
         assert first["robot"] == "blue_g0" and set(first) >= {"header", "x", "y", "seq", "reached", "enabled"}
         proc.send_signal(signal.SIGTERM)
