@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/FieldMap.msg"
   "msg/GameEvent.msg"
   "msg/GameSnapshot.msg"
+  "msg/Heartbeat.msg"
   "msg/Lockstep.msg"
   "msg/NodeStatus.msg"
   "msg/Outcome.msg"

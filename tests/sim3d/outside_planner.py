@@ -1,7 +1,8 @@
 """An outside planner, as a robotics team would write one: plain cyclonedds, the ROS 2 type names and the
 ``.msg`` field order, nothing from hrlctf. It plays both teams of a match of ground robots: each decision it
 sends every living blue robot one cell toward the red flag (red robots hold their cell), closes the decision once
-every robot it moved has reached or stalled, and waits for the result. It prints one JSON line per decision and
+every robot it moved has reached or stalled, and waits for the result. Like hrlctf's planner it sends each robot a
+heartbeat twice a second (a robot that hears nothing from the base for 2 s holds its position). It prints one JSON line per decision and
 one for the outcome. Run: ``python outside_planner.py DOMAIN SECONDS`` with ``CYCLONEDDS_URI`` set."""
 
 import json
@@ -102,6 +103,13 @@ class Waypoint(IdlStruct, typename=_t("Waypoint")):
 
 
 @dataclass
+class Heartbeat(IdlStruct, typename=_t("Heartbeat")):
+    header: Header
+    robot: str
+    epoch: uint32
+
+
+@dataclass
 class RobotStatus(IdlStruct, typename=_t("RobotStatus")):
     header: Header
     robot: str
@@ -189,6 +197,8 @@ def main(domain: int, seconds: float) -> int:
     print(json.dumps({"robots": names}), flush=True)
     status = {n: reader(f"/{n}/status", RobotStatus, True) for n in names}
     waypoint = {n: writer(f"/{n}/waypoint", Waypoint) for n in names}
+    heartbeat = {n: writer(f"/{n}/heartbeat", Heartbeat) for n in names}
+    beat = 0.0
     for wr in [close, *waypoint.values()]:  # a volatile sample written before its reader matched is lost
         while wr.get_publication_matched_status().current_count == 0:
             if time.monotonic() > end:
@@ -198,6 +208,10 @@ def main(domain: int, seconds: float) -> int:
     last_status: dict[str, RobotStatus] = {}
     snap, decision, moved, closed, result = None, 0, None, False, None
     while time.monotonic() < end:
+        if time.monotonic() >= beat:
+            beat = time.monotonic() + 0.5
+            for n, wr in heartbeat.items():
+                wr.write(Heartbeat(Header(fm.header.stamp if snap is None else snap.header.stamp, "base"), n, 0))
         for s in snaps.take(N=16):
             snap = s
         for n, r in status.items():

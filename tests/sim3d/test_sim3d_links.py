@@ -33,7 +33,7 @@ from hrlctf.sim3d.messages import Waypoint  # noqa: E402
     (["links.delay=-0.1"], ["sim.links.delay = -0.1", "0..10"]),
     (["links.delay=0.02", "links.jitter=0.05"], ["sim.links.jitter = 0.05", "0..delay (0.02)"]),
     (["links.duplicate=2"], ["sim.links.duplicate"]),
-    (["links.lose=0.1"], ["unknown key 'sim.links.lose'", "corrupt, delay, duplicate, jitter, loss, seed"]),
+    (["links.lose=0.1"], ["unknown key 'sim.links.lose'", "corrupt, delay, duplicate, jitter, loss, outages, seed"]),
     (["ack_timeout=0"], ["sim.ack_timeout", "0.01..decision_timeout"]),
     (["max_retries=-1"], ["sim.max_retries", "0..100"]),
 ])
@@ -210,3 +210,57 @@ def test_a_robot_silent_for_the_status_timeout_is_reported_and_not_waited_for():
     assert not p.due([status(quiet, 1.2, False), status(other, 1.2, True)], m.emulator.state, 1.2)  # back: waited for
     with pytest.raises(ConfigError, match="sim.status_timeout"):
         SimConfig(status_timeout=0.2)
+
+
+def test_bad_outages_name_the_field():
+    with pytest.raises(ConfigError, match=r"sim.links.outages\[0\].*a pair"):
+        sim_config(["links.outages=[[1, 2, 3]]"])
+    with pytest.raises(ConfigError, match=r"sim.links.outages\[1\].*start >= 13"):
+        sim_config(["links.outages=[[10, 3], [12, 1]]"])
+    with pytest.raises(ConfigError, match=r"sim.link_timeout.*1..60"):
+        SimConfig(link_timeout=0.5)
+    with pytest.raises(ConfigError, match=r"sim.heartbeat_rate_hz.*0.5..planner_rate_hz"):
+        SimConfig(heartbeat_rate_hz=20.0)
+    cut = sim_config(["links.outages=[[10, 3]]"]).links
+    assert not cut.perfect and cut.down(10.0) and cut.down(12.99) and not cut.down(13.0) and not cut.down(9.9)
+    model = LinkModel(cut, 0.005)
+    assert model.fates(Waypoint("a", 1, 0, 0, 0, (0, 0), 0), 11.0) == [] and model.counts["cut"] == 1
+
+
+@pytest.mark.parametrize(("game", "seed"), [("thesis", 1), ("scouts", 0)])
+def test_a_robot_that_loses_the_base_holds_then_goes_on_when_the_link_returns(game, seed):
+    """A 3 s cut of every radio link: each moving robot stops (a rover) or hovers (a UAV) within link_timeout +
+    0.5 s of the cut, a "link" fault names it, and the match goes on when the link comes back."""
+    start, length = 6.0, 3.0
+    m = _match(game, 14, seed, LinkConfig(outages=((start, length),)))
+    fixes: dict[str, list[tuple[float, float, float]]] = {}
+    faults = []
+
+    def tap(topic, msg):
+        if topic.endswith("/gps/fix"):
+            fixes.setdefault(msg.header.frame_id, []).append((m.clock.time, msg.latitude, msg.longitude))
+        elif topic == "/ctf/faults" and msg.kind == "link":
+            faults.append((m.clock.time, msg.robot))
+
+    m.bus.tap(tap)
+    out = m.run()
+    assert out.decisions == 14 or out.reason != "time limit"  # the match completes
+    ctrl = [n for n in m.nodes if hasattr(n, "holds")]
+    holds = {r: t for n in ctrl for r, t in n.holds}
+    resumes = [(r, t) for n in ctrl for r, t in n.resumes]
+    sim = m.sim
+    assert holds, "no robot held"
+    for robot, t in holds.items():  # every hold came from the cut, within link_timeout + 0.5 s of it
+        assert start + sim.link_timeout - 1.0 / sim.heartbeat_rate_hz <= t <= start + sim.link_timeout + 0.5, \
+            (robot, t)
+    alive = {n for n in m.world.names if m.emulator_node.disabled.get(n, (math.inf,))[0] > start + length}
+    assert set(holds) <= alive and {r for _, r in faults} >= set(holds)  # each hold is reported
+    for robot, t in holds.items():  # held: it stays where it is until the link returns
+        track = [(lat, lon) for s, lat, lon in fixes[robot] if t + 0.5 <= s <= start + length]
+        lat0 = np.radians(sim.lat0)
+        moved = max(math.hypot((a - track[0][0]) * 111_320.0, (b - track[0][1]) * 111_320.0 * math.cos(lat0))
+                    for a, b in track)
+        air = m.world.is_air[m.world.names.index(robot)]
+        assert moved < (0.3 if air else 0.05), (robot, moved)  # a rover stands; a UAV hovers (no flying on)
+    assert resumes and all(t >= start + length for _, t in resumes)  # going on only once the link is back
+    assert {r for r, _ in resumes} == set(holds) or out.reason != "time limit"

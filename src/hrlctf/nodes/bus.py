@@ -203,7 +203,7 @@ class InprocBus(Bus):
                 if k in self._wired:
                     self._queue.append((pub.topic, msg, k))
                     continue
-                for delay, m in self.link.fates(msg):
+                for delay, m in self.link.fates(msg, self.clock.time):
                     if delay == 0:
                         self._queue.append((pub.topic, m, k))
                     else:

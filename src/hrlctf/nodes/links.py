@@ -2,10 +2,10 @@
 
 The base (planner, emulator) talks to each robot's controller over a link that loses, delays, duplicates,
 reorders and corrupts messages. :class:`LinkModel` decides the fate of each message on a radio topic
-(``/<robot>/{waypoint, waypoint_ack, status, disable}``), for each receiving subscription on its own: lost, or
+(``/<robot>/{waypoint, waypoint_ack, status, disable, heartbeat}``), for each receiving subscription on its own: lost, or
 delivered once or twice, each copy after the mean delay plus a uniform jitter (so copies and later messages may
 overtake each other), and each copy with probability ``corrupt`` with one random bit of one of its floating-point
-fields flipped. The fates come from one seeded generator, so a match with the same seed and settings is the same
+fields flipped; during an outage (``outages``) every message is lost. The fates come from one seeded generator, so a match with the same seed and settings is the same
 match. The world's sensors (``/<robot>/gps/fix``) and the game's topics are not on the radio.
 """
 
@@ -23,7 +23,7 @@ from ..game.config import check_types, require
 __all__ = ["LinkConfig", "LinkModel", "RADIO_TOPICS", "on_radio"]
 
 #: The per-robot topics the radio carries.
-RADIO_TOPICS = ("waypoint", "waypoint_ack", "status", "disable")
+RADIO_TOPICS = ("waypoint", "waypoint_ack", "status", "disable", "heartbeat")
 
 
 @dataclass(frozen=True)
@@ -38,6 +38,8 @@ class LinkConfig:
     duplicate: float = 0.0  #: probability a message arrives twice
     corrupt: float = 0.0  #: probability a copy arrives with one bit of one of its float fields flipped
     seed: int = 0  #: the generator of the fates
+    #: (start, seconds) of each total cut, in simulated time (e.g. ``[[10, 3]]``: nothing passes from 10 s to 13 s)
+    outages: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
         check_types(self, "sim.links")
@@ -48,11 +50,22 @@ class LinkConfig:
         require(0.0 <= self.jitter <= self.delay, "sim.links.jitter",
                 f"a number of seconds in 0..delay ({self.delay:g})", self.jitter)
         require(0 <= self.seed < 2**63, "sim.links.seed", "an integer in 0..2**63-1", self.seed)
+        end = 0.0
+        for i, o in enumerate(self.outages):
+            name = f"sim.links.outages[{i}]"
+            require(len(o) == 2, name, "a pair [start, seconds]", list(o))
+            require(o[0] >= end and o[1] > 0, name, f"[start, seconds] with start >= {end:g} (after the one "
+                    "before) and seconds > 0", list(o))
+            end = o[0] + o[1]
 
     @property
     def perfect(self) -> bool:
         """Whether nothing is lost, delayed, duplicated or corrupted."""
-        return self.loss == self.delay == self.duplicate == self.corrupt == 0.0
+        return self.loss == self.delay == self.duplicate == self.corrupt == 0.0 and not self.outages
+
+    def down(self, t: float) -> bool:
+        """Whether the link is cut at simulated time ``t`` (inside one of the :attr:`outages`)."""
+        return any(s <= t < s + d for s, d in self.outages)
 
 
 def on_radio(topic: str) -> bool:
@@ -74,19 +87,24 @@ def _flip(msg: Any, rng: np.random.Generator) -> Any:
 
 class LinkModel:
     """The fate of each radio message (see the module docstring), in ticks of ``dt`` seconds. :attr:`counts`
-    holds how many messages were sent, lost, duplicated, corrupted and delayed."""
+    holds how many messages were sent, lost (``cut``: of them, during an outage), duplicated, corrupted and
+    delayed."""
 
     def __init__(self, cfg: LinkConfig, dt: float):
         self.cfg = cfg
         self.dt = float(dt)
         self.rng = np.random.default_rng(cfg.seed)
-        self.counts = dict.fromkeys(("sent", "lost", "duplicated", "corrupted", "delayed"), 0)
+        self.counts = dict.fromkeys(("sent", "lost", "cut", "duplicated", "corrupted", "delayed"), 0)
 
-    def fates(self, msg: Any) -> list[tuple[int, Any]]:
-        """(delay in ticks, message) of each copy of ``msg`` one receiver gets: none if it is lost, two if it is
-        duplicated."""
+    def fates(self, msg: Any, t: float = 0.0) -> list[tuple[int, Any]]:
+        """(delay in ticks, message) of each copy of ``msg`` one receiver gets when it is sent at simulated time
+        ``t``: none if it is lost, two if it is duplicated."""
         c, rng, n = self.cfg, self.rng, self.counts
         n["sent"] += 1
+        if c.outages and c.down(t):
+            n["lost"] += 1
+            n["cut"] += 1
+            return []
         if rng.random() < c.loss:
             n["lost"] += 1
             return []

@@ -33,6 +33,7 @@ ROBOT: dict[str, tuple[str, QoS]] = {
     "waypoint_ack": ("hrlctf_msgs/msg/WaypointAck", RELIABLE),
     "status": ("hrlctf_msgs/msg/RobotStatus", LATCHED),
     "disable": ("hrlctf_msgs/msg/Disable", LATCHED),
+    "heartbeat": ("hrlctf_msgs/msg/Heartbeat", SENSOR),
 }
 
 #: The game's topics.

@@ -40,8 +40,10 @@ class SimConfig:
     ``gps_rate_hz`` (the emulator localises every fix), the planner's checks at ``planner_rate_hz``.
 
     Links: the planner sends a waypoint again (the same number) when no acknowledgement came within
-    ``ack_timeout`` s, at most ``max_retries`` times, then reports it unacknowledged; ``links`` models the radio
-    (:class:`~hrlctf.nodes.links.LinkConfig`: loss, delay, jitter, duplicates, bit errors).
+    ``ack_timeout`` s, at most ``max_retries`` times, then reports it unacknowledged. The base sends each robot a
+    heartbeat at ``heartbeat_rate_hz``; a robot that hears nothing from the base for ``link_timeout`` s holds its
+    position until the next waypoint. ``links`` models the radio (:class:`~hrlctf.nodes.links.LinkConfig`: loss,
+    delay, jitter, duplicates, bit errors).
 
     Noise: with ``gps_noise > 0`` the controllers filter the GPS (``gps_filter``) and the emulator localises the
     median of each robot's last three fixes, so a fix far off does not move a robot to another cell.
@@ -82,6 +84,8 @@ class SimConfig:
     ack_timeout: float = 0.25  #: seconds the planner waits for a waypoint's acknowledgement before sending it again
     max_retries: int = 5  #: times a waypoint is sent again before it is reported unacknowledged
     status_timeout: float = 1.0  #: seconds without a robot's status before it is reported silent (not waited for)
+    heartbeat_rate_hz: float = 2.0  #: how often the base tells each robot it is there
+    link_timeout: float = 2.0  #: seconds a robot hears nothing from the base before it holds its position
     links: LinkConfig = field(default_factory=LinkConfig)  #: the radio between base and robots (perfect by default)
 
     def __post_init__(self) -> None:
@@ -132,6 +136,11 @@ class SimConfig:
         _check(0.5 <= self.status_timeout <= self.decision_timeout, "status_timeout",
                f"a number of seconds in 0.5..decision_timeout ({self.decision_timeout:g}); a controller reports "
                "every 0.25 s", self.status_timeout)
+        _check(0.5 <= self.heartbeat_rate_hz <= self.planner_rate_hz, "heartbeat_rate_hz",
+               f"a rate in 0.5..planner_rate_hz ({self.planner_rate_hz:g} Hz)", self.heartbeat_rate_hz)
+        _check(2.0 / self.heartbeat_rate_hz <= self.link_timeout <= 60.0, "link_timeout",
+               f"a number of seconds in {2.0 / self.heartbeat_rate_hz:g}..60 (at least two heartbeat periods)",
+               self.link_timeout)
 
     def replace(self, **changes: Any) -> SimConfig:
         """A validated copy with fields replaced."""

@@ -16,7 +16,9 @@ the velocity for the UAVs) corrected towards each fix with weight ``sim.gps_filt
 
 A waypoint is *reached* within ``sim.waypoint_tolerance`` cells (UAVs also within 0.15 m of the height and
 slower than 0.5 m/s); a robot is *stalled* when it has made no progress towards an unreached waypoint for
-``sim.stall_time`` seconds.
+``sim.stall_time`` seconds. A robot told to :meth:`~_Base.hold` (it lost the base) keeps its waypoint but stays
+where it is (a rover stops, a UAV hovers) until the next waypoint or :meth:`~_Base.resume`; holding, it makes no
+progress, so it is reported stalled after ``sim.stall_time``.
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ class _Base:
         self.odometry = np.zeros(n)
         self._best = np.full(n, np.inf)
         self._progress_t = np.zeros(n)
+        self.holding = np.zeros(n, np.bool_)
+        self._hold_at = np.full((n, 3), np.nan)
         self._last_t = 0.0
         self._est: np.ndarray | None = None
         #: (n, 3) where the controller believes its robots are (its last position estimate; the spawn point
@@ -97,9 +101,34 @@ class _Base:
         self.seq[i] = wp.seq
         self.reached[i] = False
         self.stalled[i] = False
+        self.holding[i] = False
         self._best[i] = np.inf
         self._progress_t[i] = self.world.time
         return Ack(wp.robot, wp.seq, True, "", wp.x, wp.y, wp.z)
+
+    def hold(self, i: int) -> bool:
+        """Keep robot ``i`` where it is now (its position estimate) until the next waypoint or :meth:`resume`;
+        False (nothing to hold) when it is disabled, has no waypoint or holds already."""
+        if not self.enabled[i] or np.isnan(self.target[i, 0]) or self.holding[i]:
+            return False
+        self.holding[i] = True
+        self._hold_at[i] = self.estimate[i]
+        self.reached[i] = False
+        return True
+
+    def resume(self, i: int) -> bool:
+        """Go on towards the waypoint robot ``i`` held at; False when it was not holding."""
+        if not self.holding[i]:
+            return False
+        self.holding[i] = False
+        self.stalled[i] = False
+        self._best[i] = np.inf
+        self._progress_t[i] = self.world.time
+        return True
+
+    def _goal(self) -> np.ndarray:
+        """(n, 3) where each robot drives to now: its waypoint, or where it holds."""
+        return np.where(self.holding[:, None], self._hold_at, self.target)
 
     def disable(self, msg: Disable) -> None:
         """Stop the robot named in ``msg`` for good (actuators off); unknown names are ignored."""
@@ -130,7 +159,7 @@ class _Base:
 
     def _track_progress(self, measure: np.ndarray, t: float) -> None:
         active = self.enabled & ~self.reached & ~np.isnan(self.target[:, 0])
-        better = active & (measure < self._best - 0.03)
+        better = active & ~self.holding & (measure < self._best - 0.03)
         self._best[better] = measure[better]
         self._progress_t[better] = t
         self.stalled = active & (t - self._progress_t > self.sim.stall_time)
@@ -183,12 +212,13 @@ class GroundController(_Base):
         p = self._estimate(w.gps_xy()[self.units], vel, dt)
         self.estimate = p.copy()
         has = ~np.isnan(self.target[:, 0])
-        dx = np.where(has, self.target[:, 0] - p[:, 0], 0.0)
-        dy = np.where(has, self.target[:, 1] - p[:, 1], 0.0)
+        goal = self._goal()
+        dx = np.where(has, goal[:, 0] - p[:, 0], 0.0)
+        dy = np.where(has, goal[:, 1] - p[:, 1], 0.0)
         dist = np.hypot(dx, dy)
         tol = self.sim.waypoint_tolerance * self.sim.cell_size
         # latch "reached" with hysteresis so GPS noise does not toggle it
-        self.reached = has & self.enabled & np.where(self.reached, dist < 2 * tol, dist < tol)
+        self.reached = has & self.enabled & ~self.holding & np.where(self.reached, dist < 2 * tol, dist < tol)
         err = _wrap(np.arctan2(dy, dx) - yaw)
         backwards = (dist < 0.35 * self.sim.cell_size) & (np.abs(err) > np.pi / 2)
         err = np.where(backwards, _wrap(err + np.pi), err)
@@ -247,7 +277,7 @@ class QuadController(_Base):
         self.estimate = p.copy()
         self.odometry += np.linalg.norm(vel, axis=1) * max(dt, 0.0)
         has = ~np.isnan(self.target[:, 0]) & self.enabled
-        e = np.where(has[:, None], self.target - p, 0.0)
+        e = np.where(has[:, None], self._goal() - p, 0.0)
         exy = e[:, :2]
         dxy = np.linalg.norm(exy, axis=1)
         vmax = self.sim.uav_max_speed
@@ -268,7 +298,7 @@ class QuadController(_Base):
         tol = self.sim.waypoint_tolerance * self.sim.cell_size
         speed = np.linalg.norm(vel, axis=1)
         near = (dxy < np.where(self.reached, 2 * tol, tol)) & (np.abs(e[:, 2]) < 0.15) & (speed < 0.5)
-        self.reached = has & near
+        self.reached = has & near & ~self.holding
         self._track_progress(dxy + np.abs(e[:, 2]), t)
 
     def update_attitude(self) -> None:

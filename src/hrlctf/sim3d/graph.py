@@ -94,6 +94,10 @@ class ControllerNode(Node):
     answer again without being executed, and an older one is ignored as stale; a new epoch (a restarted
     planner) starts afresh.
 
+    A robot that hears nothing from the base (no heartbeat, waypoint or Disable) for ``sim.link_timeout`` s holds
+    its position (:meth:`~hrlctf.sim3d.controllers._Base.hold`) and raises a ``"link"`` fault; it goes on at the
+    next waypoint (a repeat of the one it held at resumes it, without executing it again).
+
     A bad radio is the bus's link model (:mod:`hrlctf.nodes.links`)."""
 
     def __init__(self, bus: Bus, clock: Clock, controller: _Base, name: str, status_period: int | None = None):
@@ -108,9 +112,15 @@ class ControllerNode(Node):
         self.executed: list[tuple[str, int, int]] = []
         self.repeats = 0
         self.stale = 0
+        self._heard = np.full(n, clock.time)  # when each robot last heard the base
+        self._lost = np.zeros(n, bool)  # the link of each robot is lost (nothing heard for sim.link_timeout)
+        #: (robot, time) of every hold after the link was lost, and of every resume
+        self.holds: list[tuple[str, float]] = []
+        self.resumes: list[tuple[str, float]] = []
         for i, n in enumerate(controller.names):
             self.subscribe(robot_topic(n, "waypoint"), lambda m, i=i: self._waypoint(i, m))
             self.subscribe(robot_topic(n, "disable"), lambda m, i=i: self._disable(i, m))
+            self.subscribe(robot_topic(n, "heartbeat"), lambda m, i=i: self._heartbeat(i, m))
         sim = controller.sim
         if isinstance(controller, GroundController):
             self.timer(sim.period_steps(sim.ground_rate_hz), PHASES["ground"], self._ground)
@@ -121,15 +131,41 @@ class ControllerNode(Node):
         self.timer(every, PHASES["frame"], lambda: self.publish_status(every=True), "status")
         self.publish_status(every=True)
 
+    def _heartbeat(self, i: int, m: Any) -> None:
+        if m.robot != self.controller.names[i]:
+            raise BadMessage(f"a heartbeat for {m.robot!r} on /{self.controller.names[i]}/heartbeat")
+        self._heard[i] = self.clock.time
+        self._lost[i] = False
+
+    def _watch_link(self) -> None:
+        """Hold each robot that heard nothing from the base for ``sim.link_timeout`` s (once per loss)."""
+        t = self.clock.time
+        c = self.controller
+        lost = ~self._lost & c.enabled & (t - self._heard > c.sim.link_timeout + 1e-9)
+        for i in np.flatnonzero(lost):
+            self._lost[i] = True
+            name = c.names[i]
+            held = c.hold(int(i))
+            if held:
+                self.holds.append((name, t))
+            what = "holding position" if held else "nothing to hold"
+            self._faults.publish(self._faults._cls(
+                header=self.header(), robot=name, kind="link",
+                detail=f"{name} heard nothing from the base for {t - self._heard[i]:.1f} s: {what}"))
+
     def _waypoint(self, i: int, m: Any) -> None:
         wp = wire.waypoint_of(m)
         c = self.controller
         if wp.robot != c.names[i]:
             raise BadMessage(f"a waypoint for {wp.robot!r} on /{c.names[i]}/waypoint")
+        self._heard[i] = self.clock.time
+        self._lost[i] = False
         last = self._answered[i]  # (epoch, seq, ack) of the newest waypoint answered
         if last is not None and m.epoch == last[0] and wp.seq <= last[1]:
             if wp.seq == last[1]:  # sent again (its answer was lost, or the link repeated it): the same answer
                 self.repeats += 1
+                if last[2].accepted and c.resume(i):  # it held at this waypoint: go on (not executed again)
+                    self.resumes.append((wp.robot, self.clock.time))
                 self._ack[i].publish(wire.ack_msg(last[2], self.clock.time, m.epoch))
             else:  # an older one, late: never executed over a newer one
                 self.stale += 1
@@ -143,7 +179,10 @@ class ControllerNode(Node):
             self._answered[i] = (m.epoch, wp.seq, ack)
             self._ack[i].publish(wire.ack_msg(ack, self.clock.time, m.epoch))
             raise BadMessage(why)
+        was_holding = bool(c.holding[i])
         ack = c.command(wp)
+        if was_holding and not c.holding[i]:
+            self.resumes.append((wp.robot, self.clock.time))
         self._answered[i] = (m.epoch, wp.seq, ack)
         if ack.accepted:
             self.executed.append((wp.robot, int(m.epoch), wp.seq))
@@ -151,14 +190,18 @@ class ControllerNode(Node):
         self.publish_status()
 
     def _disable(self, i: int, m: Any) -> None:
+        self._heard[i] = self.clock.time
+        self._lost[i] = False
         self.controller.disable(wire.disable_of(m))
         self.publish_status()
 
     def _ground(self) -> None:
+        self._watch_link()
         self.controller.update()
         self.publish_status()
 
     def _quad_position(self) -> None:
+        self._watch_link()
         self.controller.update_position()
         self.publish_status()
 
@@ -295,7 +338,8 @@ class EmulatorNode(Node):
 class PlannerNode(Node):
     """The planner (:class:`Planner`) on a mirror of the game state: decides, sends waypoints (and resends corrupt
     ones), watches the robots' status, and closes each decision when it is due. With ``autonomous`` it takes the
-    next decision as soon as the last one closed; otherwise :meth:`decide` is called from outside."""
+    next decision as soon as the last one closed; otherwise :meth:`decide` is called from outside. It is the
+    base's voice: it sends every robot a heartbeat at ``sim.heartbeat_rate_hz``."""
 
     def __init__(self, bus: Bus, clock: Clock, planner: Planner, seeds: tuple[int, int], name: str = "planner"):
         super().__init__(name, bus, clock)
@@ -309,6 +353,7 @@ class PlannerNode(Node):
         self.done = False
         names = planner.names
         self._wp = {n: self.publisher(robot_topic(n, "waypoint")) for n in names}
+        self._beat = {n: self.publisher(robot_topic(n, "heartbeat")) for n in names}
         self._close_pub = self.publisher(GAME["/ctf/decision/close"])
         self._statuses: dict[str, RobotStatus] = {}
         self._order: list[str] = []
@@ -321,6 +366,7 @@ class PlannerNode(Node):
         period = planner.sim.period_steps(planner.sim.planner_rate_hz)
         self.timer(period, PHASES["release"], self.release)
         self.timer(period, PHASES["check"], self.check)
+        self.timer(planner.sim.period_steps(planner.sim.heartbeat_rate_hz), PHASES["release"], self.heartbeat)
         self.start_hooks.append((1, self.decide))
         self._nfaults = 0
         self._snap_decision = -1
@@ -370,6 +416,12 @@ class PlannerNode(Node):
         self.closed = m.decision + 1
         if self.autonomous and not self.done:
             self.decide()
+
+    def heartbeat(self) -> None:
+        """Tell every robot the base is there."""
+        header, epoch = self.header(), self.planner.epoch
+        for n, pub in self._beat.items():
+            pub.publish(pub._cls(header=header, robot=n, epoch=epoch))
 
     def _send(self, waypoints: list[Waypoint]) -> None:
         for wp in waypoints:

@@ -125,12 +125,14 @@ class Fault:
 
     ``kind``: ``"rejected"`` (a controller refused a waypoint), ``"corrupt"`` (the acknowledged target differs
     from the one sent: the waypoint is sent again), ``"timeout"`` (a waypoint was not reached within the
-    decision timeout), ``"stalled"`` (no progress for ``stall_time``).
+    decision timeout), ``"stalled"`` (no progress for ``stall_time``), ``"unacked"`` (a waypoint sent
+    ``max_retries`` times was never answered), ``"silent"`` (no status for ``status_timeout``), ``"link"`` (a
+    robot heard nothing from the base for ``link_timeout`` and holds; raised by its controller).
     """
 
     t: float
     robot: str
-    kind: Literal["rejected", "corrupt", "timeout", "stalled"]
+    kind: Literal["rejected", "corrupt", "timeout", "stalled", "unacked", "silent", "link"]
     detail: str = ""
 
 

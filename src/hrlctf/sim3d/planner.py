@@ -15,7 +15,8 @@ under a new number. A waypoint whose acknowledgement does not come within ``sim.
 the same number (the controller executes a number once and answers a repeat with the same answer), at most
 ``sim.max_retries`` times; then it is an ``"unacked"`` fault and the decision no longer waits for that robot.
 Answers to older numbers (late, or repeated by the link) are ignored. A robot whose last status is older than
-``sim.status_timeout`` s is a ``"silent"`` fault and is not waited for until its status comes back.
+``sim.status_timeout`` s is a ``"silent"`` fault and is not waited for until its status comes back (but while every
+robot is silent, the base has lost them all and the decision waits, up to ``sim.decision_timeout``).
 The planner then monitors the robots' :class:`~hrlctf.sim3d.messages.RobotStatus`: the next decision is due
 when every alive robot has reached its waypoint or is stalled, or after ``sim.decision_timeout`` seconds;
 stalled robots and robots that time out are flagged as :class:`~hrlctf.sim3d.messages.Fault`.
@@ -226,6 +227,7 @@ class Planner:
         """Whether the next decision is due (see the module docstring); flags stalled and late robots."""
         alive = state.alive[0]
         waiting = False
+        silent = heard = 0
         late = t - self.decision_t > self.sim.decision_timeout
         for st in statuses:
             k = self.names.index(st.robot)
@@ -238,7 +240,9 @@ class Planner:
                 self.answered.add((st.robot, wp.seq))  # the robot follows it: received, whatever its answer
             if t - st.t > self.sim.status_timeout:  # nothing heard for a while: not waited for until it speaks
                 self._fault(Fault(t, st.robot, "silent", f"no status for {t - st.t:.1f} s"), wp.seq)
+                silent += 1
                 continue
+            heard += 1
             ack = self.acks.get(st.robot)
             if (ack is not None and not ack.accepted) or st.robot in self.unacked:
                 continue
@@ -252,5 +256,5 @@ class Planner:
                                       f"{self.sim.decision_timeout:g} s"), wp.seq)
                     continue
                 waiting = True
-        return not waiting
+        return not waiting and (heard > 0 or silent == 0 or late)
 
