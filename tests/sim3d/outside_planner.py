@@ -1,9 +1,10 @@
 """An outside planner, as a robotics team would write one: plain cyclonedds, the ROS 2 type names and the
 ``.msg`` field order, nothing from hrlctf. It plays both teams of a match of ground robots: each decision it
 sends every living blue robot one cell toward the red flag (red robots hold their cell), closes the decision once
-every robot it moved has reached or stalled, and waits for the result. Like hrlctf's planner it sends each robot a
-heartbeat twice a second (a robot that hears nothing from the base for 2 s holds its position). It prints one JSON line per decision and
-one for the outcome. Run: ``python outside_planner.py DOMAIN SECONDS`` with ``CYCLONEDDS_URI`` set."""
+every robot it moved has reached or stalled, and waits for the result. Like hrlctf's planner it sends each robot
+a heartbeat twice a second (a robot that hears nothing from the base for 2 s holds its position). It prints one
+JSON line per decision and one for the outcome. Run: ``python outside_planner.py DOMAIN SECONDS`` with
+``CYCLONEDDS_URI`` set."""
 
 import json
 import sys

@@ -2,11 +2,12 @@
 
 The base (planner, emulator) talks to each robot's controller over a link that loses, delays, duplicates,
 reorders and corrupts messages. :class:`LinkModel` decides the fate of each message on a radio topic
-(``/<robot>/{waypoint, waypoint_ack, status, disable, heartbeat}``), for each receiving subscription on its own: lost, or
-delivered once or twice, each copy after the mean delay plus a uniform jitter (so copies and later messages may
-overtake each other), and each copy with probability ``corrupt`` with one random bit of one of its floating-point
-fields flipped; during an outage (``outages``) every message is lost. The fates come from one seeded generator, so a match with the same seed and settings is the same
-match. The world's sensors (``/<robot>/gps/fix``) and the game's topics are not on the radio.
+(``/<robot>/{waypoint, waypoint_ack, status, disable, heartbeat}``), for each receiving subscription on its own:
+lost, or delivered once or twice, each copy after the mean delay plus a uniform jitter (so copies and later
+messages may overtake each other), and each copy with probability ``corrupt`` with one random bit of one of its
+floating-point fields flipped; during an outage (``outages``) every message is lost. The fates come from one
+seeded generator, so a match with the same seed and settings is the same match. The world's sensors
+(``/<robot>/gps/fix``) and the game's topics are not on the radio.
 """
 
 from __future__ import annotations
