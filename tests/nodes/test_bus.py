@@ -154,9 +154,9 @@ def test_clock_stamps_are_exact_nanoseconds():
 def test_graph_topics_follow_the_naming_scheme():
     names = {t.name: t for t in graph_topics(["blue_g0", "blue_a0"], [False, True])}
     assert {"/clock", "/ctf/map", "/ctf/state", "/ctf/events", "/ctf/decision/close", "/ctf/decision/result",
-            "/ctf/outcome", "/blue_g0/gps/fix", "/blue_g0/cmd_wheels", "/blue_a0/cmd_rotors",
+            "/ctf/outcome", "/blue_g0/gps/fix", "/blue_g0/cmd_wheels", "/blue_a0/cmd_thrust",
             "/blue_a0/waypoint_ack"} <= set(names)
-    assert "/blue_g0/cmd_rotors" not in names and "/blue_a0/cmd_wheels" not in names
+    assert "/blue_g0/cmd_thrust" not in names and "/blue_a0/cmd_wheels" not in names
     assert names["/blue_g0/gps/fix"].type == "sensor_msgs/msg/NavSatFix" and not names["/blue_g0/gps/fix"].qos.reliable
     assert names["/ctf/map"].qos.transient_local and names["/blue_a0/disable"].qos.transient_local
     with pytest.raises(KeyError, match="known: gps/fix"):

@@ -72,6 +72,54 @@ def test_the_traffic_is_the_match(name, seed, noise):
     assert _state_equal(m.planner_node.state, m.emulator.state)
 
 
+@pytest.mark.parametrize(("name", "seed", "noise"), [("thesis", 1, 0.0), ("scouts", 0, 0.1)])
+def test_controllers_over_topics_play_the_match_they_play_beside_the_physics(name, seed, noise):
+    """Sensors, wheel commands and thrust setpoints as messages (as from a process of their own): the same
+    statuses, answers, events and faults, bit for bit, as the controllers that read the world directly."""
+    traffic = []
+    for remote in (False, True):
+        m = Sim3DMatch(_cfg(name, 8), "astar", "patrol", seed=seed, sim=SimConfig(gps_noise=noise), remote=remote)
+        seen = defaultdict(list)
+        m.bus.tap(lambda topic, msg, seen=seen: seen[topic].append(msg))
+        out = m.run()
+        traffic.append((out, seen, m))
+    (a, seen_a, ma), (b, seen_b, mb) = traffic
+    assert (a.winner, a.reason, a.decisions, a.sim_time, a.events) == (b.winner, b.reason, b.decisions, b.sim_time,
+                                                                       b.events)
+    assert ma.faults == mb.faults
+    for robot in ma.world.names:
+        for suffix in ("status", "waypoint_ack", "waypoint", "gps/fix"):
+            assert seen_a[f"/{robot}/{suffix}"] == seen_b[f"/{robot}/{suffix}"], (robot, suffix)
+        assert not seen_a[f"/{robot}/sensors"]  # beside the physics nothing goes over topics
+    sim, w = mb.sim, mb.world
+    for k, robot in enumerate(w.names):  # one sensor message per control period (and one command back)
+        rate = sim.uav_position_rate_hz if w.is_air[k] else sim.ground_rate_hz
+        assert abs(len(seen_b[f"/{robot}/sensors"]) - b.sim_time * rate) <= 1
+        cmds = seen_b[f"/{robot}/{'cmd_thrust' if w.is_air[k] else 'cmd_wheels'}"]
+        assert 0 < len(cmds) <= len(seen_b[f"/{robot}/sensors"])
+    bad = [(t, check(x)) for t, msgs in seen_b.items() for x in msgs if check(x)]
+    assert bad == []
+
+
+def test_bad_sensor_and_command_messages_are_dropped_by_whoever_gets_them():
+    m = Sim3DMatch(_cfg("scouts", 3), "astar", "patrol", seed=0, remote=True)
+    sensors = msg_type("hrlctf_msgs/RobotSensors")
+    _publish(m, robot_topic("blue_g0", "sensors"), sensors(robot="blue_g0", wheel_velocity=[1.0, 2.0, 3.0]))
+    _publish(m, robot_topic("blue_a0", "sensors"), sensors(robot="blue_a0", position=[0.0, float("nan"), 0.0]))
+    _publish(m, robot_topic("blue_g0", "cmd_wheels"), msg_type("hrlctf_msgs/WheelCommand")(robot="blue_g0",
+                                                                                          velocity=[1.0]))
+    _publish(m, robot_topic("blue_a0", "cmd_thrust"), msg_type("hrlctf_msgs/ThrustSetpoint")(robot="blue_a0",
+                                                                                            yaw=float("inf")))
+    m.bus.spin()
+    by = {n.name: n for n in m.nodes}
+    assert "wheel_velocity has 3 values; expected 2" in by["ground_controllers"].warnings[0]
+    assert "sensors of blue_a0: a value is not a finite number" in by["uav_controllers"].warnings[0]
+    assert by["world"].dropped == 2 and "expected 2 finite rad/s" in by["world"].warnings[0]
+    assert "a thrust setpoint for blue_a0" in by["world"].warnings[1]
+    out = m.run()
+    assert out.decisions == 3 or out.winner in (0, 1)
+
+
 def test_the_planners_mirror_equals_the_game_at_every_decision():
     m = Sim3DMatch(_cfg("thesis", 10), "random", "astar", seed=4)
     m.start()

@@ -66,8 +66,6 @@ def domains(worker_id: str):
     ({"transport": {"isolate": True, "peers": ["10.0.0.2"]}}, ["transport.peers", "loopback addresses"]),
     ({"process": [{"name": "all", "nodes": ["world", "controllers", "emulator", "planner", "radio"]}]},
      ["process 'all' nodes", "world, controllers, emulator, planner", "radio"]),
-    ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner"]}, {"name": "b", "nodes": ["controllers"]}]},
-     ["node 'controllers'", "the process of the world ('a')"]),
     ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator"]}]}, ["node 'planner'", "exactly one"]),
     ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator"]}, {"name": "b", "nodes": ["planner"],
                                                                               "outside": True}]},
@@ -147,6 +145,23 @@ def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, 
     if record:  # the world's process recorded the match from DDS: the same events
         assert recorded_events(record["path"]) == [(round(e.t * 1e9), e.kind, e.robot, e.cell[0], e.cell[1],
                                                     e.detail) for e in ref.events]
+
+
+@pytest.mark.parametrize(("game", "seed", "noise", "steps"), [("thesis", 7, 0.15, 4), ("scouts", 0, 0.0, 2)])
+def test_controllers_in_a_process_of_their_own_play_the_in_process_match(game, seed, noise, steps, domains):
+    """The controllers apart from the physics: sensors, wheel commands and thrust setpoints over DDS."""
+    d = domains()
+    procs = [{"name": "sim", "nodes": ["world"]}, {"name": "robots", "nodes": ["controllers"]},
+             {"name": "emulator", "nodes": ["emulator"]}, {"name": "planner", "nodes": ["planner"]}]
+    cfg = load_launch(data={"game": {"preset": game, "max_steps": steps}, "sim": {"gps_noise": noise},
+                            "match": {"seed": seed}, "transport": {"domain": d}, "process": procs})
+    out, seen = _observe(d, lambda: launch(cfg, timeout=60))
+    m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=seed, sim=cfg.sim)
+    ref = m.run()
+    assert (out.winner, out.reason, out.decisions, out.kills, out.ground_left, out.sim_time) == \
+        (ref.winner, ref.reason, ref.decisions, ref.kills, ref.ground_left, ref.sim_time)
+    assert [wire.event_of(e) for e in seen["/ctf/events"]] == list(ref.events)
+    assert np.array_equal(np.asarray(seen["/ctf/state"][-1].pos).reshape(-1, 2), m.emulator.state.pos[0])
 
 
 def test_the_realtime_clock_paces_the_match(domains):

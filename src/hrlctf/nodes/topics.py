@@ -22,13 +22,13 @@ class Topic(NamedTuple):
     qos: QoS
 
 
-#: Per-robot topics: suffix -> (type, QoS). ``cmd_wheels`` only for ground robots, ``cmd_rotors`` only for UAVs.
+#: Per-robot topics: suffix -> (type, QoS). ``sensors`` and the commands flow between the physics and a controller
+#: that runs apart from it; ``cmd_wheels`` only for ground robots, ``cmd_thrust`` only for UAVs.
 ROBOT: dict[str, tuple[str, QoS]] = {
     "gps/fix": ("sensor_msgs/msg/NavSatFix", SENSOR),
-    "imu": ("sensor_msgs/msg/Imu", SENSOR),
-    "joint_states": ("sensor_msgs/msg/JointState", SENSOR),
+    "sensors": ("hrlctf_msgs/msg/RobotSensors", SENSOR),
     "cmd_wheels": ("hrlctf_msgs/msg/WheelCommand", SENSOR),
-    "cmd_rotors": ("hrlctf_msgs/msg/RotorCommand", SENSOR),
+    "cmd_thrust": ("hrlctf_msgs/msg/ThrustSetpoint", SENSOR),
     "waypoint": ("hrlctf_msgs/msg/Waypoint", RELIABLE),
     "waypoint_ack": ("hrlctf_msgs/msg/WaypointAck", RELIABLE),
     "status": ("hrlctf_msgs/msg/RobotStatus", LATCHED),
@@ -65,7 +65,7 @@ def graph_topics(robots: list[str], air: list[bool]) -> list[Topic]:
     out = [CLOCK, *GAME.values()]
     for name, is_air in zip(robots, air, strict=True):
         for suffix in ROBOT:
-            if suffix == ("cmd_wheels" if is_air else "cmd_rotors"):
+            if suffix == ("cmd_wheels" if is_air else "cmd_thrust"):
                 continue
             out.append(robot_topic(name, suffix))
     return out

@@ -67,6 +67,8 @@ class _Base:
         #: (n, 3) where the controller believes its robots are (its last position estimate; the spawn point
         #: before its first control period)
         self.estimate = world.positions()[self.units].reshape(n, 3)
+        #: (n,) the IMU's heading at the last control period (at the start before it)
+        self.yaw = world.yaws()[self.units].reshape(n)
         self.rejected = 0
 
     def __len__(self) -> int:
@@ -166,10 +168,10 @@ class _Base:
 
     def statuses(self) -> list[RobotStatus]:
         """The :class:`RobotStatus` of every robot of this controller: its estimate of where the robot is (not
-        the ground truth), the IMU's heading, and how its waypoint goes."""
+        the ground truth), the IMU's heading (both as of the last control period), and how its waypoint goes."""
         w = self.world
         p = self.estimate
-        yaw = w.yaws()[self.units]
+        yaw = self.yaw
         t = w.time
         return [
             RobotStatus(n, t, float(p[i, 0]), float(p[i, 1]), float(p[i, 2]), float(yaw[i]), int(self.seq[i]),
@@ -207,7 +209,7 @@ class GroundController(_Base):
         wheels = w.wheel_speeds()
         speed = 0.5 * wheels.sum(1) * w.wheel_radius  # forward speed from the encoders
         self.odometry += np.abs(speed) * max(dt, 0.0)
-        yaw = w.yaws()[self.units]
+        yaw = self.yaw = w.yaws()[self.units]
         vel = np.stack([speed * np.cos(yaw), speed * np.sin(yaw), np.zeros_like(speed)], 1)  # dead reckoning
         p = self._estimate(w.gps_xy()[self.units], vel, dt)
         self.estimate = p.copy()
@@ -273,6 +275,7 @@ class QuadController(_Base):
             return
         t, dt = self._tick()
         vel = w.velocities()[self.units]
+        self.yaw = w.yaws()[self.units]
         p = self._estimate(w.gps_xy()[self.units], vel, dt)
         self.estimate = p.copy()
         self.odometry += np.linalg.norm(vel, axis=1) * max(dt, 0.0)

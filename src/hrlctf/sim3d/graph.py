@@ -37,6 +37,7 @@ from ..nodes.bus import Bus
 from ..nodes.node import BadMessage, Clock, Node
 from ..nodes.topics import CLOCK, GAME, robot_topic
 from . import wire
+from .bodies import RemoteBodies, sensor_msgs
 from .controllers import GroundController, QuadController, _Base
 from .emulator import CTFEmulator
 from .messages import Ack, Disable, RobotStatus, Waypoint
@@ -49,16 +50,19 @@ __all__ = ["PHASES", "WorldNode", "ControllerNode", "EmulatorNode", "PlannerNode
 STATUS_RATE_HZ = 4.0
 
 #: The order of the phases within one tick.
-PHASES = {"sense": 0, "release": 1, "check": 2, "ground": 3, "uav_position": 4, "uav_attitude": 5, "frame": 6}
+PHASES = {"sense": 0, "release": 1, "check": 2, "ground_sense": 3, "ground": 4, "uav_sense": 5, "uav_position": 6,
+          "uav_attitude": 7, "frame": 8}
 
 
 class WorldNode(Node):
     """The physics: publishes the clock and each robot's GPS fix at ``sim.gps_rate_hz``; ghosts robots that are
-    disabled."""
+    disabled. With ``serve`` the controllers run apart from it (:mod:`hrlctf.sim3d.bodies`): it publishes each
+    robot's sensors at its control rate, applies the wheel commands it gets, and runs the UAVs' attitude loop on
+    the thrust setpoints it gets."""
 
     on_radio = False  # the simulator's side: what it hears is never impaired
 
-    def __init__(self, bus: Bus, clock: Clock, world: World, name: str = "world"):
+    def __init__(self, bus: Bus, clock: Clock, world: World, name: str = "world", serve: bool = False):
         super().__init__(name, bus, clock)
         self.world = world
         self._clock = self.publisher(CLOCK)
@@ -66,8 +70,46 @@ class WorldNode(Node):
         self._Clock = self._clock._cls
         for k, n in enumerate(world.names):
             self.subscribe(robot_topic(n, "disable"), lambda m, k=k: self._disable(k))
-        self.timer(world.sim.period_steps(world.sim.gps_rate_hz), PHASES["sense"], self.sense)
+        sim = world.sim
+        self.timer(sim.period_steps(sim.gps_rate_hz), PHASES["sense"], self.sense)
         self.start_hooks.append((0, self.sense))
+        self.serve = serve
+        if not serve:
+            return
+        self._sensors = {n: self.publisher(robot_topic(n, "sensors")) for n in world.names}
+        self._wheels = np.zeros((len(world.ground), 2))
+        for i, k in enumerate(world.ground):
+            self.subscribe(robot_topic(world.names[k], "cmd_wheels"), lambda m, i=i: self._on_wheels(i, m))
+        if len(world.ground):
+            self.timer(sim.period_steps(sim.ground_rate_hz), PHASES["ground_sense"],
+                       lambda: self._serve(world.ground), "ground_sensors")
+        self.inner = QuadController(world)  # the UAVs' attitude loops, on the setpoints their position loops send
+        for i, k in enumerate(world.air):
+            self.subscribe(robot_topic(world.names[k], "cmd_thrust"), lambda m, i=i: self._on_thrust(i, m))
+        if len(world.air):
+            self.timer(sim.period_steps(sim.uav_position_rate_hz), PHASES["uav_sense"],
+                       lambda: self._serve(world.air), "uav_sensors")
+            self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], self.inner.update_attitude)
+
+    def _serve(self, units: np.ndarray) -> None:
+        header = self.header()
+        for m in sensor_msgs(self.world, units, self.world.gps_xy(), header):
+            self._sensors[m.robot].publish(m)
+
+    def _on_wheels(self, i: int, m: Any) -> None:
+        v = np.asarray(m.velocity, np.float64)
+        if v.shape != (2,) or not np.isfinite(v).all():
+            raise BadMessage(f"a wheel command for {m.robot} of {list(m.velocity)}; expected 2 finite rad/s")
+        self._wheels[i] = v
+        self.world.set_wheels(self._wheels)
+
+    def _on_thrust(self, i: int, m: Any) -> None:
+        f = np.asarray(m.force, np.float64)
+        if f.shape != (3,) or not np.isfinite(f).all() or not math.isfinite(m.yaw):
+            raise BadMessage(f"a thrust setpoint for {m.robot} of {list(m.force)}, yaw {m.yaw}; expected finite "
+                             "numbers")
+        self.inner.f_des[i] = f
+        self.inner.yaw_des[i] = m.yaw
 
     def _disable(self, k: int) -> None:
         if self.world.enabled[k]:
@@ -122,14 +164,33 @@ class ControllerNode(Node):
             self.subscribe(robot_topic(n, "disable"), lambda m, i=i: self._disable(i, m))
             self.subscribe(robot_topic(n, "heartbeat"), lambda m, i=i: self._heartbeat(i, m))
         sim = controller.sim
+        bodies = controller.world
+        #: whether the controller runs apart from the physics (over :class:`RemoteBodies`)
+        self.remote = isinstance(bodies, RemoteBodies)
+        if self.remote:
+            for n in controller.names:
+                self.subscribe(robot_topic(n, "sensors"), self._on_sensors)
+            if isinstance(controller, GroundController):
+                wheels = [self.publisher(robot_topic(bodies.names[k], "cmd_wheels")) for k in bodies.ground]
+                bodies.send_wheels = lambda i, om: wheels[i].publish(wheels[i]._cls(
+                    header=self.header(), robot=bodies.names[bodies.ground[i]], velocity=om.tolist()))
+            else:
+                self._thrust = [self.publisher(robot_topic(n, "cmd_thrust")) for n in controller.names]
         if isinstance(controller, GroundController):
             self.timer(sim.period_steps(sim.ground_rate_hz), PHASES["ground"], self._ground)
         elif isinstance(controller, QuadController):
             self.timer(sim.period_steps(sim.uav_position_rate_hz), PHASES["uav_position"], self._quad_position)
-            self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], controller.update_attitude)
+            if not self.remote:
+                self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], controller.update_attitude)
         every = status_period if status_period is not None else sim.period_steps(STATUS_RATE_HZ)
         self.timer(every, PHASES["frame"], lambda: self.publish_status(every=True), "status")
         self.publish_status(every=True)
+
+    def _on_sensors(self, m: Any) -> None:
+        try:
+            self.controller.world.on_sensors(m)
+        except ValueError as e:
+            raise BadMessage(str(e)) from None
 
     def _heartbeat(self, i: int, m: Any) -> None:
         if m.robot != self.controller.names[i]:
@@ -202,7 +263,14 @@ class ControllerNode(Node):
 
     def _quad_position(self) -> None:
         self._watch_link()
-        self.controller.update_position()
+        c = self.controller
+        c.update_position()
+        if self.remote:
+            header = self.header()
+            for i, pub in enumerate(self._thrust):
+                if c.enabled[i]:
+                    pub.publish(pub._cls(header=header, robot=c.names[i], force=c.f_des[i].tolist(),
+                                         yaw=float(c.yaw_des[i])))
         self.publish_status()
 
     def publish_status(self, every: bool = False) -> None:

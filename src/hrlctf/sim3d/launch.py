@@ -105,6 +105,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     from ..nodes.node import Clock, ticks_to_next
     from ..nodes.topics import GAME
     from . import wire
+    from .bodies import RemoteBodies
     from .controllers import GroundController, QuadController
     from .emulator import CTFEmulator
     from .graph import ControllerNode, EmulatorNode, PlannerNode, WorldNode
@@ -122,18 +123,26 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         grid = FieldGrid(sim, *state.shape)
         nodes.append(EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim)))
     world = None
-    if "world" in proc.nodes or "planner" in proc.nodes:
+    if {"world", "controllers", "planner"} & set(proc.nodes):
         fm = _latched(bus, GAME["/ctf/map"], timeout, name)
         snap = _latched(bus, GAME["/ctf/state"], timeout, name)
         _alone(bus, name)
         mirror = wire.mirror_state(fm)
         wire.apply_snapshot(mirror, snap)
+    beside = "world" in proc.nodes and "controllers" in proc.nodes  # the controllers drive the physics directly
     if "world" in proc.nodes:
         world = World(game, sim, mirror.obstacles[0], mirror.territory[0], mirror.flags[0], mirror.pos[0], seed=seed)
         if world.names != list(fm.robots):
             raise LaunchError(f"{name}: the world's robots {world.names} are not the map's {list(fm.robots)}")
-        nodes.append(WorldNode(bus, clock, world))
-        for c, label in ((GroundController(world), "ground_controllers"), (QuadController(world), "uav_controllers")):
+        nodes.append(WorldNode(bus, clock, world, serve=not beside))
+    if "controllers" in proc.nodes:
+        if beside:
+            bodies: Any = world
+        else:  # apart from the physics: sensors and commands over topics, constants from a world never stepped
+            spawn = World(game, sim, mirror.obstacles[0], mirror.territory[0], mirror.flags[0], mirror.pos[0],
+                          seed=seed, offscreen=(64, 64))
+            bodies = RemoteBodies(spawn, lambda: clock.time)
+        for c, label in ((GroundController(bodies), "ground_controllers"), (QuadController(bodies), "uav_controllers")):
             if len(c):
                 nodes.append(ControllerNode(bus, clock, c, label))
     if "planner" in proc.nodes:

@@ -60,8 +60,8 @@ __all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "Re
            "load_launch",
            "launch_overrides", "DEFAULT_PROCESSES"]
 
-#: The nodes a process may run. ``controllers`` are every robot's controllers; they drive the physics in process,
-#: so they run where the world runs.
+#: The nodes a process may run. ``controllers`` are every robot's controllers: in the world's process they drive the
+#: physics directly; in another they read the sensors and send commands over topics (:mod:`hrlctf.sim3d.bodies`).
 NODES = ("world", "controllers", "emulator", "planner")
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,30}$")
 
@@ -170,9 +170,6 @@ class LaunchConfig:
             require(placed.count(n) == 1, f"node {n!r}", "placed in exactly one [[process]]",
                     f"{placed.count(n)} processes")
         home = {n: p.name for p in self.process for n in p.nodes}
-        require(home["controllers"] == home["world"], "node 'controllers'",
-                f"the process of the world ({home['world']!r}): the controllers drive its physics directly",
-                home["controllers"])
         require(self.transport.kind == "inproc" or self.sim.links.perfect, "sim.links",
                 "a perfect link (all zero) with transport.kind = 'dds': the link model impairs the in-process bus; "
                 "over DDS the network is the link", to_dict(self.sim.links))

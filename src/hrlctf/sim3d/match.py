@@ -40,6 +40,7 @@ from ..nodes.node import Clock, Lockstep, Node, Timer
 from .config import SimConfig
 from .controllers import GroundController, QuadController
 from .emulator import CTFEmulator
+from .bodies import RemoteBodies
 from .graph import PHASES, ControllerNode, EmulatorNode, PlannerNode, WorldNode
 from .messages import Fault, GameEvent, Outcome
 from .planner import Planner, mount_policy
@@ -88,13 +89,14 @@ class Sim3DMatch:
     ``state`` (one game, e.g. from :func:`hrlctf.game.engine.state_from_positions`) is given. The policies are
     seeded with ``seeds`` (blue, red), by default :func:`policy_seeds` of the game seed. With ``record``, every
     message of the graph goes to that MCAP file (:class:`~hrlctf.nodes.record.McapRecorder`), complete when
-    :meth:`run` (or :meth:`close`) returns.
+    :meth:`run` (or :meth:`close`) returns. With ``remote`` the controllers read their robots' sensors and drive
+    them over topics (:mod:`hrlctf.sim3d.bodies`), as they do from a process of their own; the match is the same.
     """
 
     def __init__(self, cfg: GameConfig, blue: Any, red: Any, seed: int = 0, sim: SimConfig | None = None,
                  pool: MapBank | None = None, engine: Engine | None = None, offscreen: tuple[int, int] = (1280, 1280),
                  state: GameState | None = None, seeds: tuple[int, int] | None = None,
-                 record: str | Path | None = None):
+                 record: str | Path | None = None, remote: bool = False):
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**62:
             raise ValueError(f"seed = {seed!r} is not allowed; expected an integer in 0..2**62-1")
         self.cfg = cfg
@@ -111,12 +113,18 @@ class Sim3DMatch:
                            seed=self.seed, offscreen=offscreen)
         w = self.world
         self.emulator = CTFEmulator(self.engine, state, w.grid, w.names, self.sim)
-        self.ground = GroundController(w)
-        self.quads = QuadController(w)
+        self.clock = Clock(self.sim.physics_dt)
+        self.remote = bool(remote)
+        if self.remote:  # the controllers drive the robots over topics, as from a process of their own
+            spawn = World(cfg, self.sim, state.obstacles[0], state.territory[0], state.flags[0], state.pos[0],
+                          seed=self.seed, offscreen=(64, 64))
+            bodies = RemoteBodies(spawn, lambda: self.clock.time)
+            self.ground, self.quads = GroundController(bodies), QuadController(bodies)
+        else:
+            self.ground, self.quads = GroundController(w), QuadController(w)
         policies = [mount_policy(blue, cfg, 0), mount_policy(red, cfg, 1)]
         self.planner = Planner(self.engine, policies, w.grid, w.names, self.sim)
         # the node graph on the in-process bus (graph.py): the components talk only in messages
-        self.clock = Clock(self.sim.physics_dt)
         #: the radio's model (None: a perfect link); its ``counts`` say what it did
         self.link_model = None if self.sim.links.perfect else LinkModel(self.sim.links, self.sim.physics_dt)
         self.bus = InprocBus(link=self.link_model, clock=self.clock)
@@ -127,7 +135,7 @@ class Sim3DMatch:
             self.recorder = McapRecorder(record)
             self.recorder.attach(self.bus)
         bus, clock = self.bus, self.clock
-        self.world_node = WorldNode(bus, clock, w)
+        self.world_node = WorldNode(bus, clock, w, serve=self.remote)
         self.nodes: list[Node] = [self.world_node]
         self.nodes += [ControllerNode(bus, clock, c, name) for c, name in
                        ((self.ground, "ground_controllers"), (self.quads, "uav_controllers")) if len(c)]
