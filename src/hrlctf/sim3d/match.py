@@ -37,10 +37,10 @@ from ..game.state import GameState, StepResult
 from ..nodes.bus import InprocBus
 from ..nodes.links import LinkModel
 from ..nodes.node import Clock, Lockstep, Node, Timer
+from .bodies import RemoteBodies
 from .config import SimConfig
 from .controllers import GroundController, QuadController
 from .emulator import CTFEmulator
-from .bodies import RemoteBodies
 from .graph import PHASES, ControllerNode, EmulatorNode, PlannerNode, WorldNode
 from .messages import Fault, GameEvent, Outcome
 from .planner import Planner, mount_policy
