@@ -84,8 +84,8 @@ def test_overrides_and_toml_presets(tmp_path):
         GameConfig(blue=TeamConfig(n_ground=0, n_air=0))
 
 
-@pytest.mark.parametrize("path", sorted(p for p in CONFIGS.glob("*.toml") if not p.name.startswith("launch-")),
-                         ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted(p for p in CONFIGS.glob("*.toml")
+                                        if not p.name.startswith(("launch-", "hitl-"))), ids=lambda p: p.name)
 def test_shipped_example_configs_load(path):
     """``train-*.toml`` are training configs; every other shipped config but the launch files (``launch-*.toml``,
     tests/sim3d/test_sim3d_launch.py) is a game config. Both kinds load as a training config (``hrlctf train

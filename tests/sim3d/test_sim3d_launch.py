@@ -54,7 +54,7 @@ def domains(worker_id: str):
 
 
 @pytest.mark.parametrize(("data", "words"), [
-    ({"gamez": {}}, ["unknown key 'gamez'", "allowed tables: game, match, process, record, sim, transport"]),
+    ({"gamez": {}}, ["unknown key 'gamez'", "allowed tables: game, hitl, match, process, record, sim, transport"]),
     ({"record": {"path": "x.bag"}}, ["record.path = 'x.bag' is not allowed", "ending in .mcap"]),
     ({"match": {"clock": "wallclock"}}, ["match.clock = 'wallclock' is not allowed", "'lockstep' or 'realtime'"]),
     ({"match": {"rtf": 0.0}}, ["match.rtf", "0.01..100"]),

@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim3d.add_sim3d_eval(sub, parent)
     sim3d.add_sim3d_finetune(sub)
     nodes.add_launch(sub)
+    nodes.add_hitl(sub)
     nodes.add_node(sub)
     nodes.add_topics(sub)
     nodes.add_echo(sub)

@@ -12,7 +12,7 @@ from typing import Any
 from . import options as opt
 from .extras import has_module, install_hint
 
-__all__ = ["add_launch", "add_node", "add_topics", "add_echo"]
+__all__ = ["add_launch", "add_hitl", "add_node", "add_topics", "add_echo"]
 
 Subparsers = Any
 
@@ -78,6 +78,40 @@ def _cmd_launch(args: argparse.Namespace) -> int:
         return 2
     except LaunchError as e:
         print(f"hrlctf launch: error: {e}", file=sys.stderr)
+        return 1
+    _summary(out, cfg)
+    return 0
+
+
+def add_hitl(sub: Subparsers) -> None:
+    """``hrlctf hitl``."""
+    p = sub.add_parser(
+        "hitl", help="play a launch file's match with base, robots and simulator in network namespaces, the radio "
+                     "lossy (Linux, root)",
+        description="Hardware in the loop on one machine: the base's processes (emulator, planner), the robots' "
+                    "controllers and the world each in a network namespace of their own, joined by a switch; the "
+                    "link between base and robots loses hitl.loss of the packets each way and nothing passes "
+                    "during hitl.cuts (simulated seconds). Needs root, iproute2 and nftables; the namespaces are "
+                    "removed at the end (and stale ones at the start). See docs/nodes.md.",
+        epilog="example: sudo hrlctf hitl configs/hitl-thesis.toml --set hitl.loss=0.1",
+    )
+    p.add_argument("file", metavar="FILE.toml", help="the launch file (controllers in a [[process]] of their own)")
+    _launch_args(p)
+    p.set_defaults(func=_cmd_hitl)
+
+
+def _cmd_hitl(args: argparse.Namespace) -> int:
+    from ..sim3d.hitl import hitl
+    from ..sim3d.launch import LaunchError
+
+    try:
+        cfg = _load(args)
+        out = hitl(cfg, timeout=args.timeout, log=lambda s: print(s, file=sys.stderr))
+    except _Missing as e:
+        print(f"hrlctf hitl: error: {e}", file=sys.stderr)
+        return 2
+    except LaunchError as e:
+        print(f"hrlctf hitl: error: {e}", file=sys.stderr)
         return 1
     _summary(out, cfg)
     return 0

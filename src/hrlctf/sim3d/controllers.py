@@ -18,7 +18,8 @@ A waypoint is *reached* within ``sim.waypoint_tolerance`` cells (UAVs also withi
 slower than 0.5 m/s); a robot is *stalled* when it has made no progress towards an unreached waypoint for
 ``sim.stall_time`` seconds. A robot told to :meth:`~_Base.hold` (it lost the base) keeps its waypoint but stays
 where it is (a rover stops, a UAV hovers) until the next waypoint or :meth:`~_Base.resume`; holding, it makes no
-progress, so it is reported stalled after ``sim.stall_time``.
+progress, so it is reported stalled after ``sim.stall_time``. A holding rover brakes (its wheels stop); a holding
+UAV flies back to where it was told to hold and hovers there.
 """
 
 from __future__ import annotations
@@ -229,7 +230,7 @@ class GroundController(_Base):
         v = np.where(np.abs(err) > self.turn_in_place, 0.0, v)
         v = np.where(backwards, -np.abs(v), v)
         om = np.clip(self.k_heading * err, -self.sim.ground_max_turn, self.sim.ground_max_turn)
-        stop = (dist < 0.4 * tol) | ~has | ~self.enabled  # near the centre: brake (the wheels hold it)
+        stop = (dist < 0.4 * tol) | ~has | ~self.enabled | self.holding  # near the centre or holding: brake
         v[stop] = 0.0
         om[stop] = 0.0
         half = 0.5 * w.wheel_track

@@ -384,6 +384,8 @@ class EmulatorNode(Node):
                 self._events.publish(wire.event_msg(m))
 
     def _close(self, m: Any) -> None:
+        if m.decision == self.decision - 1:  # the one just closed, asked again (its result was on the way): done
+            return
         if m.decision != self.decision:
             raise BadMessage(f"DecisionClose for decision {m.decision}; decision {self.decision} is open")
         self.close()
@@ -418,6 +420,7 @@ class PlannerNode(Node):
         self.state = None
         self.decision = 0
         self.closed = 0
+        self._asked = 0  # the decisions whose close was asked for
         self.done = False
         names = planner.names
         self._wp = {n: self.publisher(robot_topic(n, "waypoint")) for n in names}
@@ -521,5 +524,6 @@ class PlannerNode(Node):
             return
         due = self.planner.due([self._statuses[n] for n in self._order], self.state, self.clock.time)
         self._flush_faults()
-        if due:
+        if due and self._asked < self.decision:  # once: the answer may take a while over a network
+            self._asked = self.decision
             self._close_pub.publish(self._close_pub._cls(header=self.header(), decision=self.decision - 1))

@@ -178,7 +178,10 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     periods = sorted({tm.period for tm in co.timers} | {p for (p, _) in co.remote_timers})
     phases = sorted({(tm.phase, tm.period) for tm in co.timers} | {(ph, p) for (p, ph) in co.remote_timers})
     max_ticks = int(sim.max_sim_time(game.max_steps) * 1e9) // clock.dt_ns
-    late = co.run_realtime(lambda: bool(outcome), cfg.match.rtf, max_ticks) if cfg.match.clock == "realtime" else 0
+    late = 0
+    if cfg.match.clock == "realtime":  # when simulated time starts, for a tool that acts at simulated times (hitl)
+        print(f"realtime clock: {clock.time:.6f} s at monotonic {time.monotonic():.6f}", file=sys.stderr, flush=True)
+        late = co.run_realtime(lambda: bool(outcome), cfg.match.rtf, max_ticks)
     while not outcome:
         n = clock.ticks
         if n > max_ticks:
@@ -203,9 +206,13 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
                    tuple(m.ground_left), int(m.faults))
 
 
-def _preexec(cfg: LaunchConfig, children: dict[str, subprocess.Popen]) -> Callable[[], None]:
+def _preexec(cfg: LaunchConfig, children: dict[str, subprocess.Popen],
+             place: Callable[[str, Callable[[], None]], Callable[[], None]] | None = None, name: str = ""
+             ) -> Callable[[], None]:
     """The child's ``preexec_fn``: die with the parent, and (``transport.isolate``) the graph's network namespace:
-    the first child makes it, the others join it."""
+    the first child makes it, the others join it; with ``place``, ``place(process name, then)`` moves it."""
+    if place is not None:
+        return place(name, _pdeathsig)
     if not cfg.transport.isolate:
         return _pdeathsig
     from ..nodes import netns
@@ -222,9 +229,13 @@ def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
         pass
 
 
-def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] | None = None) -> Outcome:
+def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] | None = None,
+           place: Callable[[str, Callable[[], None]], Callable[[], None]] | None = None,
+           watch: Callable[[dict[str, Any]], None] | None = None) -> Outcome:
     """Run the match of ``cfg``: in this process (``transport.kind = "inproc"``) or one child per
-    ``[[process]]`` over DDS. Returns the :class:`Outcome` (raises :class:`LaunchError` naming a failed process)."""
+    ``[[process]]`` over DDS. Returns the :class:`Outcome` (raises :class:`LaunchError` naming a failed process).
+    ``place(process name, then)`` gives a child's ``preexec_fn`` (e.g. a network namespace of its own; it must run
+    ``then``); ``watch(stderr files by process)`` is called while the match runs."""
     if cfg.transport.kind == "inproc":
         from .match import Sim3DMatch
 
@@ -261,7 +272,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 children[p.name] = subprocess.Popen(
                     [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout)],
                     stdout=outs[p.name], stderr=errs[p.name], text=True, start_new_session=True,
-                    preexec_fn=_preexec(cfg, children))
+                    preexec_fn=_preexec(cfg, children, place, p.name))
                 if log is not None:
                     log(f"started {p.name} ({', '.join(p.nodes)}), pid {children[p.name].pid}")
             coord = cfg.process_of("world").name
@@ -278,6 +289,8 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                     break
                 if time.monotonic() > end:
                     raise LaunchError(f"the match did not finish within {limit:.0f} s")
+                if watch is not None:
+                    watch(errs)
                 time.sleep(0.05)
             outs[coord].seek(0)
             data = json.loads(outs[coord].read().strip().splitlines()[-1])

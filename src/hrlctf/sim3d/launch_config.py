@@ -30,6 +30,10 @@ A launch file is TOML in the style of the other configs::
     [record]
     path = "match.mcap"     # every message, recorded by the world's process (MCAP, ROS 2 schemas, CDR)
 
+    [hitl]                  # hrlctf hitl only: the processes in network namespaces, the radio lossy
+    loss = 0.01             # share of packets lost between base and robots, each way
+    cuts = [[10, 3]]        # nothing passes from 10 s to 13 s of simulated time
+
 :func:`load_launch` reads and validates it (a :class:`~hrlctf.game.config.ConfigError` names the key and the
 allowed values); :func:`launch_overrides` applies ``key=value`` overrides (``match.seed=3``).
 """
@@ -56,7 +60,8 @@ from ..game.config import (
 )
 from .config import SimConfig
 
-__all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "RecordSettings", "LaunchConfig",
+__all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "RecordSettings", "HitlSettings",
+           "LaunchConfig",
            "load_launch",
            "launch_overrides", "DEFAULT_PROCESSES"]
 
@@ -145,6 +150,33 @@ class RecordSettings:
                 self.path)
 
 
+@dataclass(frozen=True)
+class HitlSettings:
+    """``hrlctf hitl``: the processes in network namespaces (:mod:`hrlctf.sim3d.hitl`). ``loss``: the share of the
+    packets lost between the base (emulator, planner) and the robots' controllers, each way; ``cuts``: (start,
+    seconds) of simulated time during which nothing passes between them; ``prefix`` and ``subnet`` name the
+    namespaces (``<prefix>_base``, ``_sim``, ``_robots``, ``_net``) and number their addresses."""
+
+    loss: float = 0.0
+    cuts: tuple[tuple[float, ...], ...] = ()
+    prefix: str = "hrl"
+    subnet: str = "10.77.0"
+
+    def __post_init__(self) -> None:
+        check_types(self, "hitl")
+        require(0.0 <= self.loss <= 1.0, "hitl.loss", "a share in 0..1 (0.01 is 1 %), in whole per cent", self.loss)
+        end = 0.0
+        for i, c in enumerate(self.cuts):
+            require(len(c) == 2 and c[0] >= end and c[1] > 0, f"hitl.cuts[{i}]",
+                    f"[start, seconds] with start >= {end:g} (after the cut before) and seconds > 0", list(c))
+            end = c[0] + c[1]
+        require(bool(re.match(r"^[a-z][a-z0-9]{0,4}$", self.prefix)), "hitl.prefix",
+                "at most 5 lower-case letters and digits", self.prefix)
+        require(bool(re.match(r"^(\d{1,3})\.(\d{1,3})\.(\d{1,3})$", self.subnet))
+                and all(int(x) < 256 for x in self.subnet.split(".")), "hitl.subnet",
+                "three octets such as 10.77.0", self.subnet)
+
+
 DEFAULT_PROCESSES = (ProcessSettings("sim", ("world", "controllers")), ProcessSettings("emulator", ("emulator",)),
                      ProcessSettings("planner", ("planner",)))
 
@@ -159,6 +191,7 @@ class LaunchConfig:
     transport: TransportSettings = field(default_factory=TransportSettings)
     process: tuple[ProcessSettings, ...] = DEFAULT_PROCESSES
     record: RecordSettings = field(default_factory=RecordSettings)
+    hitl: HitlSettings = field(default_factory=HitlSettings)
 
     def __post_init__(self) -> None:
         names = [p.name for p in self.process]
@@ -214,7 +247,8 @@ def load_launch(path: str | Path | None = None, overrides: list[str] | tuple[str
         kw["game"] = _game(data["game"])
     if "sim" in data:
         kw["sim"] = from_dict(SimConfig, data["sim"], prefix="sim")
-    for key, cls in (("match", MatchSettings), ("transport", TransportSettings), ("record", RecordSettings)):
+    for key, cls in (("match", MatchSettings), ("transport", TransportSettings), ("record", RecordSettings),
+                     ("hitl", HitlSettings)):
         if key in data:
             kw[key] = from_dict(cls, data[key], prefix=key)
     if "process" in data:
@@ -231,9 +265,9 @@ def launch_overrides(cfg: LaunchConfig, overrides: list[str] | tuple[str, ...]) 
     out = cfg
     for item in overrides:
         head = item.split("=", 1)[0].split(".", 1)
-        if len(head) != 2 or head[0] not in ("game", "sim", "match", "transport", "record"):
+        if len(head) != 2 or head[0] not in ("game", "sim", "match", "transport", "record", "hitl"):
             raise ConfigError(f"override {item!r} is not allowed; expected game.KEY=VALUE, sim.KEY=VALUE, "
-                              "match.KEY=VALUE, transport.KEY=VALUE or record.path=FILE.mcap")
+                              "match.KEY=VALUE, transport.KEY=VALUE, hitl.KEY=VALUE or record.path=FILE.mcap")
         table = getattr(out, head[0])
         try:
             new = apply_overrides(table, [item.split(".", 1)[1]])

@@ -1,0 +1,110 @@
+"""``hrlctf hitl``: a launch file's processes in network namespaces of their own, the radio between base and
+robots lossy and cut (thesis §3.4.6, §3.5.4: controllers on other machines over WiFi).
+
+Three hosts on one switch (:class:`~hrlctf.nodes.testbed.Testbed`): ``base`` runs the emulator and the planner
+(the thesis's base station), ``robots`` the robots' controllers, ``sim`` the world (the physics, and the UAVs'
+attitude loops, which on a real UAV run on its flight controller). Only the link between base and robots is
+impaired: ``hitl.loss`` of the packets each way, and nothing at all during each of ``hitl.cuts`` (simulated
+seconds; the cuts are timed from the moment the world's realtime clock starts). Cyclone DDS in every process
+binds the namespace's one interface and finds the others by unicast, without multicast: the project's answer
+to the thesis's overlay subnet. Loss lands on DDS's reliable retransmission first and on the waypoint protocol
+after it (waypoints sent again under their number, the heartbeat and hold, docs/nodes.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import time
+from collections.abc import Callable
+from typing import Any
+
+from ..game.config import ConfigError
+from ..nodes.testbed import IFACE, Testbed, TestbedError, missing
+from .launch import LaunchError, launch
+from .launch_config import LaunchConfig
+from .messages import Outcome
+
+__all__ = ["HOSTS", "hosts_of", "hitl"]
+
+#: The hosts of a hardware-in-the-loop run, in address order.
+HOSTS = ("base", "sim", "robots")
+_START = re.compile(r"realtime clock: ([\d.]+) s at monotonic ([\d.]+)")
+
+
+def hosts_of(cfg: LaunchConfig) -> dict[str, str]:
+    """Process name -> host: the world's process on ``sim``, the controllers' on ``robots``, the rest on
+    ``base``; a :class:`ConfigError` when the grouping cannot be split so."""
+    world, ctrl = cfg.process_of("world").name, cfg.process_of("controllers").name
+    if world == ctrl:
+        raise ConfigError(f"process {world!r} runs the world and the controllers; hrlctf hitl needs the controllers "
+                          "in a [[process]] of their own (the robots' host)")
+    for node in ("emulator", "planner"):
+        p = cfg.process_of(node).name
+        if p in (world, ctrl):
+            raise ConfigError(f"node {node!r} is in process {p!r} with the {'world' if p == world else 'controllers'}"
+                              "; hrlctf hitl needs it in a process of the base (not the world's or the controllers')")
+    outside = [p.name for p in cfg.process if p.outside]
+    if outside:
+        raise ConfigError(f"process {outside[0]!r} is outside; hrlctf hitl starts every process in its namespace")
+    return {p.name: "sim" if p.name == world else "robots" if p.name == ctrl else "base" for p in cfg.process}
+
+
+def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] | None = None,
+         on_testbed: Callable[[Testbed], None] | None = None) -> Outcome:
+    """Play the match of ``cfg`` with its processes in network namespaces (see the module docstring); the
+    namespaces are removed when it returns. ``on_testbed(testbed)`` is called once they are up."""
+    why = missing()
+    if why is not None:
+        raise LaunchError(f"hrlctf hitl: {why}")
+    if cfg.transport.kind != "dds" or cfg.transport.isolate:
+        raise ConfigError("hrlctf hitl needs transport.kind = 'dds' and transport.isolate = false (it makes the "
+                          "namespaces itself)")
+    home = hosts_of(cfg)
+    h = cfg.hitl
+    try:
+        bed = Testbed(list(HOSTS), prefix=h.prefix, subnet=h.subnet)
+    except TestbedError as e:
+        raise LaunchError(str(e)) from None
+    with bed:
+        run = dataclasses.replace(cfg, transport=dataclasses.replace(
+            cfg.transport, interface=IFACE, peers=tuple(bed.address[x] for x in HOSTS)))
+        if h.loss:
+            bed.impair("robots", "base", h.loss)
+        if log is not None:
+            log(f"namespaces {', '.join(bed.namespace(x) + ' ' + bed.address[x] for x in HOSTS)}; "
+                f"loss {h.loss:.0%} each way between base and robots")
+        if on_testbed is not None:
+            on_testbed(bed)
+        cuts = _Cuts(bed, h.cuts, cfg.match.rtf, cfg.process_of("world").name, log) if h.cuts else None
+        return launch(run, timeout, log, place=lambda name, then: bed.enter(home[name], then),
+                      watch=cuts.watch if cuts is not None else None)
+
+
+class _Cuts:
+    """Cuts the base-robots link at its simulated times, once the world's clock has started."""
+
+    def __init__(self, bed: Testbed, cuts: tuple[tuple[float, ...], ...], rtf: float, world: str,
+                 log: Callable[[str], None] | None):
+        self.bed, self.rtf, self.world, self.log = bed, rtf, world, log
+        self.todo = [(s, "cut") for s, _ in cuts] + [(s + d, "restore") for s, d in cuts]
+        self.todo.sort()
+        self.start: float | None = None  # monotonic time of simulated second 0
+
+    def watch(self, errs: dict[str, Any]) -> None:
+        if self.start is None:
+            f = errs.get(self.world)
+            if f is None:
+                return
+            f.flush()
+            with open(f.name) as r:
+                m = _START.search(r.read())
+            if m is None:
+                return
+            self.start = float(m.group(2)) - float(m.group(1)) / self.rtf
+        now = time.monotonic()
+        while self.todo and self.start + self.todo[0][0] / self.rtf <= now:
+            t, what = self.todo.pop(0)
+            (self.bed.cut if what == "cut" else self.bed.restore)("robots", "base")
+            if self.log is not None:
+                self.log(f"{what} the link between base and robots at {t:g} s simulated")

@@ -1,0 +1,102 @@
+"""``hrlctf hitl``: base, robots and world in network namespaces of their own, the radio between base and robots
+lossy and cut. The match completes, every robot holds within link_timeout + 1 s of the cut and is reported,
+and nothing of the graph reaches the host's network. Needs root, iproute2 and nftables (skips otherwise)."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+pytest.importorskip("mujoco", reason="the sim3d extra is not installed (pip install -e '.[sim3d]')")
+pytest.importorskip("cyclonedds", reason="the nodes extra is not installed (pip install -e '.[nodes]')")
+
+from hrlctf.game.config import ConfigError  # noqa: E402
+from hrlctf.nodes.testbed import missing  # noqa: E402
+from hrlctf.sim3d.config import SimConfig  # noqa: E402
+from hrlctf.sim3d.hitl import hosts_of  # noqa: E402
+from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLE = ROOT / "configs" / "hitl-thesis.toml"
+DOMAIN = 118  # this file's own (test_dds 100-101, distributed 110-111, launch 120-199)
+
+
+def _messages(path: Path, topics: list[str]) -> list[tuple[str, float, object]]:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(ch.topic, m.header.stamp.sec + m.header.stamp.nanosec / 1e9, m)
+                for _, ch, _, m in r.iter_decoded_messages(topics=topics)]
+
+
+@pytest.mark.skipif(missing() is not None, reason=f"no network namespaces here: {missing()}")
+def test_a_match_over_a_lossy_cut_radio_completes_and_the_robots_hold_while_cut(tmp_path):
+    from hrlctf.nodes.discovery import discover
+
+    record = tmp_path / "hitl.mcap"
+    start, length = 4.0, 3.0
+    heard: list = []
+    listen = threading.Thread(target=lambda: heard.extend(discover(DOMAIN, 12.0)))  # the host's own network
+    listen.start()
+    proc = subprocess.run(
+        [sys.executable, "-m", "hrlctf.cli", "hitl", str(EXAMPLE), "--set", "game.max_steps=6", "--set", "match.seed=1",
+         "--set", "match.rtf=1", "--set", "hitl.loss=0.1", "--set", f"hitl.cuts=[[{start}, {length}]]",
+         "--set", "hitl.prefix=hrlh", "--set", "hitl.subnet=10.79.0", "--set", f"transport.domain={DOMAIN}",
+         "--set", f"record.path={record}"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    listen.join()
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "cut the link between base and robots at 4 s simulated" in proc.stderr
+    assert "loss 10% each way between base and robots" in proc.stderr
+    assert "simulated" in proc.stdout and "real-time factor" in proc.stdout
+    assert heard == []  # nothing of the graph on the host's loopback
+    names = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert "hrlh_" not in names  # the namespaces are gone
+
+    sim = SimConfig()
+    robots = [f"{r}_g{i}" for r in ("blue", "red") for i in range(4)]
+    msgs = _messages(record, ["/ctf/faults", "/ctf/decision/result", *[f"/{r}/gps/fix" for r in robots],
+                              *[f"/{r}/waypoint_ack" for r in robots]])
+    links: dict[str, float] = {}  # each robot's first hold after the cut began (a loaded machine may starve the
+    for topic, t, m in msgs:       # base of CPU for 2 s later on: a hold then is right, and not this test's)
+        if topic == "/ctf/faults" and m.kind == "link" and t >= start:
+            links.setdefault(m.robot, t)
+    dead = {m.robot for topic, _, m in msgs if topic == "/ctf/faults" and m.kind == "bad_message"}
+    assert len(links) >= 6 and not dead, links  # (a robot killed before the cut has nothing to lose)
+    # each hold from the cut, within link_timeout + 0.5 s of it, + 0.5 s for the processes' clocks, which follow
+    # /clock and drift apart by that much when the machine is loaded (measured 2.1 s idle, 2.6 s beside a match)
+    for robot, t in links.items():
+        assert start <= t <= start + sim.link_timeout + 1.0, (robot, t)
+    for robot, t in links.items():  # held: a rover stands until it hears a waypoint again (its next answer)
+        back = min([s for topic, s, _ in msgs if topic == f"/{robot}/waypoint_ack" and s > t], default=math.inf)
+        track = [(m.latitude, m.longitude) for topic, s, m in msgs
+                 if topic == f"/{robot}/gps/fix" and t + 0.5 <= s <= min(back, start + length)]
+        assert len(track) >= 3, (robot, t, back)
+        c = math.cos(math.radians(sim.lat0))
+        moved = max(math.hypot((a - track[0][0]) * 111_320, (b - track[0][1]) * 111_320 * c) for a, b in track)
+        assert moved < 0.05, (robot, moved)
+    results = [t for topic, t, _ in msgs if topic == "/ctf/decision/result"]
+    assert len(results) == 6 and results[-1] > start + length  # the match went on after the cut
+
+
+def test_hitl_needs_the_controllers_and_the_base_apart(tmp_path):
+    with pytest.raises(ConfigError, match="needs the controllers in a \\[\\[process\\]\\] of their own"):
+        hosts_of(load_launch())
+    data = {"match": {"clock": "realtime"}, "process": [
+        {"name": "sim", "nodes": ["world", "emulator"]}, {"name": "robots", "nodes": ["controllers"]},
+        {"name": "planner", "nodes": ["planner"]}]}
+    with pytest.raises(ConfigError, match="node 'emulator' is in process 'sim' with the world"):
+        hosts_of(load_launch(data=data))
+    assert hosts_of(load_launch(EXAMPLE)) == {"sim": "sim", "robots": "robots", "emulator": "base", "planner": "base"}
+    with pytest.raises(ConfigError, match=r"hitl.cuts\[1\]"):
+        load_launch(EXAMPLE, ["hitl.cuts=[[10, 3], [11, 2]]"])
+    with pytest.raises(ConfigError, match="hitl.loss"):
+        load_launch(EXAMPLE, ["hitl.loss=2"])
