@@ -96,6 +96,10 @@ def test_hitl_needs_the_controllers_and_the_base_apart(tmp_path):
     with pytest.raises(ConfigError, match="node 'emulator' is in process 'sim' with the world"):
         hosts_of(load_launch(data=data))
     assert hosts_of(load_launch(EXAMPLE)) == {"sim": "sim", "robots": "robots", "emulator": "base", "planner": "base"}
+    data = {"match": {"clock": "realtime"}, "process": [
+        {"name": "sim", "nodes": ["world"]}, {"name": "rest", "nodes": ["controllers"]},
+        {"name": "g0", "nodes": ["controller:blue_g0"]}, {"name": "base", "nodes": ["emulator", "planner"]}]}
+    assert hosts_of(load_launch(data=data)) == {"sim": "sim", "rest": "robot0", "g0": "robot1", "base": "base"}
     with pytest.raises(ConfigError, match=r"hitl.cuts\[1\]"):
         load_launch(EXAMPLE, ["hitl.cuts=[[10, 3], [11, 2]]"])
     with pytest.raises(ConfigError, match="hitl.loss"):

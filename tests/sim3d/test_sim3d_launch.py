@@ -67,6 +67,18 @@ def domains(worker_id: str):
     ({"process": [{"name": "all", "nodes": ["world", "controllers", "emulator", "planner", "radio"]}]},
      ["process 'all' nodes", "world, controllers, emulator, planner", "radio"]),
     ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator"]}]}, ["node 'planner'", "exactly one"]),
+    ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner", "controllers"]},
+                  {"name": "b", "nodes": ["controller:blue_g9"]}]},
+     ["node 'controller:blue_g9'", "a robot of the game: blue_g0, blue_g1"]),
+    ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner"]},
+                  {"name": "b", "nodes": ["controller:blue_g0"]}]},
+     ["node 'controllers'", "robots without a process of their own (blue_g1, blue_g2"]),
+    ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner", "controllers"]},
+                  {"name": "b", "nodes": ["controller:blue_g0"]}]},
+     ["node 'controllers'", "apart from the world's process when a robot's controller runs apart"]),
+    ({"process": [{"name": "a", "nodes": ["world", "emulator", "planner", "controllers"]},
+                  {"name": "b", "nodes": ["controller:"]}]},
+     ["process 'b' nodes", "or controller:<robot>"]),
     ({"process": [{"name": "a", "nodes": ["world", "controllers", "emulator"]}, {"name": "b", "nodes": ["planner"],
                                                                               "outside": True}]},
      ["match.clock = 'lockstep' is not allowed", "'realtime' with an outside process ('b')"]),
@@ -147,12 +159,15 @@ def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, 
                                                     e.detail) for e in ref.events]
 
 
-@pytest.mark.parametrize(("game", "seed", "noise", "steps"), [("thesis", 7, 0.15, 4), ("scouts", 0, 0.0, 2)])
-def test_controllers_in_a_process_of_their_own_play_the_in_process_match(game, seed, noise, steps, domains):
-    """The controllers apart from the physics: sensors, wheel commands and thrust setpoints over DDS."""
+@pytest.mark.parametrize(("game", "seed", "noise", "steps", "own"), [("thesis", 7, 0.15, 4, ["blue_g0", "red_g2"]),
+                                                                     ("scouts", 0, 0.0, 2, ["blue_a0", "red_g1"])])
+def test_controllers_in_processes_of_their_own_play_the_in_process_match(game, seed, noise, steps, own, domains):
+    """The controllers apart from the physics (sensors, wheel commands and thrust setpoints over DDS): two robots
+    with a process each, the others together in one, six processes in all."""
     d = domains()
     procs = [{"name": "sim", "nodes": ["world"]}, {"name": "robots", "nodes": ["controllers"]},
-             {"name": "emulator", "nodes": ["emulator"]}, {"name": "planner", "nodes": ["planner"]}]
+             {"name": "emulator", "nodes": ["emulator"]}, {"name": "planner", "nodes": ["planner"]},
+             *({"name": f"r{i}", "nodes": [f"controller:{r}"]} for i, r in enumerate(own))]
     cfg = load_launch(data={"game": {"preset": game, "max_steps": steps}, "sim": {"gps_noise": noise},
                             "match": {"seed": seed}, "transport": {"domain": d}, "process": procs})
     out, seen = _observe(d, lambda: launch(cfg, timeout=60))

@@ -122,12 +122,13 @@ class RemoteBodies:
     def wheel_speeds(self) -> np.ndarray:
         return self._wheels.copy()
 
-    def set_wheels(self, omega: np.ndarray) -> None:
-        """Send each enabled ground robot its wheel speeds (G, 2) rad/s."""
+    def set_wheels(self, omega: np.ndarray, slots: np.ndarray | None = None) -> None:
+        """Send each enabled ground robot (of ``slots``, indices into :attr:`ground`) its wheel speeds (rad/s)."""
         om = np.asarray(omega, np.float64).reshape(-1, 2)
-        for i, k in enumerate(self.ground):
-            if self.enabled[k]:
-                self.send_wheels(i, om[i])
+        rows = range(len(self.ground)) if slots is None else [int(x) for x in slots]
+        for j, i in enumerate(rows):
+            if self.enabled[self.ground[i]]:
+                self.send_wheels(i, om[j])
 
     def set_rotors(self, thrust: np.ndarray) -> None:
         raise RuntimeError("a UAV's attitude loop runs with the physics; its position loop sends cmd_thrust")

@@ -37,6 +37,13 @@ __all__ = ["GroundController", "QuadController", "GRAVITY"]
 GRAVITY = 9.81
 
 
+def _subset(of: np.ndarray, units: np.ndarray, kind: str) -> np.ndarray:
+    units = np.asarray(units, np.int64).reshape(-1)
+    if not np.isin(units, of).all():
+        raise ValueError(f"units {units.tolist()} are not all {kind}s; the world's {kind}s are {of.tolist()}")
+    return units
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -182,12 +189,14 @@ class _Base:
 
 
 class GroundController(_Base):
-    """Waypoint followers of all ground robots of ``world`` (run :meth:`update` at ``sim.ground_rate_hz``)."""
+    """Waypoint followers of the ground robots of ``world`` (all of them, or the world indices ``units``; run
+    :meth:`update` at ``sim.ground_rate_hz``)."""
 
     kind = "ground robot"
 
-    def __init__(self, world: World):
-        super().__init__(world, world.ground)
+    def __init__(self, world: World, units: np.ndarray | None = None):
+        super().__init__(world, world.ground if units is None else _subset(world.ground, units, self.kind))
+        self._slot = None if units is None else np.searchsorted(world.ground, self.units)  # rows of the wheels
         self.k_heading = 4.0
         self.k_speed = 1.5
         self.turn_in_place = 0.6  # rad
@@ -207,7 +216,7 @@ class GroundController(_Base):
         if not len(self):
             return
         t, dt = self._tick()
-        wheels = w.wheel_speeds()
+        wheels = w.wheel_speeds() if self._slot is None else w.wheel_speeds()[self._slot]
         speed = 0.5 * wheels.sum(1) * w.wheel_radius  # forward speed from the encoders
         self.odometry += np.abs(speed) * max(dt, 0.0)
         yaw = self.yaw = w.yaws()[self.units]
@@ -235,7 +244,7 @@ class GroundController(_Base):
         om[stop] = 0.0
         half = 0.5 * w.wheel_track
         cmd = np.stack([(v - om * half), (v + om * half)], 1) / w.wheel_radius
-        w.set_wheels(cmd)
+        w.set_wheels(cmd, self._slot)
         self._track_progress(dist + 0.2 * np.abs(err), t)
 
 
@@ -245,11 +254,12 @@ class QuadController(_Base):
 
     kind = "UAV"
 
-    def __init__(self, world: World):
-        super().__init__(world, world.air)
+    def __init__(self, world: World, units: np.ndarray | None = None):
+        super().__init__(world, world.air if units is None else _subset(world.air, units, self.kind))
         n = len(self)
-        self.mass = world.uav_mass
-        self.inertia = world.uav_inertia
+        slot = np.searchsorted(world.air, self.units)  # the UAVs' rows in the world's per-UAV arrays
+        self.mass = world.uav_mass[slot]
+        self.inertia = world.uav_inertia[slot]
         a, km = world.rotor_arm, world.rotor_km
         mix = np.array([[1, 1, 1, 1], [a, a, -a, -a], [-a, a, a, -a], [km, -km, km, -km]], np.float64)
         self._unmix = np.linalg.inv(mix)

@@ -171,7 +171,11 @@ class ControllerNode(Node):
             for n in controller.names:
                 self.subscribe(robot_topic(n, "sensors"), self._on_sensors)
             if isinstance(controller, GroundController):
-                wheels = [self.publisher(robot_topic(bodies.names[k], "cmd_wheels")) for k in bodies.ground]
+                if bodies.send_wheels is not None:
+                    raise ValueError("each controller node needs RemoteBodies of its own")
+                slots = np.searchsorted(bodies.ground, controller.units)
+                wheels = {int(i): self.publisher(robot_topic(bodies.names[bodies.ground[i]], "cmd_wheels"))
+                          for i in slots}
                 bodies.send_wheels = lambda i, om: wheels[i].publish(wheels[i]._cls(
                     header=self.header(), robot=bodies.names[bodies.ground[i]], velocity=om.tolist()))
             else:

@@ -1,14 +1,16 @@
 """``hrlctf hitl``: a launch file's processes in network namespaces of their own, the radio between base and
 robots lossy and cut (thesis §3.4.6, §3.5.4: controllers on other machines over WiFi).
 
-Three hosts on one switch (:class:`~hrlctf.nodes.testbed.Testbed`): ``base`` runs the emulator and the planner
-(the thesis's base station), ``robots`` the robots' controllers, ``sim`` the world (the physics, and the UAVs'
-attitude loops, which on a real UAV run on its flight controller). Only the link between base and robots is
-impaired: ``hitl.loss`` of the packets each way, and nothing at all during each of ``hitl.cuts`` (simulated
-seconds; the cuts are timed from the moment the world's realtime clock starts). Cyclone DDS in every process
-binds the namespace's one interface and finds the others by unicast, without multicast: the project's answer
-to the thesis's overlay subnet. Loss lands on DDS's reliable retransmission first and on the waypoint protocol
-after it (waypoints sent again under their number, the heartbeat and hold, docs/nodes.md).
+Hosts on one switch (:class:`~hrlctf.nodes.testbed.Testbed`): ``base`` runs the emulator and the planner
+(the thesis's base station), ``robots`` the robots' controllers (or ``robot0``, ``robot1``, ... one per process
+of controllers, e.g. one per robot with ``controller:<robot>``), ``sim`` the world (the physics, and the UAVs'
+attitude loops, which on a real UAV run on its flight controller). Only the links between base and robots are
+impaired (each robot host's own): ``hitl.loss`` of the packets each way, and nothing at all during each of
+``hitl.cuts`` (simulated seconds; the cuts are timed from the moment the world's realtime clock starts).
+Cyclone DDS in every process binds the namespace's one interface and finds the others by unicast, without
+multicast: the project's answer to the thesis's overlay subnet. Loss lands on DDS's reliable retransmission first
+and on the waypoint protocol after it (waypoints sent again under their number, the heartbeat and hold,
+docs/nodes.md).
 """
 
 from __future__ import annotations
@@ -22,32 +24,34 @@ from typing import Any
 from ..game.config import ConfigError
 from ..nodes.testbed import IFACE, Testbed, TestbedError, missing
 from .launch import LaunchError, launch
-from .launch_config import LaunchConfig
+from .launch_config import ROBOT_NODE, LaunchConfig
 from .messages import Outcome
 
-__all__ = ["HOSTS", "hosts_of", "hitl"]
+__all__ = ["hosts_of", "hitl"]
 
-#: The hosts of a hardware-in-the-loop run, in address order.
-HOSTS = ("base", "sim", "robots")
 _START = re.compile(r"realtime clock: ([\d.]+) s at monotonic ([\d.]+)")
 
 
 def hosts_of(cfg: LaunchConfig) -> dict[str, str]:
-    """Process name -> host: the world's process on ``sim``, the controllers' on ``robots``, the rest on
-    ``base``; a :class:`ConfigError` when the grouping cannot be split so."""
-    world, ctrl = cfg.process_of("world").name, cfg.process_of("controllers").name
-    if world == ctrl:
+    """Process name -> host: the world's process on ``sim``, each process of robots' controllers on a host of its
+    own (``robots``, or ``robot0``, ``robot1``, ... when there are several), the rest on ``base``; a
+    :class:`ConfigError` when the grouping cannot be split so."""
+    world = cfg.process_of("world").name
+    if not cfg.controllers_apart():
         raise ConfigError(f"process {world!r} runs the world and the controllers; hrlctf hitl needs the controllers "
                           "in a [[process]] of their own (the robots' host)")
+    ctrl = [p.name for p in cfg.process if p.name != world and any(
+        n == "controllers" or n.startswith(ROBOT_NODE) for n in p.nodes)]
     for node in ("emulator", "planner"):
         p = cfg.process_of(node).name
-        if p in (world, ctrl):
+        if p == world or p in ctrl:
             raise ConfigError(f"node {node!r} is in process {p!r} with the {'world' if p == world else 'controllers'}"
                               "; hrlctf hitl needs it in a process of the base (not the world's or the controllers')")
     outside = [p.name for p in cfg.process if p.outside]
     if outside:
         raise ConfigError(f"process {outside[0]!r} is outside; hrlctf hitl starts every process in its namespace")
-    return {p.name: "sim" if p.name == world else "robots" if p.name == ctrl else "base" for p in cfg.process}
+    robots = {c: "robots" if len(ctrl) == 1 else f"robot{i}" for i, c in enumerate(ctrl)}
+    return {p.name: "sim" if p.name == world else robots.get(p.name, "base") for p in cfg.process}
 
 
 def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] | None = None,
@@ -61,22 +65,25 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
         raise ConfigError("hrlctf hitl needs transport.kind = 'dds' and transport.isolate = false (it makes the "
                           "namespaces itself)")
     home = hosts_of(cfg)
+    hosts = ["base", "sim", *sorted({x for x in home.values() if x.startswith("robot")})]
+    robots = hosts[2:]
     h = cfg.hitl
     try:
-        bed = Testbed(list(HOSTS), prefix=h.prefix, subnet=h.subnet)
+        bed = Testbed(hosts, prefix=h.prefix, subnet=h.subnet)
     except TestbedError as e:
         raise LaunchError(str(e)) from None
     with bed:
         run = dataclasses.replace(cfg, transport=dataclasses.replace(
-            cfg.transport, interface=IFACE, peers=tuple(bed.address[x] for x in HOSTS)))
+            cfg.transport, interface=IFACE, peers=tuple(bed.address[x] for x in hosts)))
         if h.loss:
-            bed.impair("robots", "base", h.loss)
+            for r in robots:
+                bed.impair(r, "base", h.loss)
         if log is not None:
-            log(f"namespaces {', '.join(bed.namespace(x) + ' ' + bed.address[x] for x in HOSTS)}; "
+            log(f"namespaces {', '.join(bed.namespace(x) + ' ' + bed.address[x] for x in hosts)}; "
                 f"loss {h.loss:.0%} each way between base and robots")
         if on_testbed is not None:
             on_testbed(bed)
-        cuts = _Cuts(bed, h.cuts, cfg.match.rtf, cfg.process_of("world").name, log) if h.cuts else None
+        cuts = _Cuts(bed, robots, h.cuts, cfg.match.rtf, cfg.process_of("world").name, log) if h.cuts else None
         return launch(run, timeout, log, place=lambda name, then: bed.enter(home[name], then),
                       watch=cuts.watch if cuts is not None else None)
 
@@ -84,9 +91,9 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
 class _Cuts:
     """Cuts the base-robots link at its simulated times, once the world's clock has started."""
 
-    def __init__(self, bed: Testbed, cuts: tuple[tuple[float, ...], ...], rtf: float, world: str,
+    def __init__(self, bed: Testbed, robots: list[str], cuts: tuple[tuple[float, ...], ...], rtf: float, world: str,
                  log: Callable[[str], None] | None):
-        self.bed, self.rtf, self.world, self.log = bed, rtf, world, log
+        self.bed, self.robots, self.rtf, self.world, self.log = bed, robots, rtf, world, log
         self.todo = [(s, "cut") for s, _ in cuts] + [(s + d, "restore") for s, d in cuts]
         self.todo.sort()
         self.start: float | None = None  # monotonic time of simulated second 0
@@ -105,6 +112,7 @@ class _Cuts:
         now = time.monotonic()
         while self.todo and self.start + self.todo[0][0] / self.rtf <= now:
             t, what = self.todo.pop(0)
-            (self.bed.cut if what == "cut" else self.bed.restore)("robots", "base")
+            for r in self.robots:
+                (self.bed.cut if what == "cut" else self.bed.restore)(r, "base")
             if self.log is not None:
                 self.log(f"{what} the link between base and robots at {t:g} s simulated")

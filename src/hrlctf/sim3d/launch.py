@@ -25,6 +25,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..game.config import ConfigError, from_dict, to_dict
 from ..game.engine import Engine
 from .config import SimConfig
@@ -109,6 +111,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     from .controllers import GroundController, QuadController
     from .emulator import CTFEmulator
     from .graph import ControllerNode, EmulatorNode, PlannerNode, WorldNode
+    from .launch_config import ROBOT_NODE
     from .match import policy_seeds
     from .planner import Planner, mount_policy
     from .world import FieldGrid, World, robot_names
@@ -123,28 +126,42 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         grid = FieldGrid(sim, *state.shape)
         nodes.append(EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim)))
     world = None
-    if {"world", "controllers", "planner"} & set(proc.nodes):
+    if {"world", "controllers", "planner"} & set(proc.nodes) or any(n.startswith("controller:") for n in proc.nodes):
         fm = _latched(bus, GAME["/ctf/map"], timeout, name)
         snap = _latched(bus, GAME["/ctf/state"], timeout, name)
         _alone(bus, name)
         mirror = wire.mirror_state(fm)
         wire.apply_snapshot(mirror, snap)
-    beside = "world" in proc.nodes and "controllers" in proc.nodes  # the controllers drive the physics directly
+    beside = "world" in proc.nodes and not cfg.controllers_apart()  # the controllers drive the physics directly
     if "world" in proc.nodes:
         world = World(game, sim, mirror.obstacles[0], mirror.territory[0], mirror.flags[0], mirror.pos[0], seed=seed)
         if world.names != list(fm.robots):
             raise LaunchError(f"{name}: the world's robots {world.names} are not the map's {list(fm.robots)}")
-        nodes.append(WorldNode(bus, clock, world, serve=not beside))
-    if "controllers" in proc.nodes:
-        if beside:
-            bodies: Any = world
-        else:  # apart from the physics: sensors and commands over topics, constants from a world never stepped
+        nodes.append(WorldNode(bus, clock, world, serve=cfg.controllers_apart()))
+    mine = [n.removeprefix(ROBOT_NODE) for n in proc.nodes if n.startswith(ROBOT_NODE)]
+    if "controllers" in proc.nodes or mine:
+        names = robot_names(mirror.layout)
+        spawn = world
+        if not beside:  # apart from the physics: sensors and commands over topics, constants from a world never run
             spawn = World(game, sim, mirror.obstacles[0], mirror.territory[0], mirror.flags[0], mirror.pos[0],
                           seed=seed, offscreen=(64, 64))
-            bodies = RemoteBodies(spawn, lambda: clock.time)
-        for c, label in ((GroundController(bodies), "ground_controllers"), (QuadController(bodies), "uav_controllers")):
-            if len(c):
-                nodes.append(ControllerNode(bus, clock, c, label))
+
+        def bodies() -> Any:
+            return spawn if beside else RemoteBodies(spawn, lambda: clock.time)
+
+        if "controllers" in proc.nodes:  # the robots without a process of their own, by kind
+            alone = {n.removeprefix(ROBOT_NODE) for p in cfg.process for n in p.nodes if n.startswith(ROBOT_NODE)}
+            rest = np.array([k for k, n in enumerate(names) if n not in alone], np.int64)
+            for kind, label in ((GroundController, "ground_controllers"), (QuadController, "uav_controllers")):
+                b = bodies()
+                units = rest[np.isin(rest, b.air if kind is QuadController else b.ground)]
+                if units.size:
+                    nodes.append(ControllerNode(bus, clock, kind(b, units), label))
+        for robot in mine:  # a robot's own controller
+            k = names.index(robot)
+            b = bodies()
+            kind = QuadController if b.is_air[k] else GroundController
+            nodes.append(ControllerNode(bus, clock, kind(b, np.array([k])), f"controller_{robot}"))
     if "planner" in proc.nodes:
         grid = FieldGrid(sim, int(fm.height), int(fm.width))
         policies = [mount_policy(spec, game, team) for team, spec in enumerate((cfg.match.blue, cfg.match.red))]

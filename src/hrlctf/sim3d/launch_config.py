@@ -24,7 +24,7 @@ A launch file is TOML in the style of the other configs::
 
     [[process]]             # the grouping (default: world + controllers, emulator, planner)
     name = "sim"
-    nodes = ["world", "controllers"]
+    nodes = ["world", "controllers"]   # or a robot's own: nodes = ["controller:blue_g0"] (docs/nodes.md)
     # outside = true        # a program of your own runs these nodes (realtime clock): not started here
 
     [record]
@@ -58,6 +58,7 @@ from ..game.config import (
     require,
     to_dict,
 )
+from ..game.state import UnitLayout
 from .config import SimConfig
 
 __all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "RecordSettings", "HitlSettings",
@@ -65,9 +66,11 @@ __all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "Re
            "load_launch",
            "launch_overrides", "DEFAULT_PROCESSES"]
 
-#: The nodes a process may run. ``controllers`` are every robot's controllers: in the world's process they drive the
-#: physics directly; in another they read the sensors and send commands over topics (:mod:`hrlctf.sim3d.bodies`).
+#: The nodes a process may run. ``controllers`` are the robots' controllers (those not placed one by one as
+#: ``controller:<robot>``, e.g. ``controller:blue_g0``): in the world's process they drive the physics directly; in
+#: another they read the sensors and send commands over topics (:mod:`hrlctf.sim3d.bodies`).
 NODES = ("world", "controllers", "emulator", "planner")
+ROBOT_NODE = "controller:"
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,30}$")
 
 
@@ -134,7 +137,8 @@ class ProcessSettings:
         require(bool(_NAME.match(self.name)), "process.name",
                 "a lower-case name of letters, digits and _ (at most 31)", self.name)
         for n in self.nodes:
-            require(n in NODES, f"process {self.name!r} nodes", f"a list of {', '.join(NODES)}", n)
+            require(n in NODES or (n.startswith(ROBOT_NODE) and len(n) > len(ROBOT_NODE)),
+                    f"process {self.name!r} nodes", f"a list of {', '.join(NODES)} or controller:<robot>", n)
         require(bool(self.nodes), f"process {self.name!r} nodes", f"a non-empty list of {', '.join(NODES)}", [])
 
 
@@ -199,9 +203,28 @@ class LaunchConfig:
         dup = sorted({n for n in names if names.count(n) > 1})
         require(not dup, "process.name", "a different name for each process", dup[:1] or names)
         placed = [n for p in self.process for n in p.nodes]
+        one = [n.removeprefix(ROBOT_NODE) for n in placed if n.startswith(ROBOT_NODE)]
         for n in NODES:
+            if n == "controllers" and one and n not in placed:
+                continue  # every robot may have a process of its own
             require(placed.count(n) == 1, f"node {n!r}", "placed in exactly one [[process]]",
                     f"{placed.count(n)} processes")
+        if one:
+            from .mjcf import robot_names  # the robots of the game
+
+            names = robot_names(UnitLayout.from_config(self.game))
+            for r in one:
+                require(r in names, f"node 'controller:{r}'", f"a robot of the game: {', '.join(names)}", r)
+                require(one.count(r) == 1, f"node 'controller:{r}'", "placed in exactly one [[process]]",
+                        f"{one.count(r)} processes")
+            rest = [r for r in names if r not in one]
+            require("controllers" in placed or not rest, "node 'controllers'",
+                    f"placed in a [[process]] for the robots without a process of their own ({', '.join(rest)})",
+                    "none")
+            world = self.process_of("world").name
+            require(not ("controllers" in placed and self.process_of("controllers").name == world), "node "
+                    "'controllers'", "apart from the world's process when a robot's controller runs apart (the "
+                    "world then serves every robot's sensors over topics)", world)
         home = {n: p.name for p in self.process for n in p.nodes}
         require(self.transport.kind == "inproc" or self.sim.links.perfect, "sim.links",
                 "a perfect link (all zero) with transport.kind = 'dds': the link model impairs the in-process bus; "
@@ -215,8 +238,17 @@ class LaunchConfig:
                     "the lockstep clock's protocol", self.match.clock)
 
     def process_of(self, node: str) -> ProcessSettings:
-        """The process that runs ``node``."""
+        """The process that runs ``node`` (a robot's name: the process of its controller)."""
+        if node not in NODES and not node.startswith(ROBOT_NODE):
+            own = next((p for p in self.process if ROBOT_NODE + node in p.nodes), None)
+            return own if own is not None else self.process_of("controllers")
         return next(p for p in self.process if node in p.nodes)
+
+    def controllers_apart(self) -> bool:
+        """Whether the robots' controllers run apart from the world's process (over topics)."""
+        world = self.process_of("world")
+        return any(n == "controllers" or n.startswith(ROBOT_NODE) for p in self.process if p is not world
+                   for n in p.nodes)
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved launch file as plain tables (for saving with the run)."""

@@ -118,8 +118,8 @@ class Sim3DMatch:
         if self.remote:  # the controllers drive the robots over topics, as from a process of their own
             spawn = World(cfg, self.sim, state.obstacles[0], state.territory[0], state.flags[0], state.pos[0],
                           seed=self.seed, offscreen=(64, 64))
-            bodies = RemoteBodies(spawn, lambda: self.clock.time)
-            self.ground, self.quads = GroundController(bodies), QuadController(bodies)
+            self.ground = GroundController(RemoteBodies(spawn, lambda: self.clock.time))
+            self.quads = QuadController(RemoteBodies(spawn, lambda: self.clock.time))
         else:
             self.ground, self.quads = GroundController(w), QuadController(w)
         policies = [mount_policy(blue, cfg, 0), mount_policy(red, cfg, 1)]

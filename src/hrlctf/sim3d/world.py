@@ -277,13 +277,15 @@ class World:
         return [GpsFix(n, t, float(lat[k]), float(lon[k]), float(p[k, 2])) for k, n in enumerate(self.names)]
 
     # ---------------------------------------------------------------- actuators
-    def set_wheels(self, omega: np.ndarray) -> None:
-        """Wheel speed targets (G, 2) rad/s of the ground robots (disabled robots get 0)."""
+    def set_wheels(self, omega: np.ndarray, slots: np.ndarray | None = None) -> None:
+        """Wheel speed targets (G, 2) rad/s of the ground robots, or of the ground robots ``slots`` (indices into
+        :attr:`ground`) only (disabled robots get 0)."""
         om = np.asarray(omega, np.float64).reshape(-1, 2).copy()
-        om[~self.enabled[self.ground]] = 0.0
-        self.data.ctrl[self.wheel_act] = om
+        rows = slice(None) if slots is None else np.asarray(slots, np.int64)
+        om[~self.enabled[self.ground[rows]]] = 0.0
+        self.data.ctrl[self.wheel_act[rows]] = om
         if self.rear_wheel_act.size:
-            self.data.ctrl[self.rear_wheel_act] = om
+            self.data.ctrl[self.rear_wheel_act[rows]] = om
 
     def set_rotors(self, thrust: np.ndarray) -> None:
         """Rotor thrusts (A, 4) newtons of the UAVs (disabled UAVs get 0)."""
