@@ -253,6 +253,10 @@ class DdsBus(Bus):
                     raise BusError(f"{topic}: {have} of its {want} readers matched within {timeout:g} s")
                 time.sleep(0.005)
 
+    def matched_readers(self) -> dict[str, int]:
+        """Per topic written here: how many readers its writer has matched."""
+        return {w.topic.name[2:]: w.get_publication_matched_status().current_count for w in self._writers.values()}
+
     def writers_of(self, topic: str) -> int:
         """How many writers the readers of ``topic`` here have matched (the most of any one reader)."""
         return max((r.get_subscription_matched_status().current_count

@@ -40,6 +40,8 @@ REPORT = Topic("/ctf/lockstep/report", "hrlctf_msgs/msg/Lockstep", QoS(transient
 ALIVE = Topic("/ctf/lockstep/alive", "hrlctf_msgs/msg/Lockstep", QoS(reliable=False, depth=1))
 #: Phases at and above this run the nodes' start hooks (phase - START_PHASE is the hook's order).
 START_PHASE = 1000
+#: Seconds a rejoining process waits with no new reader matched before it takes part (discovery has settled).
+SETTLE_S = 0.5
 _Lockstep = msg_type(CONTROL.type)
 
 
@@ -134,8 +136,10 @@ class Follower(_Member):
     """A process that runs its nodes' timers when the coordinator says so (see the module docstring)."""
 
     def __init__(self, process: str, bus: DdsBus, clock: Clock, nodes: list[Node], timeout: float = 30.0,
-                 realtime: bool = False):
+                 realtime: bool = False, rejoin: bool = False):
         super().__init__(process, bus, clock, nodes, timeout)
+        self.nodes = list(nodes)
+        self.rejoin = rejoin  # a restarted process joining a running realtime match
         self._control: deque = deque()
         self._pub = bus.publisher(REPORT.name, REPORT.type, REPORT.qos)
         bus.subscribe(CONTROL.name, CONTROL.type, CONTROL.qos, self._on_control)
@@ -174,11 +178,53 @@ class Follower(_Member):
         if m.detail == "coordinator":
             self._heard = time.monotonic()
 
+    def _join_running(self) -> str | None:
+        """Join a running realtime match (a restarted process): the coordinator's word that the clock runs (its
+        last control message, kept for late readers), the clock heard, each node ready (``ready()``, where a node
+        has one), and its writers' matches settled (no new reader for :data:`SETTLE_S`); then the start hooks run
+        here alone. Returns the stop reason if the graph stopped meanwhile."""
+        running = False
+        end = time.monotonic() + self.timeout
+        while not running or self.clock.ticks == 0 or not all(getattr(n, "ready", lambda: True)()
+                                                              for n in self.nodes):
+            self.bus.spin(0.02)
+            while self._control:
+                m = self._control.popleft()
+                running = running or m.kind == "realtime"
+                if m.kind == "stop":
+                    return m.detail
+            if time.monotonic() > end:
+                raise LockstepError(f"{self.process}: could not rejoin the running match in {self.timeout:g} s "
+                                    f"(the realtime clock {'runs' if running else 'not heard of'}, clock at tick "
+                                    f"{self.clock.ticks})")
+        seen, since = self.bus.matched_readers(), time.monotonic()
+        while time.monotonic() - since < SETTLE_S:  # discovery: until no writer matches a new reader for a while
+            self.bus.spin(0.02)
+            now = self.bus.matched_readers()
+            if now != seen:
+                seen, since = now, time.monotonic()
+            if time.monotonic() > end:
+                raise LockstepError(f"{self.process}: its writers kept matching new readers for {self.timeout:g} s")
+        for _, hook in self.hooks:
+            hook()
+            self.bus.spin(0.0)
+        self.bus.end_waves()
+        self.realtime = True
+        self._due = [(self.clock.ticks // t.period + 1) * t.period for t in self.timers]
+        return None
+
     def run(self) -> str:
         """Follow the coordinator until it stops the graph; returns its reason."""
+        if self.rejoin:
+            why = self._join_running()
+            if why is not None:
+                return why
+            expect_done = True
+        else:
+            expect_done = False
         ready = json.dumps({"readers": self.readers(), "timers": sorted({(t.period, t.phase) for t in self.timers}),
                             "hooks": [h[0] for h in self.hooks]})
-        expect: dict[str, int] | None = None
+        expect: dict[str, int] | None = {} if expect_done else None
         last = 0.0
         while True:
             if expect is None and time.monotonic() - last > 0.2:
@@ -194,7 +240,7 @@ class Follower(_Member):
                     self.bus.wait_matched(expect, self.timeout)
                     self.settle()
                     self._send(self._pub, "matched")
-                elif m.kind in ("phase", "wave"):
+                elif m.kind in ("phase", "wave") and not self.rejoin:
                     self.wave(int(m.tick), ns_of(m.header.stamp), int(m.phase) if m.kind == "phase" else None)
                     p, h = self.counts()
                     self._send(self._pub, "report", round=m.round, published=p, handled=h)

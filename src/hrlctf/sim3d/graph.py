@@ -27,6 +27,7 @@ control loops.
 from __future__ import annotations
 
 import math
+import os
 import time
 from typing import Any
 
@@ -38,7 +39,7 @@ from ..nodes.node import BadMessage, Clock, Node
 from ..nodes.topics import CLOCK, GAME, robot_topic
 from . import wire
 from .bodies import RemoteBodies, sensor_msgs
-from .controllers import GroundController, QuadController, _Base
+from .controllers import GRAVITY, GroundController, QuadController, _Base
 from .emulator import CTFEmulator
 from .messages import Ack, Disable, RobotStatus, Waypoint
 from .planner import Planner
@@ -48,6 +49,9 @@ __all__ = ["PHASES", "WorldNode", "ControllerNode", "EmulatorNode", "PlannerNode
 
 #: How often (Hz) a controller reports every robot's status, changed or not (the planner's liveness check).
 STATUS_RATE_HZ = 4.0
+
+#: Seconds after which the world drops a controller's last command (it stopped sending: it died or restarts).
+COMMAND_TIMEOUT = 0.5
 
 #: The order of the phases within one tick.
 PHASES = {"sense": 0, "release": 1, "check": 2, "ground_sense": 3, "ground": 4, "uav_sense": 5, "uav_position": 6,
@@ -78,6 +82,8 @@ class WorldNode(Node):
             return
         self._sensors = {n: self.publisher(robot_topic(n, "sensors")) for n in world.names}
         self._wheels = np.zeros((len(world.ground), 2))
+        self._wheels_t = np.zeros(len(world.ground))  # when each command came (a stale one is dropped)
+        self._thrust_t = np.zeros(len(world.air))
         for i, k in enumerate(world.ground):
             self.subscribe(robot_topic(world.names[k], "cmd_wheels"), lambda m, i=i: self._on_wheels(i, m))
         if len(world.ground):
@@ -92,15 +98,31 @@ class WorldNode(Node):
             self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], self.inner.update_attitude)
 
     def _serve(self, units: np.ndarray) -> None:
+        self._watchdog()
         header = self.header()
         for m in sensor_msgs(self.world, units, self.world.gps_xy(), header):
             self._sensors[m.robot].publish(m)
+
+    def _watchdog(self) -> None:
+        """Commands older than :data:`COMMAND_TIMEOUT` (a controller that died): a rover's wheels stop, a UAV's
+        attitude loop holds it level on hover thrust (a flight controller's failsafe)."""
+        t = self.clock.time
+        stale = (t - self._wheels_t > COMMAND_TIMEOUT) & self._wheels.any(1)
+        if stale.any():
+            self._wheels[stale] = 0.0
+            self.world.set_wheels(self._wheels)
+        f = self.inner.f_des
+        stale = (t - self._thrust_t > COMMAND_TIMEOUT) & f.any(1)
+        if stale.any():
+            f[stale] = 0.0
+            f[stale, 2] = self.inner.mass[stale] * GRAVITY
 
     def _on_wheels(self, i: int, m: Any) -> None:
         v = np.asarray(m.velocity, np.float64)
         if v.shape != (2,) or not np.isfinite(v).all():
             raise BadMessage(f"a wheel command for {m.robot} of {list(m.velocity)}; expected 2 finite rad/s")
         self._wheels[i] = v
+        self._wheels_t[i] = self.clock.time
         self.world.set_wheels(self._wheels)
 
     def _on_thrust(self, i: int, m: Any) -> None:
@@ -110,6 +132,7 @@ class WorldNode(Node):
                              "numbers")
         self.inner.f_des[i] = f
         self.inner.yaw_des[i] = m.yaw
+        self._thrust_t[i] = self.clock.time
 
     def _disable(self, k: int) -> None:
         if self.world.enabled[k]:
@@ -188,7 +211,8 @@ class ControllerNode(Node):
                 self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], controller.update_attitude)
         every = status_period if status_period is not None else sim.period_steps(STATUS_RATE_HZ)
         self.timer(every, PHASES["frame"], lambda: self.publish_status(every=True), "status")
-        self.publish_status(every=True)
+        # the first status when the graph starts (a restarted controller: once it has the clock, not stamped 0)
+        self.start_hooks.append((0, lambda: self.publish_status(every=True)))
 
     def _on_sensors(self, m: Any) -> None:
         try:
@@ -415,9 +439,14 @@ class PlannerNode(Node):
     next decision as soon as the last one closed; otherwise :meth:`decide` is called from outside. It is the
     base's voice: it sends every robot a heartbeat at ``sim.heartbeat_rate_hz``."""
 
-    def __init__(self, bus: Bus, clock: Clock, planner: Planner, seeds: tuple[int, int], name: str = "planner"):
+    def __init__(self, bus: Bus, clock: Clock, planner: Planner, seeds: tuple[int, int], name: str = "planner",
+                 rejoin: bool = False):
         super().__init__(name, bus, clock)
         self.planner = planner
+        #: a restarted planner: a new epoch, and it takes up the decision the emulator has open
+        self.rejoin = rejoin
+        if rejoin:
+            planner.epoch = int.from_bytes(os.urandom(4), "little") | 1
         self.seeds = seeds
         self.autonomous = False
         self._mounted = False
@@ -431,6 +460,9 @@ class PlannerNode(Node):
         self._beat = {n: self.publisher(robot_topic(n, "heartbeat")) for n in names}
         self._close_pub = self.publisher(GAME["/ctf/decision/close"])
         self._statuses: dict[str, RobotStatus] = {}
+        self._ack_t: dict[str, float] = {}  # robot -> when it accepted the waypoint outstanding
+        #: waypoints sent again because a controller lost them (it restarted after acknowledging)
+        self.lost = 0
         self._order: list[str] = []
         self.subscribe(GAME["/ctf/map"], self._on_map)
         self.subscribe(GAME["/ctf/state"], self._on_state)
@@ -469,6 +501,8 @@ class PlannerNode(Node):
         if not self._mounted:  # the policies start on the first state they see
             self._mounted = True
             self.planner.mount(self.state, self.seeds)
+            if self.rejoin:  # the decisions before this one were closed by the planner before the restart
+                self.decision = self.closed = self._asked = self._snap_decision
         if self._pending is not None and self._snap_decision > self._pending.decision:
             pending, self._pending = self._pending, None
             self._on_result(pending)
@@ -476,17 +510,34 @@ class PlannerNode(Node):
     def _on_status(self, m: Any) -> None:
         if m.robot not in self._wp:
             raise BadMessage(f"a status of unknown robot {m.robot!r}; known: {', '.join(self._wp)}")
-        self._statuses[m.robot] = wire.status_of(m)
+        st = self._statuses[m.robot] = wire.status_of(m)
+        sent, acked = self.planner.sent.get(m.robot), self._ack_t.get(m.robot)
+        if sent is not None and acked is not None and st.t > acked and st.seq < sent.seq and st.enabled:
+            # a status after the answer, of an older waypoint: the controller lost the one it acknowledged (it was
+            # restarted). Sent again under its number; the new controller executes it.
+            del self._ack_t[m.robot]
+            self.lost += 1
+            self.warnings.append(f"{self.name}: {m.robot} follows #{st.seq} after acknowledging #{sent.seq}: "
+                                 "sent again")
+            self._send([sent])
 
     def _on_ack(self, m: Any) -> None:
         if m.robot not in self.planner.sent or m.epoch != self.planner.epoch:  # not an answer to a waypoint of ours
             return
+        if m.seq == self.planner.sent[m.robot].seq and m.accepted:
+            self._ack_t[m.robot] = wire.seconds(m.header.stamp)
         self._send(self.planner.on_ack(wire.ack_of(m), self.clock.time))
         self._flush_faults()
+
+    def ready(self) -> bool:
+        """Whether the planner has the map and a state to decide on."""
+        return self._mounted
 
     def _on_result(self, m: Any) -> None:
         if self._snap_decision <= m.decision:  # over DDS the result may overtake the state after it: wait for it
             self._pending = m
+            return
+        if m.decision < self.closed:  # closed already (a restarted planner hears the last result, kept)
             return
         self.closed = m.decision + 1
         if self.autonomous and not self.done:
@@ -526,7 +577,10 @@ class PlannerNode(Node):
         """Close the decision when it is due (every robot arrived, stalled or late)."""
         if self.decision <= self.closed or self.done:
             return
-        due = self.planner.due([self._statuses[n] for n in self._order], self.state, self.clock.time)
+        unheard = [RobotStatus(n, -math.inf, math.nan, math.nan, math.nan, math.nan, -1, False, False, True, 0.0)
+                   for n in self._order if n not in self._statuses]  # nothing heard yet: silent
+        due = self.planner.due([self._statuses[n] for n in self._order if n in self._statuses] + unheard, self.state,
+                               self.clock.time)
         self._flush_faults()
         if due and self._asked < self.decision:  # once: the answer may take a while over a network
             self._asked = self.decision

@@ -98,7 +98,7 @@ class _Cuts:
         self.todo.sort()
         self.start: float | None = None  # monotonic time of simulated second 0
 
-    def watch(self, errs: dict[str, Any]) -> None:
+    def watch(self, errs: dict[str, Any], children: dict[str, Any]) -> None:
         if self.start is None:
             f = errs.get(self.world)
             if f is None:

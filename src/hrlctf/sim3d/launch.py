@@ -31,6 +31,7 @@ from ..game.config import ConfigError, from_dict, to_dict
 from ..game.engine import Engine
 from .config import SimConfig
 from .launch_config import (
+    MAX_RESTARTS,
     LaunchConfig,
     MatchSettings,
     ProcessSettings,
@@ -78,9 +79,10 @@ def _alone(bus: Any, what: str) -> None:
                               "there: give this one another transport.domain")
 
 
-def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: Callable[[], None] | None = None
-                ) -> Outcome | None:
-    """Build and run the nodes of process ``name``; the coordinator's process returns the match's outcome."""
+def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: Callable[[], None] | None = None,
+                rejoin: bool = False) -> Outcome | None:
+    """Build and run the nodes of process ``name``; the coordinator's process returns the match's outcome.
+    ``rejoin``: the process was restarted and joins the running match (realtime clock)."""
     from ..nodes.dds import DdsBus
     from ..nodes.distributed import Heartbeat
 
@@ -95,14 +97,14 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True)  # lockstep: no sample may be lost
     beat = Heartbeat(bus, name, coordinator="world" in proc.nodes)  # the others wait while this one builds
     try:
-        return _run_nodes(cfg, proc, bus, on_ready, timeout)
+        return _run_nodes(cfg, proc, bus, on_ready, timeout, rejoin)
     finally:
         beat.close()
         bus.close()
 
 
 def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Callable[[], None] | None,
-               timeout: float) -> Outcome | None:
+               timeout: float, rejoin: bool = False) -> Outcome | None:
     from ..nodes.distributed import START_PHASE, Coordinator, Follower
     from ..nodes.node import Clock, ticks_to_next
     from ..nodes.topics import GAME
@@ -165,11 +167,12 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     if "planner" in proc.nodes:
         grid = FieldGrid(sim, int(fm.height), int(fm.width))
         policies = [mount_policy(spec, game, team) for team, spec in enumerate((cfg.match.blue, cfg.match.red))]
-        planner = PlannerNode(bus, clock, Planner(engine, policies, grid, list(fm.robots), sim), policy_seeds(seed))
+        planner = PlannerNode(bus, clock, Planner(engine, policies, grid, list(fm.robots), sim), policy_seeds(seed),
+                              rejoin=rejoin)
         planner.autonomous = True
         nodes.append(planner)
     if world is None:
-        member = Follower(name, bus, clock, nodes, timeout, realtime=cfg.match.clock == "realtime")
+        member = Follower(name, bus, clock, nodes, timeout, realtime=cfg.match.clock == "realtime", rejoin=rejoin)
         if on_ready is not None:
             on_ready()
         member.run()
@@ -248,11 +251,12 @@ def _pdeathsig() -> None:  # pragma: no cover - runs in the child before exec
 
 def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] | None = None,
            place: Callable[[str, Callable[[], None]], Callable[[], None]] | None = None,
-           watch: Callable[[dict[str, Any]], None] | None = None) -> Outcome:
+           watch: Callable[[dict[str, Any], dict[str, subprocess.Popen]], None] | None = None) -> Outcome:
     """Run the match of ``cfg``: in this process (``transport.kind = "inproc"``) or one child per
     ``[[process]]`` over DDS. Returns the :class:`Outcome` (raises :class:`LaunchError` naming a failed process).
     ``place(process name, then)`` gives a child's ``preexec_fn`` (e.g. a network namespace of its own; it must run
-    ``then``); ``watch(stderr files by process)`` is called while the match runs."""
+    ``then``); ``watch(stderr files, child processes)`` (both by process name) is called while the match runs. A
+    process with ``restart = true`` that dies is started again, to rejoin the match."""
     if cfg.transport.kind == "inproc":
         from .match import Sim3DMatch
 
@@ -278,6 +282,17 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
             raise KeyboardInterrupt
 
         signal.signal(signal.SIGTERM, stop_all)
+
+        def start(p: ProcessSettings, rejoin: bool = False) -> None:
+            children[p.name] = subprocess.Popen(
+                [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout),
+                 *(["rejoin"] if rejoin else [])],
+                stdout=outs[p.name], stderr=errs[p.name], text=True, start_new_session=True,
+                preexec_fn=_preexec(cfg, children, place, p.name))
+            if log is not None:
+                log(f"{'restarted' if rejoin else 'started'} {p.name} ({', '.join(p.nodes)}), "
+                    f"pid {children[p.name].pid}")
+
         try:
             for p in cfg.process:  # stdout and stderr to files: a pipe nobody reads could fill and block a child
                 if p.outside:
@@ -286,19 +301,24 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                     continue
                 errs[p.name] = open(Path(tmp) / f"{p.name}.err", "w+")  # noqa: SIM115 - closed below
                 outs[p.name] = open(Path(tmp) / f"{p.name}.out", "w+")  # noqa: SIM115 - closed below
-                children[p.name] = subprocess.Popen(
-                    [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout)],
-                    stdout=outs[p.name], stderr=errs[p.name], text=True, start_new_session=True,
-                    preexec_fn=_preexec(cfg, children, place, p.name))
-                if log is not None:
-                    log(f"started {p.name} ({', '.join(p.nodes)}), pid {children[p.name].pid}")
+                start(p)
             coord = cfg.process_of("world").name
+            restarts = dict.fromkeys(children, 0)
             # a guard against a process that hangs while its heartbeat goes on: the start (compiling, on a cold
             # cache) and the longest game, at 1/4 of real time (lockstep) or at its rtf (realtime)
             longest = cfg.sim.max_sim_time(cfg.game.max_steps)
             limit = 5 * timeout + longest * (1 / cfg.match.rtf if cfg.match.clock == "realtime" else 4)
             end = time.monotonic() + limit
             while True:
+                failed = [n for n, c in children.items() if c.poll() not in (None, 0)]
+                for n in failed:  # a process that may restart rejoins the match, if the match still runs
+                    p = next(q for q in cfg.process if q.name == n)
+                    if p.restart and restarts[n] < MAX_RESTARTS and children[coord].poll() is None:
+                        restarts[n] += 1
+                        if log is not None:
+                            log(f"{_failure(n, children[n].returncode, errs[n], 600)}; restarting ({restarts[n]} "
+                                f"of {MAX_RESTARTS})")
+                        start(p, rejoin=True)
                 failed = [n for n, c in children.items() if c.poll() not in (None, 0)]
                 if failed:
                     raise LaunchError(_failure(failed[0], children[failed[0]].returncode, errs[failed[0]]))
@@ -307,7 +327,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 if time.monotonic() > end:
                     raise LaunchError(f"the match did not finish within {limit:.0f} s")
                 if watch is not None:
-                    watch(errs)
+                    watch(errs, children)
                 time.sleep(0.05)
             outs[coord].seek(0)
             data = json.loads(outs[coord].read().strip().splitlines()[-1])
@@ -336,16 +356,21 @@ def _signal_group(p: subprocess.Popen, sig: int) -> None:
             pass
 
 
-def _failure(name: str, code: int, err: Any) -> str:
+def _exit(code: int) -> str:
+    return f"signal {-code}" if code < 0 else f"exit {code}"
+
+
+def _failure(name: str, code: int, err: Any, keep: int = 1500) -> str:
     err.flush()
     err.seek(0)
-    tail = err.read()[-1500:].strip()
-    return f"process {name!r} failed (exit {code}): {tail or 'no output on stderr'}"
+    tail = err.read()[-keep:].strip()
+    err.seek(0, os.SEEK_END)
+    return f"process {name!r} failed ({_exit(code)}): {tail or 'no output on stderr'}"
 
 
 def _main(argv: list[str]) -> int:  # pragma: no cover - run as a child process by launch()
     cfg = read_saved_launch(argv[0])
-    out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0)
+    out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0, rejoin=argv[3:4] == ["rejoin"])
     if out is not None:
         d = to_dict(out)
         d.pop("events", None)

@@ -71,6 +71,8 @@ __all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "Re
 #: another they read the sensors and send commands over topics (:mod:`hrlctf.sim3d.bodies`).
 NODES = ("world", "controllers", "emulator", "planner")
 ROBOT_NODE = "controller:"
+#: Times the launcher starts a process with ``restart = true`` again before the match fails.
+MAX_RESTARTS = 5
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,30}$")
 
 
@@ -126,11 +128,14 @@ class ProcessSettings:
     """One process of the graph: its ``name`` and the ``nodes`` it runs. ``outside``: a program of your own
     stands in for these nodes (the thesis's node swap): the launcher does not start the process and the clock
     does not wait for it; the program only needs the nodes' topics (docs/nodes.md). Realtime clock only: the
-    lockstep clock's protocol is hrlctf's own."""
+    lockstep clock's protocol is hrlctf's own. ``restart``: the launcher starts the process again when it dies
+    (at most :data:`MAX_RESTARTS` times); it rejoins the running match (realtime clock; planners and controllers
+    only: the world runs the clock, and the emulator's referee state is not saved yet)."""
 
     name: str
     nodes: tuple[str, ...]
     outside: bool = False
+    restart: bool = False
 
     def __post_init__(self) -> None:
         check_types(self, "process")
@@ -140,6 +145,12 @@ class ProcessSettings:
             require(n in NODES or (n.startswith(ROBOT_NODE) and len(n) > len(ROBOT_NODE)),
                     f"process {self.name!r} nodes", f"a list of {', '.join(NODES)} or controller:<robot>", n)
         require(bool(self.nodes), f"process {self.name!r} nodes", f"a non-empty list of {', '.join(NODES)}", [])
+        if self.restart:
+            bad = [n for n in self.nodes if n in ("world", "emulator")]
+            require(not bad, f"process {self.name!r} restart", "false for a process with the world (it runs the "
+                    "clock) or the emulator (its referee state is not saved yet)", True)
+            require(not self.outside, f"process {self.name!r} restart", "false for an outside process (your "
+                    "program is not started here)", True)
 
 
 @dataclass(frozen=True)
@@ -229,6 +240,10 @@ class LaunchConfig:
         require(self.transport.kind == "inproc" or self.sim.links.perfect, "sim.links",
                 "a perfect link (all zero) with transport.kind = 'dds': the link model impairs the in-process bus; "
                 "over DDS the network is the link", to_dict(self.sim.links))
+        again = [p.name for p in self.process if p.restart]
+        require(not again or self.match.clock == "realtime", "match.clock", f"'realtime' with a process that "
+                f"restarts ({again[0] if again else ''!r}): a lockstep graph cannot take a process back mid-tick",
+                self.match.clock)
         outside = [p.name for p in self.process if p.outside]
         if outside:
             require(home["world"] not in outside, f"process {home['world']!r} outside",

@@ -24,6 +24,7 @@ stalled robots and robots that time out are flagged as :class:`~hrlctf.sim3d.mes
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -239,7 +240,8 @@ class Planner:
             if st.robot in self.sent and st.seq == wp.seq:
                 self.answered.add((st.robot, wp.seq))  # the robot follows it: received, whatever its answer
             if t - st.t > self.sim.status_timeout:  # nothing heard for a while: not waited for until it speaks
-                self._fault(Fault(t, st.robot, "silent", f"no status for {t - st.t:.1f} s"), wp.seq)
+                self._fault(Fault(t, st.robot, "silent", f"no status for {t - st.t:.1f} s" if math.isfinite(st.t)
+                                  else "no status yet"), wp.seq)
                 silent += 1
                 continue
             heard += 1

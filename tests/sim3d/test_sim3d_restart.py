@@ -1,0 +1,94 @@
+"""Crash and restart: a planner and the robots' controllers killed with SIGKILL mid-match (realtime clock) are
+started again by the launcher and rejoin the match: the planner under a new epoch, on the decision the emulator
+has open; the controllers with what they are told again. The match completes."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import sys
+import time
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+pytest.importorskip("mujoco", reason="the sim3d extra is not installed (pip install -e '.[sim3d]')")
+pytest.importorskip("cyclonedds", reason="the nodes extra is not installed (pip install -e '.[nodes]')")
+
+from hrlctf.game.config import ConfigError  # noqa: E402
+from hrlctf.sim3d.launch import launch  # noqa: E402
+from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
+
+DOMAIN = 117  # this file's own (test_dds 100-101, distributed 110-111, hitl 118, launch 120-199)
+PROCS = [{"name": "sim", "nodes": ["world"]}, {"name": "robots", "nodes": ["controllers"], "restart": True},
+         {"name": "emulator", "nodes": ["emulator"]}, {"name": "planner", "nodes": ["planner"], "restart": True}]
+
+
+def _messages(path, topics):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        r = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(ch.topic, m.header.stamp.sec + m.header.stamp.nanosec / 1e9, m)
+                for _, ch, _, m in r.iter_decoded_messages(topics=topics)]
+
+
+def test_a_killed_planner_and_controllers_come_back_and_the_match_completes(tmp_path):
+    record = tmp_path / "match.mcap"
+    cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 6}, "process": PROCS,
+                            "match": {"seed": 1, "clock": "realtime", "rtf": 1.0}, "transport": {"domain": DOMAIN},
+                            "record": {"path": str(record)}})
+    plan = [(3.0, "planner"), (10.0, "robots")]  # wall seconds after the clock started
+    start: list[float] = []
+    killed: dict[str, float] = {}
+
+    def watch(errs, children):
+        if not start:
+            errs["sim"].flush()
+            m = re.search(r"realtime clock: [\d.]+ s at monotonic ([\d.]+)", open(errs["sim"].name).read())
+            if m:
+                start.append(float(m.group(1)))
+            return
+        while plan and time.monotonic() - start[0] >= plan[0][0]:
+            at, name = plan.pop(0)
+            killed[name] = at
+            os.kill(children[name].pid, signal.SIGKILL)
+
+    lines: list[str] = []
+    out = launch(cfg, timeout=60, log=lines.append, watch=watch)
+    assert out.decisions == 6 or out.reason != "time limit", (out, lines)  # the match completes
+    assert set(killed) == {"planner", "robots"}
+    for name in ("planner", "robots"):
+        assert any(x.startswith(f"process '{name}' failed (signal 9)") and "restarting (1 of 5)" in x
+                   for x in lines), lines
+        assert any(x.startswith(f"restarted {name} ") for x in lines)
+    msgs = _messages(record, ["/ctf/decision/result", "/blue_g0/waypoint", "/blue_g0/status", "/ctf/faults"])
+    epochs = {}
+    for topic, t, m in msgs:
+        if topic == "/blue_g0/waypoint":
+            epochs.setdefault(m.epoch, t)
+    assert len(epochs) == 2 and 0 in epochs, epochs  # the restarted planner took a new epoch
+    new = epochs[max(epochs)]
+    results = [t for topic, t, _ in msgs if topic == "/ctf/decision/result"]
+    assert any(t > new for t in results)  # decisions closed after the planner came back
+    holds = [t for topic, t, m in msgs if topic == "/ctf/faults" and m.kind == "link" and m.robot == "blue_g0"]
+    assert holds and holds[0] < new  # without the base the robot held
+    statuses = [t for topic, t, m in msgs if topic == "/blue_g0/status"]
+    assert statuses.count(0.0) == 1  # the start's; a restarted controller reports once it has the clock
+    gap = max(b - a for a, b in zip(statuses, statuses[1:], strict=False))
+    print(f"planner back (first waypoint of the new epoch) at {new:.1f} s; longest status gap {gap:.1f} s",
+          file=sys.stderr)
+
+
+@pytest.mark.parametrize(("procs", "clock", "words"), [
+    (PROCS, "lockstep", "'realtime' with a process that restarts ('robots')"),
+    ([{"name": "sim", "nodes": ["world", "controllers"], "restart": True},
+      {"name": "rest", "nodes": ["emulator", "planner"]}], "realtime", "process 'sim' restart"),
+    ([{"name": "sim", "nodes": ["world", "controllers"]},
+      {"name": "rest", "nodes": ["emulator", "planner"], "restart": True}], "realtime", "the emulator"),
+])
+def test_restart_is_refused_where_it_cannot_work(procs, clock, words):
+    with pytest.raises(ConfigError, match=re.escape(words)):
+        load_launch(data={"process": procs, "match": {"clock": clock}})
