@@ -132,6 +132,18 @@ def _observe(domain: int, run):
     return out, seen
 
 
+def _same_match(out, seen, cfg, seed):
+    """Assert the launched match ``out`` (``seen``: what an observer heard) is the in-process match of ``cfg``;
+    returns that match and its outcome."""
+    m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=seed, sim=cfg.sim)
+    ref = m.run()
+    assert (out.winner, out.reason, out.decisions, out.kills, out.ground_left, out.sim_time) == \
+        (ref.winner, ref.reason, ref.decisions, ref.kills, ref.ground_left, ref.sim_time)
+    assert [wire.event_of(e) for e in seen["/ctf/events"]] == list(ref.events)
+    assert np.array_equal(np.asarray(seen["/ctf/state"][-1].pos).reshape(-1, 2), m.emulator.state.pos[0])
+    return m, ref
+
+
 CASES = [("tiny", s, 0.0, 6) for s in range(3)] + [("thesis", s, 0.0, 4) for s in range(3)] + \
         [("scouts", s, 0.0, 3) for s in range(2)] + [("thesis", 7, 0.15, 4)]
 
@@ -143,11 +155,7 @@ def test_lockstep_in_three_processes_is_the_in_process_match(game, seed, noise, 
     cfg = load_launch(data={"game": {"preset": game, "max_steps": steps}, "sim": {"gps_noise": noise},
                             "match": {"seed": seed}, "transport": {"domain": d}, "record": record})
     out, seen = _observe(d, lambda: launch(cfg, timeout=60))
-    m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=seed, sim=cfg.sim)
-    ref = m.run()
-    assert (out.winner, out.reason, out.decisions, out.kills, out.ground_left, out.sim_time) == \
-        (ref.winner, ref.reason, ref.decisions, ref.kills, ref.ground_left, ref.sim_time)
-    assert [wire.event_of(e) for e in seen["/ctf/events"]] == list(ref.events)
+    m, ref = _same_match(out, seen, cfg, seed)
     assert [wire.fault_of(f) for f in seen["/ctf/faults"]] == m.faults
     last = seen["/ctf/state"][-1]
     st = m.emulator.state
@@ -171,12 +179,7 @@ def test_controllers_in_processes_of_their_own_play_the_in_process_match(game, s
     cfg = load_launch(data={"game": {"preset": game, "max_steps": steps}, "sim": {"gps_noise": noise},
                             "match": {"seed": seed}, "transport": {"domain": d}, "process": procs})
     out, seen = _observe(d, lambda: launch(cfg, timeout=60))
-    m = Sim3DMatch(cfg.game, cfg.match.blue, cfg.match.red, seed=seed, sim=cfg.sim)
-    ref = m.run()
-    assert (out.winner, out.reason, out.decisions, out.kills, out.ground_left, out.sim_time) == \
-        (ref.winner, ref.reason, ref.decisions, ref.kills, ref.ground_left, ref.sim_time)
-    assert [wire.event_of(e) for e in seen["/ctf/events"]] == list(ref.events)
-    assert np.array_equal(np.asarray(seen["/ctf/state"][-1].pos).reshape(-1, 2), m.emulator.state.pos[0])
+    _same_match(out, seen, cfg, seed)
 
 
 def test_the_realtime_clock_paces_the_match(domains):

@@ -66,18 +66,26 @@ def add_launch(sub: Subparsers) -> None:
 
 
 def _cmd_launch(args: argparse.Namespace) -> int:
-    from ..sim3d.launch import LaunchError, launch
+    from ..sim3d.launch import launch
 
     if args.isolate:
         args.set = [*args.set, "transport.isolate=true"]
+    return _play("launch", launch, args)
+
+
+def _play(command: str, run: Any, args: argparse.Namespace) -> int:
+    """Load the launch file, play it with ``run(cfg, timeout, log)`` and print the outcome (errors: exit 2 for a
+    missing extra, 1 for a failed process)."""
+    from ..sim3d.launch import LaunchError
+
     try:
         cfg = _load(args)
-        out = launch(cfg, timeout=args.timeout, log=lambda s: print(s, file=sys.stderr))
+        out = run(cfg, timeout=args.timeout, log=lambda s: print(s, file=sys.stderr))
     except _Missing as e:
-        print(f"hrlctf launch: error: {e}", file=sys.stderr)
+        print(f"hrlctf {command}: error: {e}", file=sys.stderr)
         return 2
     except LaunchError as e:
-        print(f"hrlctf launch: error: {e}", file=sys.stderr)
+        print(f"hrlctf {command}: error: {e}", file=sys.stderr)
         return 1
     _summary(out, cfg)
     return 0
@@ -102,19 +110,8 @@ def add_hitl(sub: Subparsers) -> None:
 
 def _cmd_hitl(args: argparse.Namespace) -> int:
     from ..sim3d.hitl import hitl
-    from ..sim3d.launch import LaunchError
 
-    try:
-        cfg = _load(args)
-        out = hitl(cfg, timeout=args.timeout, log=lambda s: print(s, file=sys.stderr))
-    except _Missing as e:
-        print(f"hrlctf hitl: error: {e}", file=sys.stderr)
-        return 2
-    except LaunchError as e:
-        print(f"hrlctf hitl: error: {e}", file=sys.stderr)
-        return 1
-    _summary(out, cfg)
-    return 0
+    return _play("hitl", hitl, args)
 
 
 def add_node(sub: Subparsers) -> None:

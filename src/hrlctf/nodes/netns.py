@@ -18,7 +18,7 @@ import subprocess
 import sys
 from collections.abc import Callable
 
-__all__ = ["CLONE_NEWNET", "NamespaceError", "available", "first", "join", "namespace_of"]
+__all__ = ["CLONE_NEWNET", "NamespaceError", "available", "enter", "first", "join", "namespace_of"]
 
 CLONE_NEWNET = 0x40000000
 _SIOCGIFFLAGS, _SIOCSIFFLAGS, _IFF_UP = 0x8913, 0x8914, 0x1
@@ -52,7 +52,12 @@ def first(then: Callable[[], None] | None = None) -> Callable[[], None]:
 
 def join(pid: int, then: Callable[[], None] | None = None) -> Callable[[], None]:
     """A ``preexec_fn``: move the child into the network namespace of process ``pid``, then run ``then``."""
-    path = f"/proc/{int(pid)}/ns/net"
+    return enter(f"/proc/{int(pid)}/ns/net", then)
+
+
+def enter(path: str, then: Callable[[], None] | None = None) -> Callable[[], None]:
+    """A ``preexec_fn``: move the child into the network namespace at ``path`` (``/proc/PID/ns/net``, or
+    ``/run/netns/NAME`` for a named one), then run ``then``."""
 
     def preexec() -> None:  # pragma: no cover - runs in the child before exec
         fd = os.open(path, os.O_RDONLY)

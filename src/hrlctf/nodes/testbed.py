@@ -15,19 +15,19 @@ modelled on the network (the in-process link model has it).
 
 from __future__ import annotations
 
-import ctypes
 import os
 import re
 import shutil
 import subprocess
 from collections.abc import Callable
 
+from . import netns
+
 __all__ = ["IFACE", "Testbed", "TestbedError", "missing"]
 
 #: The interface name inside every host.
 IFACE = "hrl0"
 _NAME = re.compile(r"^[a-z][a-z0-9]{0,7}$")
-_CLONE_NEWNET = 0x40000000
 _TOOLS = {"ip": "iproute2", "nft": "nftables"}
 
 
@@ -157,18 +157,7 @@ class Testbed:
 
     def enter(self, host: str, then: Callable[[], None] | None = None) -> Callable[[], None]:
         """A ``preexec_fn``: move the child into ``host``'s namespace, then run ``then``."""
-        path = f"/run/netns/{self.namespace(host)}"
-
-        def preexec() -> None:  # pragma: no cover - runs in the child before exec
-            fd = os.open(path, os.O_RDONLY)
-            try:
-                if ctypes.CDLL("libc.so.6", use_errno=True).setns(fd, _CLONE_NEWNET) != 0:
-                    raise OSError(ctypes.get_errno(), f"setns({path})")
-            finally:
-                os.close(fd)
-            if then is not None:
-                then()
-        return preexec
+        return netns.enter(f"/run/netns/{self.namespace(host)}", then)
 
     def close(self) -> None:
         """Delete the namespaces (their devices and rules go with them)."""
