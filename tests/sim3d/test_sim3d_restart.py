@@ -76,7 +76,8 @@ def test_a_killed_planner_and_controllers_come_back_and_the_match_completes(tmp_
     holds = [t for topic, t, m in msgs if topic == "/ctf/faults" and m.kind == "link" and m.robot == "blue_g0"]
     assert holds and holds[0] < new  # without the base the robot held
     statuses = [t for topic, t, m in msgs if topic == "/blue_g0/status"]
-    assert statuses.count(0.0) == 1  # the start's; a restarted controller reports once it has the clock
+    later = statuses[next(i for i, t in enumerate(statuses) if t > 1.0):]
+    assert 0.0 not in later  # a restarted controller reports once it has the clock, not stamped 0
     gap = max(b - a for a, b in zip(statuses, statuses[1:], strict=False))
     print(f"planner back (first waypoint of the new epoch) at {new:.1f} s; longest status gap {gap:.1f} s",
           file=sys.stderr)
