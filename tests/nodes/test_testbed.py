@@ -83,6 +83,8 @@ def test_bad_testbed_settings_name_what_is_allowed():
     with Testbed(["a", "b"], prefix=PREFIX, subnet="10.78.0") as bed:
         with pytest.raises(TestbedError, match=r"loss = 1.5 is not allowed; expected a share in 0..1"):
             bed.impair("a", "b", 1.5)
+        with pytest.raises(TestbedError, match=r"loss = 0.015 is not allowed; .* in whole per cent"):
+            bed.impair("a", "b", 0.015)  # never rounded silently
         with pytest.raises(TestbedError, match="no host 'c'; hosts: a, b"):
             bed.impair("c", "b", 0.1)
     assert not [x for x in _namespaces() if x.startswith(PREFIX + "_")]

@@ -241,3 +241,29 @@ def test_a_planner_that_hears_the_state_before_the_map_plays_on_it():
     pub["/ctf/map"].publish(wire.field_map(em.state, em.grid, em.names, 0.0))
     bus.spin()
     assert _state_equal(node.state, em.state) and node._mounted and not faults
+
+
+def test_the_world_drops_a_dead_controllers_last_command():
+    """Controllers apart from the physics that stop sending (they died): after COMMAND_TIMEOUT the rovers' wheels
+    stop and each UAV in the air is held level on hover thrust."""
+    from hrlctf.sim3d.graph import COMMAND_TIMEOUT, PHASES
+
+    m = Sim3DMatch(_cfg("scouts", 6), "astar", "patrol", seed=0, remote=True)
+    w, node = m.world, m.world_node
+    m.start()
+    m.lockstep.run(lambda: m.clock.time >= 1.0, 10**6)  # rovers driving, UAVs taking off
+    assert np.abs(node._wheels).max() > 0.1 and np.abs(node.inner.f_des[:, :2]).max() > 0.01
+    m.ground.world.send_wheels = lambda i, om: None  # the controllers fall silent
+    for c in m.nodes:
+        if c.name == "uav_controllers":
+            c._thrust = []
+    t0 = m.clock.time
+    m.lockstep.run(lambda: m.clock.time >= t0 + COMMAND_TIMEOUT - 0.1, 10**6)
+    assert np.abs(node._wheels).max() > 0.1  # not yet stale
+    m.lockstep.run(lambda: m.clock.time >= t0 + COMMAND_TIMEOUT + 0.1, 10**6)
+    assert not node._wheels.any() and not w.data.ctrl[w.wheel_act].any()
+    f = node.inner.f_des
+    flying = f.any(1)
+    assert flying.any() and np.allclose(f[flying, :2], 0.0)
+    assert np.allclose(f[flying, 2], node.inner.mass[flying] * 9.81)
+    assert PHASES["ground_sense"] < PHASES["ground"] and PHASES["uav_sense"] < PHASES["uav_position"]

@@ -104,3 +104,5 @@ def test_hitl_needs_the_controllers_and_the_base_apart(tmp_path):
         load_launch(EXAMPLE, ["hitl.cuts=[[10, 3], [11, 2]]"])
     with pytest.raises(ConfigError, match="hitl.loss"):
         load_launch(EXAMPLE, ["hitl.loss=2"])
+    with pytest.raises(ConfigError, match="hitl.loss = 0.015 is not allowed.*in whole per cent"):
+        load_launch(EXAMPLE, ["hitl.loss=0.015"])

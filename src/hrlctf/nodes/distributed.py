@@ -215,16 +215,11 @@ class Follower(_Member):
 
     def run(self) -> str:
         """Follow the coordinator until it stops the graph; returns its reason."""
-        if self.rejoin:
-            why = self._join_running()
-            if why is not None:
-                return why
-            expect_done = True
-        else:
-            expect_done = False
+        if self.rejoin and (why := self._join_running()) is not None:
+            return why
         ready = json.dumps({"readers": self.readers(), "timers": sorted({(t.period, t.phase) for t in self.timers}),
                             "hooks": [h[0] for h in self.hooks]})
-        expect: dict[str, int] | None = {} if expect_done else None
+        expect: dict[str, int] | None = {} if self.rejoin else None  # a rejoining process has matched already
         last = 0.0
         while True:
             if expect is None and time.monotonic() - last > 0.2:

@@ -21,10 +21,20 @@ import numpy as np
 
 from ..game.config import check_types, require
 
-__all__ = ["LinkConfig", "LinkModel", "RADIO_TOPICS", "on_radio"]
+__all__ = ["LinkConfig", "LinkModel", "RADIO_TOPICS", "check_spans", "on_radio"]
 
 #: The per-robot topics the radio carries.
 RADIO_TOPICS = ("waypoint", "waypoint_ack", "status", "disable", "heartbeat")
+
+
+def check_spans(spans: tuple[tuple[float, ...], ...], name: str) -> None:
+    """Check ``spans`` is a list of ``[start, seconds]`` pairs, each after the one before (``ConfigError`` naming
+    ``name[i]``)."""
+    end = 0.0
+    for i, o in enumerate(spans):
+        require(len(o) == 2 and o[0] >= end and o[1] > 0, f"{name}[{i}]",
+                f"a pair [start, seconds] with start >= {end:g} (after the one before) and seconds > 0", list(o))
+        end = o[0] + o[1]
 
 
 @dataclass(frozen=True)
@@ -51,13 +61,7 @@ class LinkConfig:
         require(0.0 <= self.jitter <= self.delay, "sim.links.jitter",
                 f"a number of seconds in 0..delay ({self.delay:g})", self.jitter)
         require(0 <= self.seed < 2**63, "sim.links.seed", "an integer in 0..2**63-1", self.seed)
-        end = 0.0
-        for i, o in enumerate(self.outages):
-            name = f"sim.links.outages[{i}]"
-            require(len(o) == 2, name, "a pair [start, seconds]", list(o))
-            require(o[0] >= end and o[1] > 0, name, f"[start, seconds] with start >= {end:g} (after the one "
-                    "before) and seconds > 0", list(o))
-            end = o[0] + o[1]
+        check_spans(self.outages, "sim.links.outages")
 
     @property
     def perfect(self) -> bool:

@@ -23,7 +23,7 @@ from collections.abc import Callable
 
 from . import netns
 
-__all__ = ["IFACE", "Testbed", "TestbedError", "missing"]
+__all__ = ["IFACE", "Testbed", "TestbedError", "missing", "whole_percent"]
 
 #: The interface name inside every host.
 IFACE = "hrl0"
@@ -35,6 +35,11 @@ class TestbedError(RuntimeError):
     """The testbed could not be built or changed (the text says why and what is needed)."""
 
     __test__ = False  # not a pytest class
+
+
+def whole_percent(share: float) -> bool:
+    """Whether ``share`` (0..1) is a whole number of per cent (what nftables' ``numgen`` can drop)."""
+    return abs(share * 100 - round(share * 100)) < 1e-9
 
 
 def missing() -> str | None:
@@ -78,6 +83,7 @@ class Testbed:
         #: host -> its address
         self.address = {h: f"{subnet}.{i + 1}" for i, h in enumerate(hosts)}
         self._loss: dict[tuple[str, str], int] = {}
+        self._saved: dict[tuple[str, str], int] = {}  # the loss before each cut
         self.clean(prefix)
         self._made: list[str] = []
         try:
@@ -125,8 +131,9 @@ class Testbed:
 
     def impair(self, host: str, peer: str, loss: float) -> None:
         """Drop the share ``loss`` (0..1, whole per cent) of the packets between ``host`` and ``peer``, both ways."""
-        if not 0.0 <= loss <= 1.0:
-            raise TestbedError(f"loss = {loss!r} is not allowed; expected a share in 0..1 (0.01 is 1 %)")
+        if not (0.0 <= loss <= 1.0 and whole_percent(loss)):
+            raise TestbedError(f"loss = {loss!r} is not allowed; expected a share in 0..1 in whole per cent "
+                               "(0.01 is 1 %)")
         ns, ip = self.namespace(host), self.address[peer] if peer in self.address else None
         if ip is None or peer == host:
             raise TestbedError(f"no other host {peer!r}; hosts: {', '.join(self.hosts)}")
@@ -143,13 +150,12 @@ class Testbed:
 
     def cut(self, host: str, peer: str) -> None:
         """Drop every packet between ``host`` and ``peer`` (until :meth:`restore`)."""
-        self._saved = getattr(self, "_saved", {})
         self._saved[(host, peer)] = self._loss.get((host, peer), 0)
         self.impair(host, peer, 1.0)
 
     def restore(self, host: str, peer: str) -> None:
         """Undo :meth:`cut`: the loss set before it."""
-        self.impair(host, peer, getattr(self, "_saved", {}).pop((host, peer), 0) / 100)
+        self.impair(host, peer, self._saved.pop((host, peer), 0) / 100)
 
     def counters(self, host: str) -> str:
         """The nftables ruleset of ``host`` (what it drops)."""

@@ -77,7 +77,6 @@ class WorldNode(Node):
         sim = world.sim
         self.timer(sim.period_steps(sim.gps_rate_hz), PHASES["sense"], self.sense)
         self.start_hooks.append((0, self.sense))
-        self.serve = serve
         if not serve:
             return
         self._sensors = {n: self.publisher(robot_topic(n, "sensors")) for n in world.names}
@@ -87,35 +86,39 @@ class WorldNode(Node):
         for i, k in enumerate(world.ground):
             self.subscribe(robot_topic(world.names[k], "cmd_wheels"), lambda m, i=i: self._on_wheels(i, m))
         if len(world.ground):
-            self.timer(sim.period_steps(sim.ground_rate_hz), PHASES["ground_sense"],
-                       lambda: self._serve(world.ground), "ground_sensors")
+            self.timer(sim.period_steps(sim.ground_rate_hz), PHASES["ground_sense"], self._serve_ground,
+                       "ground_sensors")
         self.inner = QuadController(world)  # the UAVs' attitude loops, on the setpoints their position loops send
         for i, k in enumerate(world.air):
             self.subscribe(robot_topic(world.names[k], "cmd_thrust"), lambda m, i=i: self._on_thrust(i, m))
         if len(world.air):
-            self.timer(sim.period_steps(sim.uav_position_rate_hz), PHASES["uav_sense"],
-                       lambda: self._serve(world.air), "uav_sensors")
+            self.timer(sim.period_steps(sim.uav_position_rate_hz), PHASES["uav_sense"], self._serve_air,
+                       "uav_sensors")
             self.timer(sim.period_steps(sim.uav_rate_hz), PHASES["uav_attitude"], self.inner.update_attitude)
 
     def _serve(self, units: np.ndarray) -> None:
-        self._watchdog()
         header = self.header()
         for m in sensor_msgs(self.world, units, self.world.gps_xy(), header):
             self._sensors[m.robot].publish(m)
 
-    def _watchdog(self) -> None:
-        """Commands older than :data:`COMMAND_TIMEOUT` (a controller that died): a rover's wheels stop, a UAV's
-        attitude loop holds it level on hover thrust (a flight controller's failsafe)."""
-        t = self.clock.time
-        stale = (t - self._wheels_t > COMMAND_TIMEOUT) & self._wheels.any(1)
+    def _serve_ground(self) -> None:
+        """The rovers' sensors; a wheel command older than :data:`COMMAND_TIMEOUT` (its controller died) is
+        dropped: the wheels stop."""
+        stale = (self.clock.time - self._wheels_t > COMMAND_TIMEOUT) & self._wheels.any(1)
         if stale.any():
             self._wheels[stale] = 0.0
             self.world.set_wheels(self._wheels)
+        self._serve(self.world.ground)
+
+    def _serve_air(self) -> None:
+        """The UAVs' sensors; a thrust setpoint older than :data:`COMMAND_TIMEOUT` is replaced by level hover
+        thrust (a flight controller's failsafe)."""
         f = self.inner.f_des
-        stale = (t - self._thrust_t > COMMAND_TIMEOUT) & f.any(1)
+        stale = (self.clock.time - self._thrust_t > COMMAND_TIMEOUT) & f.any(1)
         if stale.any():
             f[stale] = 0.0
             f[stale, 2] = self.inner.mass[stale] * GRAVITY
+        self._serve(self.world.air)
 
     def _on_wheels(self, i: int, m: Any) -> None:
         v = np.asarray(m.velocity, np.float64)
@@ -220,11 +223,15 @@ class ControllerNode(Node):
         except ValueError as e:
             raise BadMessage(str(e)) from None
 
+    def _hear(self, i: int) -> None:
+        """Robot ``i`` heard the base (a heartbeat, a waypoint or a Disable)."""
+        self._heard[i] = self.clock.time
+        self._lost[i] = False
+
     def _heartbeat(self, i: int, m: Any) -> None:
         if m.robot != self.controller.names[i]:
             raise BadMessage(f"a heartbeat for {m.robot!r} on /{self.controller.names[i]}/heartbeat")
-        self._heard[i] = self.clock.time
-        self._lost[i] = False
+        self._hear(i)
 
     def _watch_link(self) -> None:
         """Hold each robot that heard nothing from the base for ``sim.link_timeout`` s (once per loss)."""
@@ -247,8 +254,7 @@ class ControllerNode(Node):
         c = self.controller
         if wp.robot != c.names[i]:
             raise BadMessage(f"a waypoint for {wp.robot!r} on /{c.names[i]}/waypoint")
-        self._heard[i] = self.clock.time
-        self._lost[i] = False
+        self._hear(i)
         last = self._answered[i]  # (epoch, seq, ack) of the newest waypoint answered
         if last is not None and m.epoch == last[0] and wp.seq <= last[1]:
             if wp.seq == last[1]:  # sent again (its answer was lost, or the link repeated it): the same answer
@@ -279,8 +285,7 @@ class ControllerNode(Node):
         self.publish_status()
 
     def _disable(self, i: int, m: Any) -> None:
-        self._heard[i] = self.clock.time
-        self._lost[i] = False
+        self._hear(i)
         self.controller.disable(wire.disable_of(m))
         self.publish_status()
 
@@ -433,6 +438,11 @@ class EmulatorNode(Node):
             self._outcome.publish(wire.outcome_msg(out))
 
 
+def _unheard(robot: str) -> RobotStatus:
+    """The status of a robot the planner has heard nothing from yet: silent since ever."""
+    return RobotStatus(robot, -math.inf, math.nan, math.nan, math.nan, math.nan, -1, False, False, True, 0.0)
+
+
 class PlannerNode(Node):
     """The planner (:class:`Planner`) on a mirror of the game state: decides, sends waypoints (and resends corrupt
     ones), watches the robots' status, and closes each decision when it is due. With ``autonomous`` it takes the
@@ -577,9 +587,7 @@ class PlannerNode(Node):
         """Close the decision when it is due (every robot arrived, stalled or late)."""
         if self.decision <= self.closed or self.done:
             return
-        unheard = [RobotStatus(n, -math.inf, math.nan, math.nan, math.nan, math.nan, -1, False, False, True, 0.0)
-                   for n in self._order if n not in self._statuses]  # nothing heard yet: silent
-        due = self.planner.due([self._statuses[n] for n in self._order if n in self._statuses] + unheard, self.state,
+        due = self.planner.due([self._statuses.get(n) or _unheard(n) for n in self._order], self.state,
                                self.clock.time)
         self._flush_faults()
         if due and self._asked < self.decision:  # once: the answer may take a while over a network

@@ -128,7 +128,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         grid = FieldGrid(sim, *state.shape)
         nodes.append(EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim)))
     world = None
-    if {"world", "controllers", "planner"} & set(proc.nodes) or any(n.startswith("controller:") for n in proc.nodes):
+    if {"world", "controllers", "planner"} & set(proc.nodes) or any(n.startswith(ROBOT_NODE) for n in proc.nodes):
         fm = _latched(bus, GAME["/ctf/map"], timeout, name)
         snap = _latched(bus, GAME["/ctf/state"], timeout, name)
         _alone(bus, name)

@@ -59,6 +59,8 @@ from ..game.config import (
     to_dict,
 )
 from ..game.state import UnitLayout
+from ..nodes.links import check_spans
+from ..nodes.testbed import whole_percent
 from .config import SimConfig
 
 __all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "RecordSettings", "HitlSettings",
@@ -179,12 +181,9 @@ class HitlSettings:
 
     def __post_init__(self) -> None:
         check_types(self, "hitl")
-        require(0.0 <= self.loss <= 1.0, "hitl.loss", "a share in 0..1 (0.01 is 1 %), in whole per cent", self.loss)
-        end = 0.0
-        for i, c in enumerate(self.cuts):
-            require(len(c) == 2 and c[0] >= end and c[1] > 0, f"hitl.cuts[{i}]",
-                    f"[start, seconds] with start >= {end:g} (after the cut before) and seconds > 0", list(c))
-            end = c[0] + c[1]
+        require(0.0 <= self.loss <= 1.0 and whole_percent(self.loss), "hitl.loss",
+                "a share in 0..1 in whole per cent (0.01 is 1 %; nftables drops by whole per cent)", self.loss)
+        check_spans(self.cuts, "hitl.cuts")
         require(bool(re.match(r"^[a-z][a-z0-9]{0,4}$", self.prefix)), "hitl.prefix",
                 "at most 5 lower-case letters and digits", self.prefix)
         require(bool(re.match(r"^(\d{1,3})\.(\d{1,3})\.(\d{1,3})$", self.subnet))
@@ -253,10 +252,7 @@ class LaunchConfig:
                     "the lockstep clock's protocol", self.match.clock)
 
     def process_of(self, node: str) -> ProcessSettings:
-        """The process that runs ``node`` (a robot's name: the process of its controller)."""
-        if node not in NODES and not node.startswith(ROBOT_NODE):
-            own = next((p for p in self.process if ROBOT_NODE + node in p.nodes), None)
-            return own if own is not None else self.process_of("controllers")
+        """The process that runs ``node``."""
         return next(p for p in self.process if node in p.nodes)
 
     def controllers_apart(self) -> bool:

@@ -168,12 +168,18 @@ class Sim3DMatch:
     # ---------------------------------------------------------------- running
     def start(self, actions: np.ndarray | None = None) -> None:
         """Take the first decision (``actions``: (1, U) world-frame actions instead of the policies')."""
-        if not self._started:
+        if not self._started:  # the nodes' start hooks by order, as a graph over DDS runs them
             self._started = True
-            self.world_node.sense()
-            self.bus.spin()
-            self.planner_node.decide(actions)
-            self.bus.spin()
+            hooks = sorted((h for n in self.nodes for h in n.start_hooks), key=lambda h: h[0])
+            for order in sorted({o for o, _ in hooks}):
+                for o, hook in hooks:
+                    if o != order:
+                        continue
+                    if hook == self.planner_node.decide:  # the first decision, with the caller's actions
+                        self.planner_node.decide(actions)
+                    else:
+                        hook()
+                self.bus.spin()
 
     def advance(self, until_decision: bool = True, frame_every: int = 0,
                 on_frame: Callable[[], None] | None = None) -> bool:
