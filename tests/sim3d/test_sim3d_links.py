@@ -180,7 +180,8 @@ def test_matches_over_a_lossy_link_answer_or_report_every_waypoint_and_execute_e
 
 
 def test_a_lost_disable_is_sent_again_until_the_status_confirms_it_and_the_world_never_misses_it():
-    m = _match("thesis", 12, 3, LinkConfig(loss=0.4, delay=0.02, jitter=0.005, seed=3))  # a very bad link
+    m = _match("thesis", 12, 4, LinkConfig(loss=0.4, delay=0.02, jitter=0.005, seed=4))  # a very bad link (seed 4:
+    # five Disables, sent up to 8 times; with seed 3 both Disables got through at once since the first status moved)
     sent = Counter()
     m.bus.tap(lambda topic, msg: sent.update([msg.robot]) if topic.endswith("/disable") else None)
     m.run()
@@ -264,3 +265,21 @@ def test_a_robot_that_loses_the_base_holds_then_goes_on_when_the_link_returns(ga
         assert moved < (0.3 if air else 0.05), (robot, moved)  # a rover stands; a UAV hovers (no flying on)
     assert resumes and all(t >= start + length for _, t in resumes)  # going on only once the link is back
     assert {r for r, _ in resumes} == set(holds) or out.reason != "time limit"
+
+
+def test_a_delayed_lossless_link_sends_nothing_twice_and_a_controller_that_lost_its_waypoint_gets_it_again():
+    m = _match("thesis", 8, 1, LinkConfig(delay=0.02, jitter=0.005, seed=1))
+    sent = []
+    m.bus.tap(lambda topic, msg: sent.append((msg.robot, msg.seq)) if topic.endswith("/waypoint") else None)
+    m.run()
+    assert sent and len(sent) == len(set(sent)) and m.planner_node.lost == 0  # statuses late by the link: no resend
+    # a status after the answer that follows an older waypoint: the controller was restarted and lost it
+    m = _match("tiny", 3, 0, LinkConfig())
+    m.start()
+    node, name = m.planner_node, m.world.names[0]
+    wp = m.planner.sent[name]
+    again = []
+    m.bus.tap(lambda topic, msg: again.append(msg.seq) if topic == f"/{name}/waypoint" else None)
+    st = msg_type("hrlctf_msgs/msg/RobotStatus")
+    node._on_status(st(header=wire.header(m.clock.time + 1.0), robot=name, seq=-1, enabled=True))
+    assert again == [wp.seq] and node.lost == 1

@@ -470,7 +470,7 @@ class PlannerNode(Node):
         self._beat = {n: self.publisher(robot_topic(n, "heartbeat")) for n in names}
         self._close_pub = self.publisher(GAME["/ctf/decision/close"])
         self._statuses: dict[str, RobotStatus] = {}
-        self._ack_t: dict[str, float] = {}  # robot -> when it accepted the waypoint outstanding
+        self._ack_t: dict[str, tuple[int, float]] = {}  # robot -> (number, when) of its last accepted waypoint
         #: waypoints sent again because a controller lost them (it restarted after acknowledging)
         self.lost = 0
         self._order: list[str] = []
@@ -521,8 +521,8 @@ class PlannerNode(Node):
         if m.robot not in self._wp:
             raise BadMessage(f"a status of unknown robot {m.robot!r}; known: {', '.join(self._wp)}")
         st = self._statuses[m.robot] = wire.status_of(m)
-        sent, acked = self.planner.sent.get(m.robot), self._ack_t.get(m.robot)
-        if sent is not None and acked is not None and st.t > acked and st.seq < sent.seq and st.enabled:
+        sent, (seq, acked) = self.planner.sent.get(m.robot), self._ack_t.get(m.robot, (-1, math.inf))
+        if sent is not None and seq == sent.seq and st.t > acked and st.seq < sent.seq and st.enabled:
             # a status after the answer, of an older waypoint: the controller lost the one it acknowledged (it was
             # restarted). Sent again under its number; the new controller executes it.
             del self._ack_t[m.robot]
@@ -535,7 +535,7 @@ class PlannerNode(Node):
         if m.robot not in self.planner.sent or m.epoch != self.planner.epoch:  # not an answer to a waypoint of ours
             return
         if m.seq == self.planner.sent[m.robot].seq and m.accepted:
-            self._ack_t[m.robot] = wire.seconds(m.header.stamp)
+            self._ack_t[m.robot] = (m.seq, wire.seconds(m.header.stamp))
         self._send(self.planner.on_ack(wire.ack_of(m), self.clock.time))
         self._flush_faults()
 
