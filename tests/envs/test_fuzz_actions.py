@@ -47,6 +47,9 @@ def _env(kind: str) -> tuple[Any, Any]:
                 "gym": lambda: CTFEnv(preset="thesis", opponent="random"),
                 "parallel": lambda: CTFParallelEnv(preset="tiny")}[kind]
         _ENVS[kind] = (make(), make())
+        for e in _ENVS[kind]:  # compile the kernels here, outside the fuzzer's hang alarm
+            e.reset(seed=0)
+            e.step(e.action_space.sample() if kind != "parallel" else {a: 0 for a in e.agents})
     return _ENVS[kind]
 
 

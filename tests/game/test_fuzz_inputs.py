@@ -34,6 +34,9 @@ from hrlctf.rl.config import TrainConfig, load_train_config, train_preset
 FUZZ_EXAMPLES = int(os.environ.get("HRLCTF_FUZZ_EXAMPLES", "25"))
 #: Seconds one input may take before it counts as a hang.
 HANG_S = 20
+#: The same for a fuzzer's first input, which may also pay numba's compile on a cold cache (CI's clean clone took
+#: over 20 s to compile the engine's step there, and the alarm then fired inside the compiler).
+FIRST_HANG_S = 300
 
 
 def fuzz_settings(examples: int | None = None) -> settings:
@@ -73,7 +76,7 @@ class Tally:
         line naming one of ``names`` when given); a crash or a hang fails the test."""
         self.counts["tried"] += 1
         try:
-            with _alarm(HANG_S):
+            with _alarm(FIRST_HANG_S if self.counts["tried"] == 1 else HANG_S):
                 result = fn()
         except Hang:
             self.counts["hangs"] += 1
