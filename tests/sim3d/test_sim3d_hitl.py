@@ -1,6 +1,7 @@
 """``hrlctf hitl``: base, robots and world in network namespaces of their own, the radio between base and robots
-lossy and cut. The match completes, every robot holds within link_timeout + 1 s of the cut and is reported,
-and nothing of the graph reaches the host's network. Needs root, iproute2 and nftables (skips otherwise)."""
+lossy, delayed (40 ms round trip) and cut. The match completes, every robot holds within link_timeout + 1 s of the
+cut and is reported, and nothing of the graph reaches the host's network. Needs root, iproute2, nftables and
+iptables (skips otherwise)."""
 
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ def _messages(path: Path, topics: list[str]) -> list[tuple[str, float, object]]:
                 for _, ch, _, m in r.iter_decoded_messages(topics=topics)]
 
 
-@pytest.mark.skipif(missing() is not None, reason=f"no network namespaces here: {missing()}")
+@pytest.mark.skipif(missing(delay=True) is not None, reason=f"no network namespaces here: {missing(delay=True)}")
 def test_a_match_over_a_lossy_cut_radio_completes_and_the_robots_hold_while_cut(tmp_path):
     from hrlctf.nodes.discovery import discover
 
@@ -49,13 +50,14 @@ def test_a_match_over_a_lossy_cut_radio_completes_and_the_robots_hold_while_cut(
     listen.start()
     proc = subprocess.run(
         [sys.executable, "-m", "hrlctf.cli", "hitl", str(EXAMPLE), "--set", "game.max_steps=6", "--set", "match.seed=1",
-         "--set", "match.rtf=1", "--set", "hitl.loss=0.1", "--set", f"hitl.cuts=[[{start}, {length}]]",
+         "--set", "match.rtf=1", "--set", "hitl.loss=0.1", "--set", "hitl.delay=0.02",
+         "--set", "hitl.jitter=0.005", "--set", f"hitl.cuts=[[{start}, {length}]]",
          "--set", "hitl.prefix=hrlh", "--set", "hitl.subnet=10.79.0", "--set", f"transport.domain={DOMAIN}",
          "--set", f"record.path={record}"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     listen.join()
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "cut the link between base and robots at 4 s simulated" in proc.stderr
-    assert "loss 10% each way between base and robots" in proc.stderr
+    assert "between base and robots, each way: loss 10%, delay 20 ± 5 ms" in proc.stderr
     assert "simulated" in proc.stdout and "real-time factor" in proc.stdout
     assert heard == []  # nothing of the graph on the host's loopback
     names = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
@@ -106,3 +108,9 @@ def test_hitl_needs_the_controllers_and_the_base_apart(tmp_path):
         load_launch(EXAMPLE, ["hitl.loss=2"])
     with pytest.raises(ConfigError, match="hitl.loss = 0.015 is not allowed.*in whole per cent"):
         load_launch(EXAMPLE, ["hitl.loss=0.015"])
+    with pytest.raises(ConfigError, match=r"hitl.delay = -0.01 is not allowed; expected a number of seconds in 0..10"):
+        load_launch(EXAMPLE, ["hitl.delay=-0.01"])
+    with pytest.raises(ConfigError, match=r"hitl.jitter = 0.03 is not allowed; expected .* in 0..delay \(0.02\)"):
+        load_launch(EXAMPLE, ["hitl.delay=0.02", "hitl.jitter=0.03"])
+    with pytest.raises(ConfigError, match=r"hitl.rate_kbit = 4 is not allowed; expected 0 \(unlimited\) or"):
+        load_launch(EXAMPLE, ["hitl.rate_kbit=4"])

@@ -98,8 +98,10 @@ def add_hitl(sub: Subparsers) -> None:
                      "lossy (Linux, root)",
         description="Hardware in the loop on one machine: the base's processes (emulator, planner), the robots' "
                     "controllers and the world each in a network namespace of their own, joined by a switch; the "
-                    "link between base and robots loses hitl.loss of the packets each way and nothing passes "
-                    "during hitl.cuts (simulated seconds). Needs root, iproute2 and nftables; the namespaces are "
+                    "link between base and robots loses hitl.loss of the packets each way, holds each hitl.delay "
+                    "+- hitl.jitter seconds each way, carries hitl.rate_kbit kbit/s at most, and nothing passes "
+                    "during hitl.cuts (simulated seconds). Needs root, iproute2, nftables (and iptables for a "
+                    "delay); the namespaces are "
                     "removed at the end (and stale ones at the start). See docs/nodes.md.",
         epilog="example: sudo hrlctf hitl configs/hitl-thesis.toml --set hitl.loss=0.1",
     )

@@ -3,25 +3,36 @@
 :class:`Testbed` makes one network namespace per host (``<prefix>_<host>``) and one for the switch
 (``<prefix>_net``, a bridge), and joins each host to the switch by a veth pair. Inside every host the interface
 is called :data:`IFACE` with the address ``<subnet>.<n>``, so one DDS configuration (that interface, unicast
-peers, no multicast) serves every process. :meth:`Testbed.impair` drops a share of the packets between two
-hosts, both ways, with nftables' ``numgen random`` in the first host's namespace; :meth:`Testbed.cut` drops them
-all until :meth:`Testbed.restore`. :meth:`Testbed.enter` is a child's ``preexec_fn`` that moves it into a host.
+peers, no multicast) serves every process. Between two hosts, both ways:
+
+- :meth:`Testbed.impair` drops a share of the packets, with nftables' ``numgen random`` in the first host's
+  namespace; :meth:`Testbed.cut` drops them all until :meth:`Testbed.restore`;
+- :meth:`Testbed.delay` holds each packet ``delay ± jitter`` seconds: an iptables ``NFQUEUE`` rule in the first
+  host's namespace hands them to a :mod:`~hrlctf.nodes.nfqueue` delayer running there (the kernel here has no
+  ``netem``, nor nft's ``queue`` statement; the xt ``NFQUEUE`` target works);
+- :meth:`Testbed.limit` caps the bandwidth with a ``tc`` token bucket (``tbf``) on each host's egress towards the
+  other (an ``htb`` qdisc sorts the packets by destination; the rest of the host's traffic passes untouched).
+
+:meth:`Testbed.enter` is a child's ``preexec_fn`` that moves it into a host.
 
 Nothing leaves the namespaces: the switch has no uplink, and the rules and devices go with the namespaces when
 :meth:`Testbed.close` deletes them (stale ones of the same prefix are deleted at the start). Needs root, ``ip``
-(Debian package ``iproute2``) and ``nft`` (``nftables``). The kernel here has no ``netem``, so delay is not
-modelled on the network (the in-process link model has it).
+(Debian package ``iproute2``, which also has ``tc``) and ``nft`` (``nftables``); :meth:`Testbed.delay` also
+``iptables`` (``iptables``).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
 import subprocess
+import sys
 from collections.abc import Callable
+from pathlib import Path
 
-from . import netns
+from . import netns, nfqueue
 
 __all__ = ["IFACE", "Testbed", "TestbedError", "missing", "whole_percent"]
 
@@ -29,6 +40,8 @@ __all__ = ["IFACE", "Testbed", "TestbedError", "missing", "whole_percent"]
 IFACE = "hrl0"
 _NAME = re.compile(r"^[a-z][a-z0-9]{0,7}$")
 _TOOLS = {"ip": "iproute2", "nft": "nftables"}
+#: The bandwidths :meth:`Testbed.limit` accepts (kbit/s).
+RATE_KBIT = (8, 1_000_000)
 
 
 class TestbedError(RuntimeError):
@@ -42,11 +55,12 @@ def whole_percent(share: float) -> bool:
     return abs(share * 100 - round(share * 100)) < 1e-9
 
 
-def missing() -> str | None:
-    """None when a testbed can be built here; else why not (the user, or the tool and its Debian package)."""
+def missing(delay: bool = False) -> str | None:
+    """None when a testbed can be built here (with :meth:`Testbed.delay` when ``delay``); else why not (the user,
+    or the tool and its Debian package)."""
     if os.geteuid() != 0:
         return "network namespaces and nftables need root"
-    for tool, pkg in _TOOLS.items():
+    for tool, pkg in {**_TOOLS, **({"iptables": "iptables"} if delay else {})}.items():
         if shutil.which(tool) is None:
             return f"the command {tool!r} is missing; install the Debian package {pkg} (apt-get install {pkg})"
     return None
@@ -84,6 +98,10 @@ class Testbed:
         self.address = {h: f"{subnet}.{i + 1}" for i, h in enumerate(hosts)}
         self._loss: dict[tuple[str, str], int] = {}
         self._saved: dict[tuple[str, str], int] = {}  # the loss before each cut
+        self._delayers: dict[tuple[str, str], subprocess.Popen] = {}
+        #: (host, peer) -> the counts its delayer printed when it stopped (:meth:`delay`, :meth:`close`)
+        self.delayed: dict[tuple[str, str], dict[str, float]] = {}
+        self._shaped: set[str] = set()
         self.clean(prefix)
         self._made: list[str] = []
         try:
@@ -157,6 +175,82 @@ class Testbed:
         """Undo :meth:`cut`: the loss set before it."""
         self.impair(host, peer, self._saved.pop((host, peer), 0) / 100)
 
+    def _peer(self, host: str, peer: str) -> str:
+        self.namespace(host)
+        if peer not in self.address or peer == host:
+            raise TestbedError(f"no other host {peer!r}; hosts: {', '.join(self.hosts)}")
+        return self.address[peer]
+
+    def delay(self, host: str, peer: str, seconds: float, jitter: float = 0.0, seed: int = 0) -> None:
+        """Hold each packet between ``host`` and ``peer``, both ways, ``seconds ± jitter`` (uniform, seeded by
+        ``seed``; ``jitter`` at most ``seconds``), so the round trip grows by twice ``seconds``; 0 removes it."""
+        if not (0.0 <= seconds <= 10.0):
+            raise TestbedError(f"delay = {seconds!r} is not allowed; expected seconds in 0..10")
+        if not (0.0 <= jitter <= seconds):
+            raise TestbedError(f"jitter = {jitter!r} is not allowed; expected seconds in 0..delay ({seconds:g})")
+        ip, ns = self._peer(host, peer), self.namespace(host)
+        why = missing(delay=True)
+        if why is not None:
+            raise TestbedError(f"no delay: {why}")
+        queue = self.hosts.index(peer) + 1
+        rules = [("OUTPUT", "-d"), ("INPUT", "-s")]
+        if (host, peer) in self._delayers:
+            for chain, side in rules:
+                _run("iptables", "-D", chain, side, ip, "-j", "NFQUEUE", "--queue-num", str(queue), "--queue-bypass",
+                     ns=ns, check=False)
+            self._stop_delayer(host, peer)
+        if seconds == 0.0:
+            return
+        child = subprocess.Popen(
+            [sys.executable, "-I", str(Path(nfqueue.__file__)), "--queue", str(queue), "--delay", repr(seconds),
+             "--jitter", repr(jitter), "--seed", str(int(seed))],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=self.enter(host),
+            start_new_session=True)
+        first = child.stdout.readline().strip() if child.stdout else ""
+        if first != "ready":
+            child.kill()
+            err = child.communicate(timeout=10)[1].strip()
+            raise TestbedError(f"the packet delayer in {ns} did not start: {err or first or 'no answer'}")
+        self._delayers[(host, peer)] = child
+        for chain, side in rules:
+            _run("iptables", "-A", chain, side, ip, "-j", "NFQUEUE", "--queue-num", str(queue), "--queue-bypass", ns=ns)
+
+    def _stop_delayer(self, host: str, peer: str) -> None:
+        child = self._delayers.pop((host, peer))
+        child.terminate()
+        try:
+            out = child.communicate(timeout=10)[0]
+        except subprocess.TimeoutExpired:
+            child.kill()
+            out = child.communicate()[0]
+        lines = [x for x in (out or "").splitlines() if x.startswith("{")]
+        if lines:
+            self.delayed[(host, peer)] = json.loads(lines[-1])
+
+    def limit(self, host: str, peer: str, kbit: int) -> None:
+        """Cap the traffic between ``host`` and ``peer`` at ``kbit`` kbit/s each way: a token bucket on each one's
+        egress towards the other, with a burst of one 1,500-byte packet and up to 0.5 s of queue (then tail drop,
+        as a radio's buffer); the rest of their traffic passes untouched. Once per pair of hosts."""
+        lo, hi = RATE_KBIT
+        if not (isinstance(kbit, int) and not isinstance(kbit, bool) and lo <= kbit <= hi):
+            raise TestbedError(f"rate = {kbit!r} kbit/s is not allowed; expected an integer in {lo}..{hi}")
+        self._peer(host, peer)
+        for a, b in ((host, peer), (peer, host)):
+            ns = self.namespace(a)
+            if a not in self._shaped:  # htb sorts the packets: class 1:2 (untouched) unless a filter says a peer's
+                _run("tc", "qdisc", "add", "dev", IFACE, "root", "handle", "1:", "htb", "default", "2", ns=ns)
+                _run("tc", "class", "add", "dev", IFACE, "parent", "1:", "classid", "1:2", "htb", "rate", "10gbit",
+                     "quantum", "60000", ns=ns)
+                self._shaped.add(a)
+            cls = f"1:{3 + self.hosts.index(b):x}"
+            _run("tc", "class", "replace", "dev", IFACE, "parent", "1:", "classid", cls, "htb", "rate", "10gbit",
+                 "quantum", "60000", ns=ns)
+            _run("tc", "qdisc", "replace", "dev", IFACE, "parent", cls, "tbf", "rate", f"{kbit}kbit", "burst", "1600",
+                 "latency", "500ms", ns=ns)
+            _run("tc", "filter", "replace", "dev", IFACE, "parent", "1:", "protocol", "ip", "prio", "1", "handle",
+                 f"800::{0x800 + self.hosts.index(b):x}", "u32", "match", "ip", "dst", f"{self.address[b]}/32",
+                 "flowid", cls, ns=ns)
+
     def counters(self, host: str) -> str:
         """The nftables ruleset of ``host`` (what it drops)."""
         return _run("nft", "list", "ruleset", ns=self.namespace(host)).stdout
@@ -166,7 +260,10 @@ class Testbed:
         return netns.enter(f"/run/netns/{self.namespace(host)}", then)
 
     def close(self) -> None:
-        """Delete the namespaces (their devices and rules go with them)."""
+        """Stop the delayers (their counts go to :attr:`delayed`) and delete the namespaces (their devices and
+        rules go with them)."""
+        for key in list(getattr(self, "_delayers", {})):
+            self._stop_delayer(*key)
         for ns in reversed(getattr(self, "_made", [])):
             _run("ip", "netns", "delete", ns, check=False)
         self._made = []

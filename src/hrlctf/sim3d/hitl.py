@@ -5,7 +5,8 @@ Hosts on one switch (:class:`~hrlctf.nodes.testbed.Testbed`): ``base`` runs the 
 (the thesis's base station), ``robots`` the robots' controllers (or ``robot0``, ``robot1``, ... one per process
 of controllers, e.g. one per robot with ``controller:<robot>``), ``sim`` the world (the physics, and the UAVs'
 attitude loops, which on a real UAV run on its flight controller). Only the links between base and robots are
-impaired (each robot host's own): ``hitl.loss`` of the packets each way, and nothing at all during each of
+impaired (each robot host's own): ``hitl.loss`` of the packets each way, each packet held ``hitl.delay ±
+hitl.jitter`` seconds each way, ``hitl.rate_kbit`` of bandwidth each way, and nothing at all during each of
 ``hitl.cuts`` (simulated seconds; the cuts are timed from the moment the world's realtime clock starts).
 Cyclone DDS in every process binds the namespace's one interface and finds the others by unicast, without
 multicast: the project's answer to the thesis's overlay subnet. Loss lands on DDS's reliable retransmission first
@@ -58,7 +59,7 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
          on_testbed: Callable[[Testbed], None] | None = None) -> Outcome:
     """Play the match of ``cfg`` with its processes in network namespaces (see the module docstring); the
     namespaces are removed when it returns. ``on_testbed(testbed)`` is called once they are up."""
-    why = missing()
+    why = missing(delay=cfg.hitl.delay > 0)
     if why is not None:
         raise LaunchError(f"hrlctf hitl: {why}")
     if cfg.transport.kind != "dds" or cfg.transport.isolate:
@@ -75,12 +76,20 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
     with bed:
         run = dataclasses.replace(cfg, transport=dataclasses.replace(
             cfg.transport, interface=IFACE, peers=tuple(bed.address[x] for x in hosts)))
-        if h.loss:
-            for r in robots:
-                bed.impair(r, "base", h.loss)
+        try:
+            for i, r in enumerate(robots):
+                if h.loss:
+                    bed.impair(r, "base", h.loss)
+                if h.delay:
+                    bed.delay(r, "base", h.delay, h.jitter, seed=cfg.match.seed * 1000 + i)
+                if h.rate_kbit:
+                    bed.limit(r, "base", h.rate_kbit)
+        except TestbedError as e:
+            raise LaunchError(str(e)) from None
         if log is not None:
-            log(f"namespaces {', '.join(bed.namespace(x) + ' ' + bed.address[x] for x in hosts)}; "
-                f"loss {h.loss:.0%} each way between base and robots")
+            log(f"namespaces {', '.join(bed.namespace(x) + ' ' + bed.address[x] for x in hosts)}; between base and "
+                f"robots, each way: loss {h.loss:.0%}, delay {h.delay * 1e3:g} ± {h.jitter * 1e3:g} ms, "
+                f"bandwidth {f'{h.rate_kbit} kbit/s' if h.rate_kbit else 'unlimited'}")
         if on_testbed is not None:
             on_testbed(bed)
         cuts = _Cuts(bed, robots, h.cuts, cfg.match.rtf, cfg.process_of("world").name, log) if h.cuts else None

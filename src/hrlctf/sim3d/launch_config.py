@@ -32,6 +32,9 @@ A launch file is TOML in the style of the other configs::
 
     [hitl]                  # hrlctf hitl only: the processes in network namespaces, the radio lossy
     loss = 0.01             # share of packets lost between base and robots, each way
+    delay = 0.02            # seconds each packet between base and robots is held, each way (40 ms round trip)
+    jitter = 0.005          # +- seconds around the delay (uniform)
+    rate_kbit = 0           # the bandwidth between base and each robots' host, each way (0: unlimited)
     cuts = [[10, 3]]        # nothing passes from 10 s to 13 s of simulated time
 
 :func:`load_launch` reads and validates it (a :class:`~hrlctf.game.config.ConfigError` names the key and the
@@ -60,7 +63,7 @@ from ..game.config import (
 )
 from ..game.state import UnitLayout
 from ..nodes.links import check_spans
-from ..nodes.testbed import whole_percent
+from ..nodes.testbed import RATE_KBIT, whole_percent
 from .config import SimConfig
 
 __all__ = ["NODES", "MatchSettings", "TransportSettings", "ProcessSettings", "RecordSettings", "HitlSettings",
@@ -170,11 +173,16 @@ class RecordSettings:
 @dataclass(frozen=True)
 class HitlSettings:
     """``hrlctf hitl``: the processes in network namespaces (:mod:`hrlctf.sim3d.hitl`). ``loss``: the share of the
-    packets lost between the base (emulator, planner) and the robots' controllers, each way; ``cuts``: (start,
-    seconds) of simulated time during which nothing passes between them; ``prefix`` and ``subnet`` name the
-    namespaces (``<prefix>_base``, ``_sim``, ``_robots``, ``_net``) and number their addresses."""
+    packets lost between the base (emulator, planner) and the robots' controllers, each way; ``delay`` and
+    ``jitter``: the seconds (of wall clock) each of those packets is held, each way, ``delay ± jitter`` uniform;
+    ``rate_kbit``: their bandwidth each way (0: unlimited); ``cuts``: (start, seconds) of simulated time during
+    which nothing passes between them; ``prefix`` and ``subnet`` name the namespaces (``<prefix>_base``, ``_sim``,
+    ``_robots``, ``_net``) and number their addresses."""
 
     loss: float = 0.0
+    delay: float = 0.0
+    jitter: float = 0.0
+    rate_kbit: int = 0
     cuts: tuple[tuple[float, ...], ...] = ()
     prefix: str = "hrl"
     subnet: str = "10.77.0"
@@ -183,6 +191,12 @@ class HitlSettings:
         check_types(self, "hitl")
         require(0.0 <= self.loss <= 1.0 and whole_percent(self.loss), "hitl.loss",
                 "a share in 0..1 in whole per cent (0.01 is 1 %; nftables drops by whole per cent)", self.loss)
+        require(0.0 <= self.delay <= 10.0, "hitl.delay", "a number of seconds in 0..10", self.delay)
+        require(0.0 <= self.jitter <= self.delay, "hitl.jitter", f"a number of seconds in 0..delay ({self.delay:g})",
+                self.jitter)
+        lo, hi = RATE_KBIT
+        require(self.rate_kbit == 0 or lo <= self.rate_kbit <= hi, "hitl.rate_kbit",
+                f"0 (unlimited) or an integer in {lo}..{hi}", self.rate_kbit)
         check_spans(self.cuts, "hitl.cuts")
         require(bool(re.match(r"^[a-z][a-z0-9]{0,4}$", self.prefix)), "hitl.prefix",
                 "at most 5 lower-case letters and digits", self.prefix)
