@@ -7,11 +7,11 @@ Measured in one run:
   first send to the planner's first acknowledgement of it (p50, p95, p99, simulated seconds; the graph delivers at
   its timer ticks, every 10 ms with UAVs), the share of waypoints acknowledged or reported (target 100 %), and
   the waypoints sent again, faults and holds per match;
-* ``network`` (root, iproute2 and nftables): Waypoint -> WaypointAck round trips over Cyclone DDS between two
-  network namespaces (``hrlctf.nodes.testbed``) at 0, 1 and 10 % loss each way (p50, p95, p99 wall-clock ms;
-  the kernel here has no netem, so the round trip is the veth's, not 40 ms);
-* ``hitl`` (root): a realtime ``hrlctf hitl`` thesis match at rtf 1 and 1 % loss: the real-time factor against
-  its target (+- 5 %) and the control ticks that ran late (target < 1 %).
+* ``network`` (root, iproute2, nftables, iptables): Waypoint -> WaypointAck round trips over Cyclone DDS between
+  two network namespaces (``hrlctf.nodes.testbed``), each packet held 20 +- 5 ms each way (40 ms round trip), at
+  0, 1 and 10 % loss each way (p50, p95, p99 wall-clock ms);
+* ``hitl`` (root): a realtime ``hrlctf hitl`` thesis match at rtf 1, 1 % loss and 40 ms round trip: the real-time
+  factor against its target (+- 5 %) and the control ticks that ran late (target < 1 %).
 
 Prints the figures and the ratios to the links issue's targets (p99 <= 0.5 s at 10 % loss; p50 <= RTT + 5 ms),
 writes JSON (default ``benchmarks/results/links.json``). Run: ``python benchmarks/links.py``.
@@ -133,6 +133,9 @@ SENDER = textwrap.dedent('''
 ''')
 
 
+DELAY, JITTER = 0.02, 0.005  # one way on the network: a 40 ms round trip
+
+
 def _network(loss: float, rounds: int, domain: int) -> dict:
     import json
 
@@ -141,6 +144,7 @@ def _network(loss: float, rounds: int, domain: int) -> dict:
     with Testbed(["base", "robot"], prefix="hrlb", subnet="10.80.0") as bed:
         if loss:
             bed.impair("robot", "base", loss)
+        bed.delay("robot", "base", DELAY, JITTER, seed=int(loss * 100))
         peers = ",".join(bed.address.values())
         echo = subprocess.Popen([sys.executable, "-c", ECHO, str(domain), IFACE, peers], preexec_fn=bed.enter("robot"))
         try:
@@ -152,8 +156,9 @@ def _network(loss: float, rounds: int, domain: int) -> dict:
             if echo.poll() is None:
                 echo.kill()
     r = np.array(json.loads(out.stdout.strip().splitlines()[-1])) * 1e3
-    return {"loss": loss, "rounds": int(r.size), "p50_ms": float(np.percentile(r, 50)),
-            "p95_ms": float(np.percentile(r, 95)), "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
+    return {"loss": loss, "delay_s": DELAY, "jitter_s": JITTER, "rounds": int(r.size),
+            "p50_ms": float(np.percentile(r, 50)), "p95_ms": float(np.percentile(r, 95)),
+            "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
 
 
 def _hitl(decisions: int, domain: int) -> dict:
@@ -195,7 +200,7 @@ def main() -> None:
     print(f"  ratios: p99 at 10 % loss {top['latency_p99_s']:.3f} s / 0.5 s target = {top['latency_p99_s'] / 0.5:.2f}; "
           f"p50 at 0 % {report['inproc'][0]['latency_p50_s'] * 1e3:.0f} ms / (40 + 5) ms = "
           f"{report['inproc'][0]['latency_p50_s'] / 0.045:.2f}")
-    why = missing()
+    why = missing(delay=True)
     if why is not None:
         print(f"network and hitl: skipped ({why})")
         report["skipped"] = why
@@ -203,14 +208,17 @@ def main() -> None:
         for loss in LOSSES:
             r = _network(loss, args.rounds, args.domain)
             report["network"].append(r)
-            print(f"network namespaces, {loss:.0%} loss: waypoint -> ack p50 {r['p50_ms']:.2f} ms, p95 "
+            print(f"network namespaces, 40 ms RTT, {loss:.0%} loss: waypoint -> ack p50 {r['p50_ms']:.2f} ms, p95 "
                   f"{r['p95_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, max {r['max_ms']:.1f} ms ({r['rounds']} rounds)",
                   flush=True)
+        net = report["network"]
+        print(f"  ratios: p50 at 0 % {net[0]['p50_ms']:.1f} ms / (40 + 5) ms = {net[0]['p50_ms'] / 45:.2f}; p99 at "
+              f"10 % {net[-1]['p99_ms'] / 1e3:.3f} s / 0.5 s = {net[-1]['p99_ms'] / 500:.2f}")
         h = _hitl(args.hitl_decisions, args.domain)
         report["hitl"] = h
-        print(f"hitl thesis match at rtf {h['rtf_target']:g}, 1 % loss: rtf {h['rtf']:.3f} ({h['rtf_error']:+.1%}; "
-              f"target within 5 %), late control ticks {h['late_ticks']} ({h['late_share']:.2%}; target < 1 %), "
-              f"{h['faults']} faults")
+        print(f"hitl thesis match at rtf {h['rtf_target']:g}, 1 % loss, 40 ms RTT: rtf {h['rtf']:.3f} "
+              f"({h['rtf_error']:+.1%}; target within 5 %), late control ticks {h['late_ticks']} "
+              f"({h['late_share']:.2%}; target < 1 %), {h['faults']} faults")
     report["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
     write_report(report, args.out)
 

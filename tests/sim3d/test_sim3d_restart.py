@@ -1,6 +1,7 @@
-"""Crash and restart: a planner and the robots' controllers killed with SIGKILL mid-match (realtime clock) are
-started again by the launcher and rejoin the match: the planner under a new epoch, on the decision the emulator
-has open; the controllers with what they are told again. The match completes."""
+"""Crash and restart: a planner, the emulator and the robots' controllers killed with SIGKILL mid-match (realtime
+clock) are started again by the launcher and rejoin the match: the planner under a new epoch, on the decision the
+emulator has open; the emulator from the referee state it saved, the same game as before the kill; the
+controllers with what they are told again. The match completes."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import signal
 import sys
 import time
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -17,12 +19,13 @@ pytest.importorskip("mujoco", reason="the sim3d extra is not installed (pip inst
 pytest.importorskip("cyclonedds", reason="the nodes extra is not installed (pip install -e '.[nodes]')")
 
 from hrlctf.game.config import ConfigError  # noqa: E402
-from hrlctf.sim3d.launch import launch  # noqa: E402
+from hrlctf.sim3d.launch import LaunchError, launch  # noqa: E402
 from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
 
 DOMAIN = 117  # this file's own (test_dds 100-101, distributed 110-111, hitl 118, launch 120-199)
 PROCS = [{"name": "sim", "nodes": ["world"]}, {"name": "robots", "nodes": ["controllers"], "restart": True},
-         {"name": "emulator", "nodes": ["emulator"]}, {"name": "planner", "nodes": ["planner"], "restart": True}]
+         {"name": "emulator", "nodes": ["emulator"], "restart": True},
+         {"name": "planner", "nodes": ["planner"], "restart": True}]
 
 
 def _messages(path, topics):
@@ -35,12 +38,12 @@ def _messages(path, topics):
                 for _, ch, _, m in r.iter_decoded_messages(topics=topics)]
 
 
-def test_a_killed_planner_and_controllers_come_back_and_the_match_completes(tmp_path):
+def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_completes(tmp_path):
     record = tmp_path / "match.mcap"
-    cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 6}, "process": PROCS,
+    cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 8}, "process": PROCS,
                             "match": {"seed": 1, "clock": "realtime", "rtf": 1.0}, "transport": {"domain": DOMAIN},
                             "record": {"path": str(record)}})
-    plan = [(3.0, "planner"), (10.0, "robots")]  # wall seconds after the clock started
+    plan = [(3.0, "planner"), (9.0, "emulator"), (15.0, "robots")]  # wall seconds after the clock started
     start: list[float] = []
     killed: dict[str, float] = {}
 
@@ -58,13 +61,24 @@ def test_a_killed_planner_and_controllers_come_back_and_the_match_completes(tmp_
 
     lines: list[str] = []
     out = launch(cfg, timeout=60, log=lines.append, watch=watch)
-    assert out.decisions == 6 or out.reason != "time limit", (out, lines)  # the match completes
-    assert set(killed) == {"planner", "robots"}
-    for name in ("planner", "robots"):
+    assert out.decisions == 8 or out.reason != "time limit", (out, lines)  # the match completes
+    assert set(killed) == {"planner", "emulator", "robots"}
+    for name in ("planner", "emulator", "robots"):
         assert any(x.startswith(f"process '{name}' failed (signal 9)") and "restarting (1 of 5)" in x
                    for x in lines), lines
         assert any(x.startswith(f"restarted {name} ") for x in lines)
-    msgs = _messages(record, ["/ctf/decision/result", "/blue_g0/waypoint", "/blue_g0/status", "/ctf/faults"])
+    msgs = _messages(record, ["/ctf/decision/result", "/blue_g0/waypoint", "/blue_g0/status", "/ctf/faults",
+                              "/ctf/state"])
+    # the emulator: the game it took up is the one it left (its last snapshot before the kill, its first after), and
+    # every decision closed once, in order (a result sent again on restart is the same decision's)
+    kill = killed["emulator"] * cfg.match.rtf
+    snaps = [(t, m) for topic, t, m in msgs if topic == "/ctf/state"]
+    before = [m for t, m in snaps if t < kill][-1]
+    after = next(m for t, m in snaps if t > kill)
+    for f in ("decision", "pos", "alive", "t", "done", "rng", "winner", "reason"):
+        assert np.array_equal(np.asarray(getattr(before, f)), np.asarray(getattr(after, f))), f
+    decided = [m.decision for topic, _, m in msgs if topic == "/ctf/decision/result"]
+    assert sorted(set(decided)) == list(range(out.decisions)) and decided == sorted(decided), decided
     epochs = {}
     for topic, t, m in msgs:
         if topic == "/blue_g0/waypoint":
@@ -87,9 +101,32 @@ def test_a_killed_planner_and_controllers_come_back_and_the_match_completes(tmp_
     (PROCS, "lockstep", "'realtime' with a process that restarts ('robots')"),
     ([{"name": "sim", "nodes": ["world", "controllers"], "restart": True},
       {"name": "rest", "nodes": ["emulator", "planner"]}], "realtime", "process 'sim' restart"),
-    ([{"name": "sim", "nodes": ["world", "controllers"]},
-      {"name": "rest", "nodes": ["emulator", "planner"], "restart": True}], "realtime", "the emulator"),
 ])
 def test_restart_is_refused_where_it_cannot_work(procs, clock, words):
     with pytest.raises(ConfigError, match=re.escape(words)):
         load_launch(data={"process": procs, "match": {"clock": clock}})
+
+
+def test_a_world_that_dies_ends_the_match_saying_so_and_stops_the_rest(tmp_path):
+    cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 8}, "process": PROCS[:1] + PROCS[2:] + [
+        {"name": "robots", "nodes": ["controllers"]}], "match": {"seed": 0, "clock": "realtime", "rtf": 2.0},
+        "transport": {"domain": DOMAIN}})
+    pids: dict[str, int] = {}
+
+    def watch(errs, children):
+        pids.update({n: c.pid for n, c in children.items()})
+        errs["sim"].flush()
+        m = re.search(r"realtime clock: [\d.]+ s at monotonic ([\d.]+)", open(errs["sim"].name).read())
+        if m and time.monotonic() - float(m.group(1)) > 4.0 and children["sim"].poll() is None:
+            os.kill(children["sim"].pid, signal.SIGKILL)
+
+    with pytest.raises(LaunchError) as e:
+        launch(cfg, timeout=60, watch=watch)
+    text = str(e.value)
+    assert text.startswith("the match ended without an outcome: the world's process 'sim' died (signal 9); the "
+                           "referee had closed "), text
+    assert re.search(r"closed \d+ decisions \(kills blue \d+, red \d+\) at [\d.]+ s simulated; the other processes "
+                     r"were stopped", text), text
+    for pid in pids.values():  # none left running
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)

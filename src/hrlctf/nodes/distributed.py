@@ -99,6 +99,10 @@ class _Member:
             header.stamp = time_msg(stamp)
         pub.publish(_Lockstep(header=header, kind=kind, process=self.process, **kw))
 
+    def nodes_ready(self) -> bool:
+        """Whether each node here is ready (``ready()``, where a node has one: a planner has its map and state)."""
+        return all(getattr(n, "ready", lambda: True)() for n in self.nodes)
+
     def counts(self) -> tuple[int, int]:
         """(published, handled) messages of the graph's own topics so far."""
         return self.bus.published - self._own, self.bus.delivered - self._own_handled
@@ -148,6 +152,8 @@ class Follower(_Member):
         bus.on_receive = self._advance
         self.realtime = False  # switched on by the coordinator after the start
         self._due: list[int] = []
+        #: realtime: timer periods run, and those missed (the process was late: a timer ran once for several)
+        self.ran = self.missed = 0
         if realtime:  # the realtime clock: this process's timers follow /clock
             bus.subscribe(CLOCK.name, CLOCK.type, CLOCK.qos, lambda m: None)
 
@@ -161,10 +167,13 @@ class Follower(_Member):
                 self.clock.ticks = ticks
 
     def _run_due(self) -> None:
-        """Realtime: run each timer whose tick the clock has passed (once, however many periods it missed)."""
+        """Realtime: run each timer whose tick the clock has passed (once, however many periods it missed: they are
+        counted in :attr:`missed`, the runs in :attr:`ran`)."""
         n = self.clock.ticks
         for i, t in enumerate(self.timers):
             if self._due[i] <= n:
+                self.missed += (n - self._due[i]) // t.period
+                self.ran += 1
                 t.callback()
                 self._due[i] = (n // t.period + 1) * t.period
 
@@ -185,8 +194,7 @@ class Follower(_Member):
         here alone. Returns the stop reason if the graph stopped meanwhile."""
         running = False
         end = time.monotonic() + self.timeout
-        while not running or self.clock.ticks == 0 or not all(getattr(n, "ready", lambda: True)()
-                                                              for n in self.nodes):
+        while not running or self.clock.ticks == 0 or not self.nodes_ready():
             self.bus.spin(0.02)
             while self._control:
                 m = self._control.popleft()
@@ -222,8 +230,10 @@ class Follower(_Member):
         expect: dict[str, int] | None = {} if self.rejoin else None  # a rejoining process has matched already
         last = 0.0
         while True:
-            if expect is None and time.monotonic() - last > 0.2:
-                self._send(self._pub, "ready", detail=ready)  # again and again until the coordinator hears it
+            if expect is None and time.monotonic() - last > 0.2 and self.nodes_ready():
+                # again and again until the coordinator hears it; only once the nodes are ready: a planner whose
+                # map came late (transient-local history reaches a new reader on its own) would decide on nothing
+                self._send(self._pub, "ready", detail=ready)
                 last = time.monotonic()
             self.bus.spin(0.002 if self.realtime else 0.02 if not self._control else 0.0)
             if time.monotonic() - self._heard > self.timeout:  # it left or hangs: do not wait for ever
@@ -303,7 +313,9 @@ class Coordinator(_Member):
                 raise LockstepError(f"{what} from {silent}: silent for {self.timeout:g} s")
 
     def start(self) -> None:
-        """Wait until every follower is ready and every writer has matched every reader."""
+        """Wait until this process's nodes and every follower are ready and every writer has matched every reader."""
+        if not self.bus.spin_until(self.nodes_ready, self.timeout):
+            raise LockstepError(f"{self.process}: its nodes were not ready within {self.timeout:g} s")
         self._wait(lambda: set(self._ready) == set(self.followers), "no ready",
                    lambda: sorted(set(self.followers) - set(self._ready)))
         expect = self.readers()

@@ -20,6 +20,9 @@ and returns the step's :class:`~hrlctf.game.state.StepResult`.
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import numpy as np
 
 from ..game.engine import Engine, finish_step, interact
@@ -237,6 +240,50 @@ class CTFEmulator:
         self._interacted_this_decision = False
         self.events += [m for m in out if isinstance(m, GameEvent)]
         return res, out
+
+    # ---------------------------------------------------------------- saved state
+    def state_dict(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Everything that changes during a match, as (arrays, plain JSON data): the game state's arrays, the
+        decision's accumulated events, the robots' last positions and GPS histories, the events, kill counts and
+        the clock; :meth:`load_state_dict` puts them back into an emulator made from the same config and seed."""
+        arrays = {f"state.{f.name}": getattr(self.state, f.name) for f in dataclasses.fields(self.state)
+                  if f.name != "layout"}
+        arrays |= {f"acc.{f.name}": getattr(self._acc, f.name) for f in dataclasses.fields(self._acc)}
+        arrays["xy"] = self._xy
+        meta = {"kills": list(self.kills), "interactions": self.interactions, "time": self.time,
+                "changed": self._changed_since_interaction, "interacted": self._interacted_this_decision,
+                "hist": {str(k): [list(map(float, p)) for p in v] for k, v in self._hist.items()},
+                "events": [dataclasses.asdict(e) for e in self.events]}
+        return {k: np.array(v, copy=True) for k, v in arrays.items()}, meta
+
+    def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output; a ``ValueError`` naming the first array or field that does not fit
+        this emulator's game (another config or map, or a damaged file), leaving the emulator as it was."""
+        own, _ = self.state_dict()
+        if set(arrays) != set(own):
+            raise ValueError(f"saved emulator state has arrays {sorted(arrays)}; expected {sorted(own)}")
+        for k, v in own.items():
+            if arrays[k].shape != v.shape or arrays[k].dtype != v.dtype:
+                raise ValueError(f"saved emulator state: {k} is {arrays[k].dtype}{list(arrays[k].shape)}; expected "
+                                 f"{v.dtype}{list(v.shape)}")
+        try:
+            events = [GameEvent(float(e["t"]), e["kind"], e["robot"], tuple(e["cell"]), e["detail"])
+                      for e in meta["events"]]
+            hist = {int(k): [tuple(p) for p in v] for k, v in meta["hist"].items()}
+            kills, interactions, t = [int(x) for x in meta["kills"]], int(meta["interactions"]), float(meta["time"])
+            changed, interacted = bool(meta["changed"]), bool(meta["interacted"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"saved emulator state: its fields are damaged ({e!r})") from None
+        for k, v in arrays.items():
+            kind, name = k.split(".", 1) if "." in k else (k, "")
+            if kind == "state":
+                getattr(self.state, name)[...] = v
+            elif kind == "acc":
+                getattr(self._acc, name)[...] = v
+            else:
+                self._xy[...] = v
+        self.events, self._hist, self.kills, self.interactions, self.time = events, hist, kills, interactions, t
+        self._changed_since_interaction, self._interacted_this_decision = changed, interacted
 
     def outcome(self, sim_time: float, wall_time: float, faults: int = 0) -> Outcome:
         """The :class:`Outcome` so far (``winner`` -1 while the game runs)."""

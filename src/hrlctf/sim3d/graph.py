@@ -28,30 +28,32 @@ from __future__ import annotations
 
 import math
 import os
-import time
 from typing import Any
 
 import numpy as np
 
-from ..game.state import StepResult
 from ..nodes.bus import Bus
 from ..nodes.node import BadMessage, Clock, Node
 from ..nodes.topics import CLOCK, GAME, robot_topic
 from . import wire
 from .bodies import RemoteBodies, sensor_msgs
 from .controllers import GRAVITY, GroundController, QuadController, _Base
-from .emulator import CTFEmulator
-from .messages import Ack, Disable, RobotStatus, Waypoint
+from .emulator_node import EmulatorNode
+from .messages import Ack, RobotStatus, Waypoint
 from .planner import Planner
 from .world import World
 
-__all__ = ["PHASES", "WorldNode", "ControllerNode", "EmulatorNode", "PlannerNode"]
+__all__ = ["CLOSE_RETRY", "PHASES", "WorldNode", "ControllerNode", "EmulatorNode", "PlannerNode"]
 
 #: How often (Hz) a controller reports every robot's status, changed or not (the planner's liveness check).
 STATUS_RATE_HZ = 4.0
 
 #: Seconds after which the world drops a controller's last command (it stopped sending: it died or restarts).
 COMMAND_TIMEOUT = 0.5
+
+#: Seconds the planner waits for a decision's result before it asks again to close it (the emulator may have died
+#: and been restarted, and the new one never heard the first request).
+CLOSE_RETRY = 1.0
 
 #: The order of the phases within one tick.
 PHASES = {"sense": 0, "release": 1, "check": 2, "ground_sense": 3, "ground": 4, "uav_sense": 5, "uav_position": 6,
@@ -322,122 +324,6 @@ class ControllerNode(Node):
                 self._robot_status[i].publish(wire.status_msg(st))
 
 
-class EmulatorNode(Node):
-    """The game (:class:`CTFEmulator`): localises each tick's GPS fixes, runs combat and capture, sends Disable to
-    robots that die, publishes the map once and a snapshot after every change, and closes decisions on request.
-    ``on_result(result)`` is called with every closed decision's :class:`StepResult`. A Disable is confirmed by
-    the robot's status (``enabled`` false) and sent again every ``sim.ack_timeout`` s until it is."""
-
-    def __init__(self, bus: Bus, clock: Clock, emulator: CTFEmulator, name: str = "emulator"):
-        super().__init__(name, bus, clock)
-        self.emulator = emulator
-        names = emulator.names
-        self._map = self.publisher(GAME["/ctf/map"])
-        self._state = self.publisher(GAME["/ctf/state"])
-        self._events = self.publisher(GAME["/ctf/events"])
-        self._result = self.publisher(GAME["/ctf/decision/result"])
-        self._outcome = self.publisher(GAME["/ctf/outcome"])
-        self._disable = {n: self.publisher(robot_topic(n, "disable")) for n in names}
-        self._index = {n: k for k, n in enumerate(names)}
-        self._fixes: list[Any] = [None] * len(names)
-        self._pending = 0
-        self.decision = 0
-        self.results: list[StepResult] = []
-        for n in names:
-            self.subscribe(robot_topic(n, "gps/fix"), self._fix)
-        self.subscribe(GAME["/ctf/decision/close"], self._close)
-        #: robot -> (Disable message, when last sent): sent again every ``sim.ack_timeout`` s until a status
-        #: says the robot is disabled
-        self.unconfirmed: dict[str, tuple[Any, float]] = {}
-        #: robot -> (first sent, confirmed) times of each Disable
-        self.disabled: dict[str, tuple[float, float | None]] = {}
-        for n in names:
-            self.subscribe(robot_topic(n, "status"), self._on_status)
-        self.faults = 0
-        self.subscribe(GAME["/ctf/faults"], self._count_fault)
-        self._t0 = time.perf_counter()
-        self._map.publish(wire.field_map(emulator.state, emulator.grid, names, clock.time))
-        self._snapshot()
-
-    def _count_fault(self, m: Any) -> None:
-        self.faults += 1
-
-    def _snapshot(self) -> None:
-        self._state.publish(wire.snapshot(self.emulator.state, self.decision, self.clock.time))
-
-    def _fix(self, m: Any) -> None:
-        k = self._index.get(m.header.frame_id)
-        if k is None:
-            raise BadMessage(f"a GPS fix of unknown robot {m.header.frame_id!r}")
-        if not all(math.isfinite(v) for v in (m.latitude, m.longitude, m.altitude)):
-            raise BadMessage(f"a GPS fix of {m.header.frame_id} at ({m.latitude}, {m.longitude}, {m.altitude}) is "
-                             "not a finite point")
-        if self._fixes[k] is not None and self._fixes[k].header.stamp != m.header.stamp:
-            self._localise()  # a newer tick began before the last one was complete
-        if self._fixes[k] is None:
-            self._pending += 1
-        self._fixes[k] = m
-        if self._pending == len(self._fixes):
-            self._localise()
-
-    def _on_status(self, m: Any) -> None:
-        if m.robot in self.unconfirmed and not m.enabled:
-            del self.unconfirmed[m.robot]
-            self.disabled[m.robot] = (self.disabled[m.robot][0], self.clock.time)
-
-    def _resend_disables(self) -> None:
-        t = self.clock.time
-        for robot, (msg, last) in list(self.unconfirmed.items()):
-            if t - last >= self.emulator.sim.ack_timeout - 1e-9:
-                self.unconfirmed[robot] = (msg, t)
-                self._disable[robot].publish(msg)
-
-    def _localise(self) -> None:
-        self._resend_disables()
-        fixes = [wire.fix_of(m) for m in self._fixes if m is not None]
-        self._fixes = [None] * len(self._fixes)
-        self._pending = 0
-        em = self.emulator
-        was_done = em.done
-        out = em.update(fixes)
-        self._send(out)
-        if out:
-            self._snapshot()
-        if em.done and not was_done:  # the game ended during the decision: close it now
-            self.close()
-
-    def _send(self, out: list) -> None:
-        for m in out:
-            if isinstance(m, Disable):
-                msg = wire.disable_msg(m)
-                self.unconfirmed[m.robot] = (msg, self.clock.time)
-                self.disabled.setdefault(m.robot, (self.clock.time, None))
-                self._disable[m.robot].publish(msg)
-            else:
-                self._events.publish(wire.event_msg(m))
-
-    def _close(self, m: Any) -> None:
-        if m.decision == self.decision - 1:  # the one just closed, asked again (its result was on the way): done
-            return
-        if m.decision != self.decision:
-            raise BadMessage(f"DecisionClose for decision {m.decision}; decision {self.decision} is open")
-        self.close()
-
-    def close(self) -> None:
-        """Close the open decision: one 2D step (:meth:`CTFEmulator.end_decision`), its Disables and events, the
-        snapshot, then its :class:`DecisionResult`."""
-        em = self.emulator
-        res, out = em.end_decision()
-        self._send(out)
-        self.results.append(res)
-        self.decision += 1
-        self._snapshot()
-        self._result.publish(wire.result_msg(res, self.decision - 1, int(em.state.t[0]), self.clock.time))
-        if em.done:
-            out = em.outcome(self.clock.time, time.perf_counter() - self._t0, self.faults)
-            self._outcome.publish(wire.outcome_msg(out))
-
-
 def _unheard(robot: str) -> RobotStatus:
     """The status of a robot the planner has heard nothing from yet: silent since ever."""
     return RobotStatus(robot, -math.inf, math.nan, math.nan, math.nan, math.nan, -1, False, False, True, 0.0)
@@ -464,6 +350,7 @@ class PlannerNode(Node):
         self.decision = 0
         self.closed = 0
         self._asked = 0  # the decisions whose close was asked for
+        self._asked_at = -math.inf  # when it was last asked
         self.done = False
         names = planner.names
         self._wp = {n: self.publisher(robot_topic(n, "waypoint")) for n in names}
@@ -590,6 +477,7 @@ class PlannerNode(Node):
         due = self.planner.due([self._statuses.get(n) or _unheard(n) for n in self._order], self.state,
                                self.clock.time)
         self._flush_faults()
-        if due and self._asked < self.decision:  # once: the answer may take a while over a network
-            self._asked = self.decision
+        # asked once, and again every CLOSE_RETRY s: a restarted emulator never heard the first request
+        if due and (self._asked < self.decision or self.clock.time - self._asked_at >= CLOSE_RETRY - 1e-9):
+            self._asked, self._asked_at = self.decision, self.clock.time
             self._close_pub.publish(self._close_pub._cls(header=self.header(), decision=self.decision - 1))

@@ -7,7 +7,9 @@ of controllers, e.g. one per robot with ``controller:<robot>``), ``sim`` the wor
 attitude loops, which on a real UAV run on its flight controller). Only the links between base and robots are
 impaired (each robot host's own): ``hitl.loss`` of the packets each way, each packet held ``hitl.delay ±
 hitl.jitter`` seconds each way, ``hitl.rate_kbit`` of bandwidth each way, and nothing at all during each of
-``hitl.cuts`` (simulated seconds; the cuts are timed from the moment the world's realtime clock starts).
+``hitl.cuts`` (simulated seconds; the cuts are timed from the moment the world's realtime clock starts). With
+``hitl.robot_cpu`` each process of controllers runs under a CPU quota (:class:`~hrlctf.nodes.cpu_quota.CpuQuota`,
+a Pi-like computer); every follower reports its realtime timer periods run and missed.
 Cyclone DDS in every process binds the namespace's one interface and finds the others by unicast, without
 multicast: the project's answer to the thesis's overlay subnet. Loss lands on DDS's reliable retransmission first
 and on the waypoint protocol after it (waypoints sent again under their number, the heartbeat and hold,
@@ -23,6 +25,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ..game.config import ConfigError
+from ..nodes.cpu_quota import CpuQuota, CpuQuotaError
 from ..nodes.testbed import IFACE, Testbed, TestbedError, missing
 from .launch import LaunchError, launch
 from .launch_config import ROBOT_NODE, LaunchConfig
@@ -93,8 +96,29 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
         if on_testbed is not None:
             on_testbed(bed)
         cuts = _Cuts(bed, robots, h.cuts, cfg.match.rtf, cfg.process_of("world").name, log) if h.cuts else None
-        return launch(run, timeout, log, place=lambda name, then: bed.enter(home[name], then),
-                      watch=cuts.watch if cuts is not None else None)
+        quotas: dict[str, CpuQuota] = {}
+        try:
+            if h.robot_cpu:
+                for name, host in home.items():
+                    if host.startswith("robot"):
+                        quotas[name] = CpuQuota(f"{h.prefix}_{host}", h.robot_cpu)
+                if log is not None:
+                    log(f"CPU quota {h.robot_cpu:g} of one CPU for {', '.join(quotas)}")
+
+            def place(name: str, then: Callable[[], None]) -> Callable[[], None]:
+                return bed.enter(home[name], quotas[name].enter(then) if name in quotas else then)
+
+            out = launch(run, timeout, log, place=place, watch=cuts.watch if cuts is not None else None)
+            if log is not None:
+                for name, q in quotas.items():
+                    st = q.stats()
+                    log(f"{name}: throttled in {st.get('nr_throttled', 0)} of {st.get('nr_periods', 0)} quota periods")
+            return out
+        except CpuQuotaError as e:
+            raise LaunchError(f"hitl.robot_cpu: {e}") from None
+        finally:
+            for q in quotas.values():
+                q.close()
 
 
 class _Cuts:

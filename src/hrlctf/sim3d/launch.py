@@ -80,9 +80,10 @@ def _alone(bus: Any, what: str) -> None:
 
 
 def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: Callable[[], None] | None = None,
-                rejoin: bool = False) -> Outcome | None:
+                rejoin: bool = False, state_dir: str | Path | None = None) -> Outcome | None:
     """Build and run the nodes of process ``name``; the coordinator's process returns the match's outcome.
-    ``rejoin``: the process was restarted and joins the running match (realtime clock)."""
+    ``rejoin``: the process was restarted and joins the running match (realtime clock). ``state_dir``: where the
+    emulator saves its referee state (``<process>.emulator.npz``) and, rejoining, resumes from it."""
     from ..nodes.dds import DdsBus
     from ..nodes.distributed import Heartbeat
 
@@ -97,14 +98,14 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True)  # lockstep: no sample may be lost
     beat = Heartbeat(bus, name, coordinator="world" in proc.nodes)  # the others wait while this one builds
     try:
-        return _run_nodes(cfg, proc, bus, on_ready, timeout, rejoin)
+        return _run_nodes(cfg, proc, bus, on_ready, timeout, rejoin, state_dir)
     finally:
         beat.close()
         bus.close()
 
 
 def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Callable[[], None] | None,
-               timeout: float, rejoin: bool = False) -> Outcome | None:
+               timeout: float, rejoin: bool = False, state_dir: str | Path | None = None) -> Outcome | None:
     from ..nodes.distributed import START_PHASE, Coordinator, Follower
     from ..nodes.node import Clock, ticks_to_next
     from ..nodes.topics import GAME
@@ -126,7 +127,9 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     if "emulator" in proc.nodes:
         state = engine.new_state(1, seeds=seed)
         grid = FieldGrid(sim, *state.shape)
-        nodes.append(EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim)))
+        save = Path(state_dir) / f"{name}.emulator.npz" if state_dir is not None else None
+        nodes.append(EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim),
+                                  save_to=save, resume=rejoin and save is not None))
     world = None
     if {"world", "controllers", "planner"} & set(proc.nodes) or any(n.startswith(ROBOT_NODE) for n in proc.nodes):
         fm = _latched(bus, GAME["/ctf/map"], timeout, name)
@@ -176,6 +179,8 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         if on_ready is not None:
             on_ready()
         member.run()
+        if member.ran:
+            print(f"timer periods: {member.ran} run, {member.missed} missed", file=sys.stderr, flush=True)
         return None
     recorder = None
     if cfg.record.path:
@@ -320,6 +325,8 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                                 f"of {MAX_RESTARTS})")
                         start(p, rejoin=True)
                 failed = [n for n, c in children.items() if c.poll() not in (None, 0)]
+                if coord in failed:  # the physics and the clock are gone: the match is over, without a winner
+                    raise LaunchError(_world_died(cfg, coord, children[coord].returncode, errs[coord], Path(tmp)))
                 if failed:
                     raise LaunchError(_failure(failed[0], children[failed[0]].returncode, errs[failed[0]]))
                 if all(c.poll() == 0 for c in children.values()):
@@ -336,6 +343,12 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 for x in errs[coord].read().splitlines():
                     if x.startswith(("late control ticks:", "lockstep: ")):
                         log(x)
+                for n, f in errs.items():  # each follower's realtime timers: run, and missed for being late
+                    f.flush()
+                    f.seek(0)
+                    for x in f.read().splitlines():
+                        if x.startswith("timer periods:"):
+                            log(f"{n}: {x}")
             return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
         finally:
             for c in children.values():
@@ -368,9 +381,21 @@ def _failure(name: str, code: int, err: Any, keep: int = 1500) -> str:
     return f"process {name!r} failed ({_exit(code)}): {tail or 'no output on stderr'}"
 
 
+def _world_died(cfg: LaunchConfig, name: str, code: int, err: Any, tmp: Path) -> str:
+    """The end of a match whose world died: what the emulator's saved referee state says of it, and why."""
+    from .emulator_node import EmulatorNode
+
+    said = EmulatorNode.saved_summary(tmp / f"{cfg.process_of('emulator').name}.emulator.npz")
+    where = (f"the referee had closed {said['decisions']} decisions (kills blue {said['kills'][0]}, red "
+             f"{said['kills'][1]}) at {said['time']:.1f} s simulated; " if said else "")
+    return (f"the match ended without an outcome: the world's process {name!r} died ({_exit(code)}); {where}the "
+            f"other processes were stopped. {_failure(name, code, err)}")
+
+
 def _main(argv: list[str]) -> int:  # pragma: no cover - run as a child process by launch()
     cfg = read_saved_launch(argv[0])
-    out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0, rejoin=argv[3:4] == ["rejoin"])
+    out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0, rejoin=argv[3:4] == ["rejoin"],
+                      state_dir=Path(argv[0]).parent)
     if out is not None:
         d = to_dict(out)
         d.pop("events", None)

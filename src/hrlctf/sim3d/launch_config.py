@@ -35,6 +35,7 @@ A launch file is TOML in the style of the other configs::
     delay = 0.02            # seconds each packet between base and robots is held, each way (40 ms round trip)
     jitter = 0.005          # +- seconds around the delay (uniform)
     rate_kbit = 0           # the bandwidth between base and each robots' host, each way (0: unlimited)
+    robot_cpu = 0.0         # the share of one CPU each process of controllers may use (0: unlimited; a Pi-like 0.25)
     cuts = [[10, 3]]        # nothing passes from 10 s to 13 s of simulated time
 
 :func:`load_launch` reads and validates it (a :class:`~hrlctf.game.config.ConfigError` names the key and the
@@ -134,8 +135,8 @@ class ProcessSettings:
     stands in for these nodes (the thesis's node swap): the launcher does not start the process and the clock
     does not wait for it; the program only needs the nodes' topics (docs/nodes.md). Realtime clock only: the
     lockstep clock's protocol is hrlctf's own. ``restart``: the launcher starts the process again when it dies
-    (at most :data:`MAX_RESTARTS` times); it rejoins the running match (realtime clock; planners and controllers
-    only: the world runs the clock, and the emulator's referee state is not saved yet)."""
+    (at most :data:`MAX_RESTARTS` times); it rejoins the running match (realtime clock; not the world's process:
+    it runs the clock; an emulator resumes from the referee state it saved)."""
 
     name: str
     nodes: tuple[str, ...]
@@ -151,9 +152,8 @@ class ProcessSettings:
                     f"process {self.name!r} nodes", f"a list of {', '.join(NODES)} or controller:<robot>", n)
         require(bool(self.nodes), f"process {self.name!r} nodes", f"a non-empty list of {', '.join(NODES)}", [])
         if self.restart:
-            bad = [n for n in self.nodes if n in ("world", "emulator")]
-            require(not bad, f"process {self.name!r} restart", "false for a process with the world (it runs the "
-                    "clock) or the emulator (its referee state is not saved yet)", True)
+            require("world" not in self.nodes, f"process {self.name!r} restart", "false for a process with the "
+                    "world (it runs the clock)", True)
             require(not self.outside, f"process {self.name!r} restart", "false for an outside process (your "
                     "program is not started here)", True)
 
@@ -175,14 +175,16 @@ class HitlSettings:
     """``hrlctf hitl``: the processes in network namespaces (:mod:`hrlctf.sim3d.hitl`). ``loss``: the share of the
     packets lost between the base (emulator, planner) and the robots' controllers, each way; ``delay`` and
     ``jitter``: the seconds (of wall clock) each of those packets is held, each way, ``delay ± jitter`` uniform;
-    ``rate_kbit``: their bandwidth each way (0: unlimited); ``cuts``: (start, seconds) of simulated time during
-    which nothing passes between them; ``prefix`` and ``subnet`` name the namespaces (``<prefix>_base``, ``_sim``,
-    ``_robots``, ``_net``) and number their addresses."""
+    ``rate_kbit``: their bandwidth each way (0: unlimited); ``robot_cpu``: the share of one CPU each process of
+    the robots' controllers may use (a cgroup CPU quota; 0: unlimited); ``cuts``: (start, seconds) of simulated
+    time during which nothing passes between them; ``prefix`` and ``subnet`` name the namespaces
+    (``<prefix>_base``, ``_sim``, ``_robots``, ``_net``) and number their addresses."""
 
     loss: float = 0.0
     delay: float = 0.0
     jitter: float = 0.0
     rate_kbit: int = 0
+    robot_cpu: float = 0.0
     cuts: tuple[tuple[float, ...], ...] = ()
     prefix: str = "hrl"
     subnet: str = "10.77.0"
@@ -197,6 +199,8 @@ class HitlSettings:
         lo, hi = RATE_KBIT
         require(self.rate_kbit == 0 or lo <= self.rate_kbit <= hi, "hitl.rate_kbit",
                 f"0 (unlimited) or an integer in {lo}..{hi}", self.rate_kbit)
+        require(0.0 <= self.robot_cpu <= 64.0, "hitl.robot_cpu", "0 (unlimited) or a share of one CPU in (0, 64]",
+                self.robot_cpu)
         check_spans(self.cuts, "hitl.cuts")
         require(bool(re.match(r"^[a-z][a-z0-9]{0,4}$", self.prefix)), "hitl.prefix",
                 "at most 5 lower-case letters and digits", self.prefix)
