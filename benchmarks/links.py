@@ -10,8 +10,9 @@ Measured in one run:
 * ``network`` (root, iproute2, nftables, iptables): Waypoint -> WaypointAck round trips over Cyclone DDS between
   two network namespaces (``hrlctf.nodes.testbed``), each packet held 20 +- 5 ms each way (40 ms round trip), at
   0, 1 and 10 % loss each way (p50, p95, p99 wall-clock ms);
-* ``hitl`` (root): a realtime ``hrlctf hitl`` thesis match at rtf 1, 1 % loss and 40 ms round trip: the real-time
-  factor against its target (+- 5 %) and the control ticks that ran late (target < 1 %).
+* ``hitl`` (root): a realtime ``hrlctf hitl`` thesis match at rtf 1, 1 % loss and 40 ms round trip, the controllers
+  under a CPU quota (``--robot-cpu``, default 0.25 of one CPU): the real-time factor against its target (+- 5 %),
+  the control ticks that ran late (target < 1 %), and the controllers' timer periods missed.
 
 Prints the figures and the ratios to the links issue's targets (p99 <= 0.5 s at 10 % loss; p50 <= RTT + 5 ms),
 writes JSON (default ``benchmarks/results/links.json``). Run: ``python benchmarks/links.py``.
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -161,20 +163,26 @@ def _network(loss: float, rounds: int, domain: int) -> dict:
             "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
 
 
-def _hitl(decisions: int, domain: int) -> dict:
+def _hitl(decisions: int, domain: int, robot_cpu: float) -> dict:
     from hrlctf.sim3d.hitl import hitl
     from hrlctf.sim3d.launch_config import load_launch
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     cfg = load_launch(os.path.join(root, "configs", "hitl-thesis.toml"),
                       [f"game.max_steps={decisions}", "hitl.cuts=[]", "hitl.loss=0.01", "record.path=",
-                       f"transport.domain={domain}", "hitl.prefix=hrlb", "hitl.subnet=10.80.0"])
+                       f"transport.domain={domain}", "hitl.prefix=hrlb", "hitl.subnet=10.80.0",
+                       f"hitl.robot_cpu={robot_cpu}"])
     lines: list[str] = []
     out = hitl(cfg, timeout=120, log=lines.append)
     late = [x for x in lines if x.startswith("late control ticks:")]
     n_late = int(late[-1].rsplit(":", 1)[1]) if late else None
     ticks = out.sim_time * cfg.sim.ground_rate_hz  # the coordinator's control ticks (ground sensors at 20 Hz)
-    return {"decisions": out.decisions, "sim_s": out.sim_time, "wall_s": out.wall_time, "rtf": out.real_time_factor,
+    robots = [x for x in lines if x.startswith("robots: timer periods:")]
+    ran, missed = (int(v) for v in re.findall(r"(\d+) run, (\d+) missed", robots[-1])[0]) if robots else (0, 0)
+    throttled = [x for x in lines if x.startswith("robots: throttled in")]
+    return {"robot_cpu": robot_cpu, "controller_periods_run": ran, "controller_periods_missed": missed,
+            "controller_missed_share": missed / max(ran, 1), "throttle": throttled[-1] if throttled else None,
+            "decisions": out.decisions, "sim_s": out.sim_time, "wall_s": out.wall_time, "rtf": out.real_time_factor,
             "rtf_target": cfg.match.rtf, "rtf_error": out.real_time_factor / cfg.match.rtf - 1,
             "late_ticks": n_late, "late_share": None if n_late is None else n_late / ticks, "faults": out.faults}
 
@@ -185,6 +193,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--rounds", type=int, default=500)
     ap.add_argument("--hitl-decisions", type=int, default=15)
+    ap.add_argument("--robot-cpu", type=float, default=0.25, help="the controllers' CPU quota in the hitl match")
     ap.add_argument("--domain", type=int, default=93)
     ap.add_argument("--out", default="benchmarks/results/links.json")
     args = ap.parse_args()
@@ -214,11 +223,13 @@ def main() -> None:
         net = report["network"]
         print(f"  ratios: p50 at 0 % {net[0]['p50_ms']:.1f} ms / (40 + 5) ms = {net[0]['p50_ms'] / 45:.2f}; p99 at "
               f"10 % {net[-1]['p99_ms'] / 1e3:.3f} s / 0.5 s = {net[-1]['p99_ms'] / 500:.2f}")
-        h = _hitl(args.hitl_decisions, args.domain)
+        h = _hitl(args.hitl_decisions, args.domain, args.robot_cpu)
         report["hitl"] = h
         print(f"hitl thesis match at rtf {h['rtf_target']:g}, 1 % loss, 40 ms RTT: rtf {h['rtf']:.3f} "
               f"({h['rtf_error']:+.1%}; target within 5 %), late control ticks {h['late_ticks']} "
-              f"({h['late_share']:.2%}; target < 1 %), {h['faults']} faults")
+              f"({h['late_share']:.2%}; target < 1 %), {h['faults']} faults; controllers at {h['robot_cpu']:g} CPU: "
+              f"{h['controller_periods_missed']} of {h['controller_periods_run']} timer periods missed, "
+              f"{h['throttle']}")
     report["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
     write_report(report, args.out)
 

@@ -15,7 +15,8 @@ from hrlctf.nodes.testbed import Testbed, TestbedError, missing
 
 pytestmark = pytest.mark.skipif(missing() is not None, reason=f"no testbed here: {missing()}")
 
-PREFIX = "hrlu"  # this file's own namespaces (the hitl tests use another prefix)
+# this file's own namespaces (the hitl tests use another prefix): one prefix per test, so tests in parallel
+# workers never delete each other's (a Testbed deletes the stale namespaces of its prefix when it starts)
 
 RECEIVER = """
 import socket, sys
@@ -112,10 +113,10 @@ def _namespaces() -> list[str]:
 
 
 def test_hosts_talk_lose_at_the_rate_asked_and_a_cut_drops_everything():
-    subprocess.run(["ip", "netns", "add", f"{PREFIX}_stale"], check=True)  # left by a killed run
-    with Testbed(["a", "b"], prefix=PREFIX, subnet="10.78.0") as bed:
-        assert f"{PREFIX}_stale" not in _namespaces()  # stale ones of the prefix are removed at the start
-        assert {f"{PREFIX}_a", f"{PREFIX}_b", f"{PREFIX}_net"} <= set(_namespaces())
+    subprocess.run(["ip", "netns", "add", "hrlua_stale"], check=True)  # left by a killed run
+    with Testbed(["a", "b"], prefix="hrlua", subnet="10.78.0") as bed:
+        assert "hrlua_stale" not in _namespaces()  # stale ones of the prefix are removed at the start
+        assert {"hrlua_a", "hrlua_b", "hrlua_net"} <= set(_namespaces())
         assert _count(bed, 400) == 400  # a perfect link
         n, p = 2000, 0.2
         bed.impair("b", "a", p)
@@ -129,12 +130,12 @@ def test_hosts_talk_lose_at_the_rate_asked_and_a_cut_drops_everything():
         assert "< 20 drop" in bed.counters("b")
         bed.impair("b", "a", 0.0)
         assert _count(bed, 200) == 200
-    assert not [x for x in _namespaces() if x.startswith(PREFIX + "_")]  # nothing left behind
+    assert not [x for x in _namespaces() if x.startswith("hrlua_")]  # nothing left behind
 
 
 @pytest.mark.skipif(missing(delay=True) is not None, reason=f"no delay here: {missing(delay=True)}")
 def test_a_delay_holds_every_packet_both_ways_as_asked_and_goes_when_removed():
-    with Testbed(["a", "b"], prefix=PREFIX, subnet="10.78.0") as bed:
+    with Testbed(["a", "b"], prefix="hrlub", subnet="10.78.0") as bed:
         assert max(_rtts(bed, 20)) < 0.01  # no delay
         delay, jitter, n = 0.02, 0.005, 100
         bed.delay("b", "a", delay, jitter, seed=3)  # in b's namespace: a's datagram in, b's answer out
@@ -155,11 +156,11 @@ def test_a_delay_holds_every_packet_both_ways_as_asked_and_goes_when_removed():
             bed.delay("b", "a", 0.02, 0.03)
         with pytest.raises(TestbedError, match=r"delay = -1 is not allowed"):
             bed.delay("b", "a", -1)
-    assert not [x for x in _namespaces() if x.startswith(PREFIX + "_")]
+    assert not [x for x in _namespaces() if x.startswith("hrlub_")]
 
 
 def test_a_bandwidth_cap_holds_the_rate_between_two_hosts_only():
-    with Testbed(["a", "b", "c"], prefix=PREFIX, subnet="10.78.0") as bed:
+    with Testbed(["a", "b", "c"], prefix="hrluc", subnet="10.78.0") as bed:
         bed.limit("a", "b", 64)
         n = 200  # 2 s at 400 kbit/s, 500 bytes a datagram on the wire
         got = _received(bed, "b", n)
@@ -168,19 +169,19 @@ def test_a_bandwidth_cap_holds_the_rate_between_two_hosts_only():
         assert _received(bed, "c", n) == n  # a's traffic to another host passes untouched
         with pytest.raises(TestbedError, match=r"rate = 4 kbit/s is not allowed; expected an integer in 8.."):
             bed.limit("a", "b", 4)
-    assert not [x for x in _namespaces() if x.startswith(PREFIX + "_")]
+    assert not [x for x in _namespaces() if x.startswith("hrluc_")]
 
 
 def test_bad_testbed_settings_name_what_is_allowed():
     with pytest.raises(TestbedError, match="hosts .* not allowed"):
-        Testbed(["a", "A"], prefix=PREFIX)
+        Testbed(["a", "A"], prefix="hrlud")
     with pytest.raises(TestbedError, match="prefix"):
         Testbed(["a"], prefix="toolongprefix")
-    with Testbed(["a", "b"], prefix=PREFIX, subnet="10.78.0") as bed:
+    with Testbed(["a", "b"], prefix="hrlud", subnet="10.78.0") as bed:
         with pytest.raises(TestbedError, match=r"loss = 1.5 is not allowed; expected a share in 0..1"):
             bed.impair("a", "b", 1.5)
         with pytest.raises(TestbedError, match=r"loss = 0.015 is not allowed; .* in whole per cent"):
             bed.impair("a", "b", 0.015)  # never rounded silently
         with pytest.raises(TestbedError, match="no host 'c'; hosts: a, b"):
             bed.impair("c", "b", 0.1)
-    assert not [x for x in _namespaces() if x.startswith(PREFIX + "_")]
+    assert not [x for x in _namespaces() if x.startswith("hrlud_")]

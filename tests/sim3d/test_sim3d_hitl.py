@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -65,8 +66,23 @@ def test_a_match_over_a_lossy_cut_radio_completes_and_the_robots_hold_while_cut(
 
     sim = SimConfig()
     robots = [f"{r}_g{i}" for r in ("blue", "red") for i in range(4)]
-    msgs = _messages(record, ["/ctf/faults", "/ctf/decision/result", *[f"/{r}/gps/fix" for r in robots],
-                              *[f"/{r}/waypoint_ack" for r in robots]])
+    kinds = ("gps/fix", "waypoint_ack", "waypoint", "status", "disable")
+    msgs = _messages(record, ["/ctf/faults", "/ctf/decision/result", *[f"/{r}/{k}" for r in robots for k in kinds]])
+    # every waypoint the base sent was answered by its robot, followed (a status names it), or reported unacked
+    sent = {(m.robot, m.epoch, m.seq) for topic, _, m in msgs if topic.endswith("/waypoint")}
+    answered = {(m.robot, m.epoch, m.seq) for topic, _, m in msgs if topic.endswith("/waypoint_ack")}
+    followed: dict[tuple[str, int], int] = {}
+    for topic, _, m in msgs:
+        if topic.endswith("/status"):
+            followed[(m.robot, m.epoch)] = max(followed.get((m.robot, m.epoch), -1), m.seq)
+    unacked = {(m.robot, int(re.search(r"#(\d+)", m.detail).group(1))) for topic, _, m in msgs
+               if topic == "/ctf/faults" and m.kind == "unacked"}
+    lost = [w for w in sent if w not in answered and followed.get(w[:2], -1) < w[2] and (w[0], w[2]) not in unacked]
+    assert sent and not lost, lost
+    # every robot told it is dead confirmed it (a status with enabled false after its first Disable)
+    for robot in {m.robot for topic, _, m in msgs if topic.endswith("/disable")}:
+        first = min(t for topic, t, m in msgs if topic == f"/{robot}/disable")
+        assert any(not m.enabled for topic, t, m in msgs if topic == f"/{robot}/status" and t >= first), robot
     links: dict[str, float] = {}  # each robot's first hold after the cut began (a loaded machine may starve the
     for topic, t, m in msgs:       # base of CPU for 2 s later on: a hold then is right, and not this test's)
         if topic == "/ctf/faults" and m.kind == "link" and t >= start:

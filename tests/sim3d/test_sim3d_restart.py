@@ -22,7 +22,8 @@ from hrlctf.game.config import ConfigError  # noqa: E402
 from hrlctf.sim3d.launch import LaunchError, launch  # noqa: E402
 from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
 
-DOMAIN = 117  # this file's own (test_dds 100-101, distributed 110-111, hitl 118, launch 120-199)
+DOMAIN = 117  # this file's own, and 116 for the world test (test_dds 100-101, distributed 110-111, hitl 118,
+# launch 120-199): tests of one file may run at once in two workers
 PROCS = [{"name": "sim", "nodes": ["world"]}, {"name": "robots", "nodes": ["controllers"], "restart": True},
          {"name": "emulator", "nodes": ["emulator"], "restart": True},
          {"name": "planner", "nodes": ["planner"], "restart": True}]
@@ -110,7 +111,7 @@ def test_restart_is_refused_where_it_cannot_work(procs, clock, words):
 def test_a_world_that_dies_ends_the_match_saying_so_and_stops_the_rest(tmp_path):
     cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 8}, "process": PROCS[:1] + PROCS[2:] + [
         {"name": "robots", "nodes": ["controllers"]}], "match": {"seed": 0, "clock": "realtime", "rtf": 2.0},
-        "transport": {"domain": DOMAIN}})
+        "transport": {"domain": DOMAIN - 1}})
     pids: dict[str, int] = {}
 
     def watch(errs, children):

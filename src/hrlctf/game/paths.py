@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["bfs_distances", "bfs_run_distances", "distance_field", "label_components"]
+__all__ = ["bfs_distances", "bfs_run_distances", "distance_field", "label_components", "label_maps"]
 
 # the row / column steps of the actions 0..4 (stay, up, right, down, left)
 _DR = np.array([0, -1, 0, 1, 0], dtype=np.int64)
@@ -147,6 +147,14 @@ def label_components(free: np.ndarray, labels: np.ndarray, queue: np.ndarray, si
             sizes[n] = _flood(free, labels, r0 * w + c0, 0, queue)
             n += 1
     return n
+
+
+@njit(cache=True)
+def label_maps(free: np.ndarray, labels: np.ndarray, queue: np.ndarray, sizes: np.ndarray) -> None:
+    """:func:`label_components` of each map of an ``(M, H, W)`` stack into ``labels`` ``(M, H, W)`` int32 (each map
+    numbered on its own); ``queue`` and ``sizes`` as there, of ``H * W``."""
+    for m in range(free.shape[0]):
+        label_components(free[m], labels[m], queue, sizes)
 
 
 def distance_field(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:

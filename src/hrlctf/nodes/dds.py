@@ -34,8 +34,12 @@ LOCKSTEP_DEPTH = 1000  #: the least history a reader keeps under the lockstep cl
 HOLD_SPAN_NS = 3600 * 10**9
 
 
-def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",), max_participants: int = 64) -> str:
-    """Cyclone DDS's XML configuration: one interface, no multicast, unicast discovery of ``peers``."""
+def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",), max_participants: int = 64,
+                   fast_acks: bool = True) -> str:
+    """Cyclone DDS's XML configuration: one interface, no multicast, unicast discovery of ``peers``. ``fast_acks``
+    (the lockstep clock's, which waits for every sample's acknowledgement each wave): writers ask for
+    acknowledgements every 100 µs and readers answer at once; without it Cyclone's defaults (a heartbeat every
+    100 ms), what a real radio link wants: the fast setting sends thousands of packets a second over it."""
     if not _IFACE.match(interface):
         raise BusError(f"transport.interface = {interface!r} is not allowed; expected a network interface name "
                        "such as lo or eth0")
@@ -51,8 +55,9 @@ def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
         "<AllowMulticast>false</AllowMulticast></General>"
         f"<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>{max_participants}"
         f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery>"
-        '<Internal><HeartbeatInterval min="100us" minsched="100us" max="50ms">100us</HeartbeatInterval>'
-        "<AckDelay>0ms</AckDelay></Internal></Domain></CycloneDDS>"
+        + ('<Internal><HeartbeatInterval min="100us" minsched="100us" max="50ms">100us</HeartbeatInterval>'
+           "<AckDelay>0ms</AckDelay></Internal>" if fast_acks else "")
+        + "</Domain></CycloneDDS>"
     )
 
 
@@ -88,11 +93,12 @@ class DdsBus(Bus):
     ``reliable_only`` (the lockstep clock) best-effort topics are sent reliably too (a best-effort ROS 2
     subscriber still matches a reliable writer), and readers and writers keep at least ``LOCKSTEP_DEPTH``
     samples, so nothing sent in one wave is lost before the next takes it, nor replaced in a writer's history
-    before a lost packet is resent.
+    before a lost packet is resent. ``fast_acks``: :func:`cyclone_config`'s (the lockstep clock's; a realtime
+    graph runs without it).
     """
 
     def __init__(self, domain: int = 0, interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
-                 check_messages: bool = True, reliable_only: bool = False):
+                 check_messages: bool = True, reliable_only: bool = False, fast_acks: bool = True):
         super().__init__(check_messages)
         self.check_published = False
         self.reliable_only = reliable_only
@@ -103,7 +109,7 @@ class DdsBus(Bus):
         from cyclonedds.domain import Domain, DomainParticipant
 
         self.domain_id = domain
-        self.config = cyclone_config(interface, peers)
+        self.config = cyclone_config(interface, peers, fast_acks=fast_acks)
         known = _DOMAINS.get(domain)
         if known is None:
             known = _DOMAINS[domain] = (Domain(domain, self.config), self.config)

@@ -41,7 +41,7 @@ ALIVE = Topic("/ctf/lockstep/alive", "hrlctf_msgs/msg/Lockstep", QoS(reliable=Fa
 #: Phases at and above this run the nodes' start hooks (phase - START_PHASE is the hook's order).
 START_PHASE = 1000
 #: Seconds a rejoining process waits with no new reader matched before it takes part (discovery has settled).
-SETTLE_S = 0.5
+SETTLE_S = 0.25
 _Lockstep = msg_type(CONTROL.type)
 
 
@@ -154,6 +154,8 @@ class Follower(_Member):
         self._due: list[int] = []
         #: realtime: timer periods run, and those missed (the process was late: a timer ran once for several)
         self.ran = self.missed = 0
+        #: called once a rejoining process has joined the running match (its start hooks ran)
+        self.on_joined: Callable[[], None] | None = None
         if realtime:  # the realtime clock: this process's timers follow /clock
             bus.subscribe(CLOCK.name, CLOCK.type, CLOCK.qos, lambda m: None)
 
@@ -219,6 +221,8 @@ class Follower(_Member):
         self.bus.end_waves()
         self.realtime = True
         self._due = [(self.clock.ticks // t.period + 1) * t.period for t in self.timers]
+        if self.on_joined is not None:
+            self.on_joined()
         return None
 
     def run(self) -> str:
@@ -229,7 +233,11 @@ class Follower(_Member):
                             "hooks": [h[0] for h in self.hooks]})
         expect: dict[str, int] | None = {} if self.rejoin else None  # a rejoining process has matched already
         last = 0.0
+        began = time.monotonic()
         while True:
+            if expect is None and not self.nodes_ready() and time.monotonic() - began > self.timeout:
+                raise LockstepError(f"{self.process}: its nodes were not ready within {self.timeout:g} s (a planner "
+                                    "needs the map and the state from the emulator)")
             if expect is None and time.monotonic() - last > 0.2 and self.nodes_ready():
                 # again and again until the coordinator hears it; only once the nodes are ready: a planner whose
                 # map came late (transient-local history reaches a new reader on its own) would decide on nothing

@@ -7,6 +7,9 @@ here in plain Python: the ``NetfilterQueue`` binding is source-only and needs ``
 and gives each packet its ``NF_ACCEPT`` verdict ``delay ± jitter`` seconds after it came (uniform, seeded, as the
 in-process link model draws its delays), so packets may overtake each other when the jitter exceeds their spacing.
 Only the verdict is sent back: the kernel keeps the packet, and the queue copies only its metadata to user space.
+The kernel numbers a queue's packets one by one; when the socket's buffer overflowed and some notices were lost
+(a starved process), the numbers skipped are given their verdicts too (counted in ``recovered``), so no packet
+is left held in the kernel for ever and the link never dies of it.
 
 It works in the network namespace it was started in. Run it as a script (``python nfqueue.py --queue N --delay S
 --jitter S --seed K``): it imports nothing but the standard library, prints ``ready`` once bound, and on SIGTERM
@@ -78,14 +81,18 @@ class Delayer:
             raise ValueError(f"jitter = {jitter!r} is not allowed; expected seconds in 0..delay ({delay:g})")
         self.queue, self.delay, self.jitter = queue, float(delay), float(jitter)
         self.rng = random.Random(seed)
-        self.counts = {"packets": 0, "released": 0, "most_held": 0, "longest_s": 0.0}
+        self.counts = {"packets": 0, "released": 0, "most_held": 0, "longest_s": 0.0, "recovered": 0, "overflows": 0}
+        self._last_id: int | None = None
         self._held: list[tuple[float, int, int]] = []  # (due, order, packet id)
         self._seq = 0
         self._stop_r, self._stop_w = os.pipe()
         self.sock = socket.socket(socket.AF_NETLINK, socket.SOCK_RAW, NETLINK_NETFILTER)
         try:
             self.sock.bind((0, 0))
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+            try:  # root may exceed net.core.rmem_max
+                self.sock.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 1 << 23)
+            except OSError:
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
             self._config(_attr(_CFG_CMD, struct.pack("!BxH", _CMD_BIND, socket.AF_INET)))
             self._config(_attr(_CFG_PARAMS, struct.pack("!IB", 0, _COPY_META)),
                          _attr(_CFG_QUEUE_MAXLEN, struct.pack("!I", maxlen)))
@@ -133,10 +140,17 @@ class Delayer:
             if hdr is None or len(hdr) < 4:
                 continue
             pid = struct.unpack_from("!I", hdr)[0]
-            d = self.delay + (self.rng.uniform(-self.jitter, self.jitter) if self.jitter else 0.0)
-            heapq.heappush(self._held, (now + d, self.counts["packets"], pid))
-            self.counts["packets"] += 1
-            self.counts["longest_s"] = max(self.counts["longest_s"], d)
+            ids = [pid]
+            if self._last_id is not None and 0 < pid - self._last_id <= 1 << 16:  # notices lost in an overflow
+                skipped = list(range(self._last_id + 1, pid))
+                self.counts["recovered"] += len(skipped)
+                ids = skipped + ids
+            self._last_id = pid if self._last_id is None or pid > self._last_id else self._last_id
+            for i in ids:
+                d = self.delay + (self.rng.uniform(-self.jitter, self.jitter) if self.jitter else 0.0)
+                heapq.heappush(self._held, (now + d, self.counts["packets"], i))
+                self.counts["packets"] += 1
+                self.counts["longest_s"] = max(self.counts["longest_s"], d)
         self.counts["most_held"] = max(self.counts["most_held"], len(self._held))
 
     def _release(self, until: float) -> None:
@@ -157,7 +171,8 @@ class Delayer:
             if self.sock in ready:
                 try:
                     data = self.sock.recv(1 << 20)
-                except OSError:  # ENOBUFS: the socket's buffer overflowed; the kernel dropped those packets
+                except OSError:  # ENOBUFS: the socket's buffer overflowed, notices were lost (recovered above)
+                    self.counts["overflows"] += 1
                     continue
                 self._take(data, time.monotonic())
         self._release(float("inf"))
@@ -192,6 +207,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: d.stop())
+    try:  # ahead of the processes whose packets it holds, so a busy machine does not stretch the delays
+        os.nice(-10)
+    except OSError:
+        pass
     print("ready", flush=True)
     try:
         d.run()

@@ -76,7 +76,7 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
         bed = Testbed(hosts, prefix=h.prefix, subnet=h.subnet)
     except TestbedError as e:
         raise LaunchError(str(e)) from None
-    with bed:
+    with _DelayerReport(bed, log):
         run = dataclasses.replace(cfg, transport=dataclasses.replace(
             cfg.transport, interface=IFACE, peers=tuple(bed.address[x] for x in hosts)))
         try:
@@ -119,6 +119,23 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
         finally:
             for q in quotas.values():
                 q.close()
+
+
+class _DelayerReport:
+    """The testbed as a context: closed at the end, then what each delayer did, logged."""
+
+    def __init__(self, bed: Testbed, log: Callable[[str], None] | None):
+        self.bed, self.log = bed, log
+
+    def __enter__(self) -> Testbed:
+        return self.bed
+
+    def __exit__(self, *exc: object) -> None:
+        self.bed.close()
+        if self.log is not None:
+            for (host, peer), c in sorted(self.bed.delayed.items()):
+                self.log(f"delayed {c['packets']} packets between {host} and {peer} (at most {c['most_held']} held "
+                         f"at once; {c['recovered']} whose notices were lost, {c['overflows']} overflows)")
 
 
 class _Cuts:

@@ -94,18 +94,35 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     if proc.outside:
         raise ConfigError(f"process {name!r} has outside = true in the launch file: a program of your own runs its "
                           f"nodes ({', '.join(proc.nodes)}); set outside = false to run hrlctf's")
+    marks = {"start and imports": _process_age()}
     t = cfg.transport
-    bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True)  # lockstep: no sample may be lost
+    # lockstep: no sample may be lost, and every wave waits for acknowledgements (fast ones); realtime: Cyclone's
+    # own pace of acknowledgements, which a lossy, delayed radio link (hrlctf hitl) can carry
+    bus = DdsBus(t.domain, t.interface, t.peers, reliable_only=True, fast_acks=cfg.match.clock == "lockstep")
     beat = Heartbeat(bus, name, coordinator="world" in proc.nodes)  # the others wait while this one builds
+    marks["DDS"] = _process_age()
     try:
-        return _run_nodes(cfg, proc, bus, on_ready, timeout, rejoin, state_dir)
+        return _run_nodes(cfg, proc, bus, on_ready, timeout, rejoin, state_dir, marks)
     finally:
         beat.close()
         bus.close()
 
 
+def _process_age() -> float:
+    """Seconds since this process started (Linux: from /proc; elsewhere since this module was imported)."""
+    try:
+        start = int(open("/proc/self/stat").read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - start
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.monotonic() - _IMPORTED
+
+
+_IMPORTED = time.monotonic()
+
+
 def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Callable[[], None] | None,
-               timeout: float, rejoin: bool = False, state_dir: str | Path | None = None) -> Outcome | None:
+               timeout: float, rejoin: bool = False, state_dir: str | Path | None = None,
+               marks: dict[str, float] | None = None) -> Outcome | None:
     from ..nodes.distributed import START_PHASE, Coordinator, Follower
     from ..nodes.node import Clock, ticks_to_next
     from ..nodes.topics import GAME
@@ -123,7 +140,7 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     game, sim, seed = cfg.game, cfg.sim, cfg.match.seed
     clock = Clock(sim.physics_dt)
     nodes: list[Any] = []
-    engine = Engine(game, parallel=False)
+    engine = Engine(game, parallel=False) if {"emulator", "planner"} & set(proc.nodes) else None  # the game's rules
     if "emulator" in proc.nodes:
         state = engine.new_state(1, seeds=seed)
         grid = FieldGrid(sim, *state.shape)
@@ -176,6 +193,16 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         nodes.append(planner)
     if world is None:
         member = Follower(name, bus, clock, nodes, timeout, realtime=cfg.match.clock == "realtime", rejoin=rejoin)
+        if rejoin and marks is not None:  # where a restart's time goes
+            marks["nodes"] = _process_age()
+
+            def joined() -> None:
+                marks["joining"] = _process_age()
+                steps = list(marks.items())
+                parts = [f"{k} {b - a:.2f} s" for (k, b), (_, a) in zip(steps, [("", 0.0), *steps], strict=False)]
+                print(f"rejoined {marks['joining']:.2f} s after the process started: {', '.join(parts)}",
+                      file=sys.stderr, flush=True)
+            member.on_joined = joined
         if on_ready is not None:
             on_ready()
         member.run()
@@ -347,7 +374,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                     f.flush()
                     f.seek(0)
                     for x in f.read().splitlines():
-                        if x.startswith("timer periods:"):
+                        if x.startswith(("timer periods:", "rejoined ")):
                             log(f"{n}: {x}")
             return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
         finally:

@@ -7,9 +7,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
-from hrlctf.game.paths import bfs_distances
+from hrlctf.game.paths import bfs_distances, label_maps
 
 from .bank import _TEAMS, _TERR_NAMES, MapBank, MapError, _image, _image_rc, _swap_territory
 
@@ -170,11 +169,6 @@ def check_map(bank: MapBank, i: int, min_spawn: int = 1) -> None:
     )
 
 
-#: 4-neighbour connectivity within each map of an (M, H, W) stack (no links between maps).
-_PLANE_CROSS = np.zeros((3, 3, 3), bool)
-_PLANE_CROSS[1] = ndimage.generate_binary_structure(2, 1)
-
-
 #: Maps checked at once by :func:`check_pool` (bounds its temporary arrays).
 _CHUNK = 4096
 
@@ -198,7 +192,9 @@ def _bad_maps(bank: MapBank, sel: slice, min_spawn: int) -> np.ndarray:
         bad |= (_image(spawn[:, 0], bank.symmetry) != spawn[:, 1]).any(axis=ax)
     bad |= obs[rows, fr, fc].any(axis=1)
     bad |= (terr[rows, fr, fc] != np.array([0, 1])).any(axis=1)
-    labels, _ = ndimage.label(obs == 0, structure=_PLANE_CROSS)
+    labels = np.empty(obs.shape, np.int32)  # 4-neighbour components of each map's free cells (-1: obstacle)
+    work = np.empty(h * w, np.int32)
+    label_maps(np.ascontiguousarray(obs == 0, dtype=np.uint8), labels, work, np.empty(h * w, np.int32))
     flag_label = labels[rows, fr, fc]  # (M, 2)
     bad |= flag_label[:, 0] != flag_label[:, 1]
     for t in (0, 1):
