@@ -9,7 +9,8 @@ Measured in one run:
   the waypoints sent again, faults and holds per match;
 * ``network`` (root, iproute2, nftables, iptables): Waypoint -> WaypointAck round trips over Cyclone DDS between
   two network namespaces (``hrlctf.nodes.testbed``), each packet held 20 +- 5 ms each way (40 ms round trip), at
-  0, 1 and 10 % loss each way (p50, p95, p99 wall-clock ms);
+  0, 1 and 10 % loss each way (p50, p95, p99 wall-clock ms), with Cyclone's default acknowledgements (what a
+  realtime graph runs) and with the lockstep clock's fast ones;
 * ``hitl`` (root): a realtime ``hrlctf hitl`` thesis match at rtf 1, 1 % loss and 40 ms round trip, the controllers
   under a CPU quota (``--robot-cpu``, default 0.25 of one CPU): the real-time factor against its target (+- 5 %),
   the control ticks that ran late (target < 1 %), and the controllers' timer periods missed.
@@ -92,7 +93,7 @@ ECHO = textwrap.dedent('''
     from hrlctf.nodes.dds import DdsBus
     from hrlctf.nodes.interfaces import msg_type
     from hrlctf.nodes.topics import robot_topic
-    bus = DdsBus(int(sys.argv[1]), sys.argv[2], sys.argv[3].split(","))
+    bus = DdsBus(int(sys.argv[1]), sys.argv[2], sys.argv[3].split(","), fast_acks=sys.argv[4] == "fast")
     wt, at = robot_topic("blue_g0", "waypoint"), robot_topic("blue_g0", "waypoint_ack")
     ack = bus.publisher(at.name, at.type, at.qos)
     Ack = msg_type(at.type)
@@ -112,7 +113,7 @@ SENDER = textwrap.dedent('''
     from hrlctf.nodes.dds import DdsBus
     from hrlctf.nodes.interfaces import msg_type
     from hrlctf.nodes.topics import robot_topic
-    bus = DdsBus(int(sys.argv[1]), sys.argv[2], sys.argv[3].split(","))
+    bus = DdsBus(int(sys.argv[1]), sys.argv[2], sys.argv[3].split(","), fast_acks=sys.argv[5] == "fast")
     rounds = int(sys.argv[4])
     wt, at = robot_topic("blue_g0", "waypoint"), robot_topic("blue_g0", "waypoint_ack")
     pub = bus.publisher(wt.name, wt.type, wt.qos)
@@ -138,7 +139,7 @@ SENDER = textwrap.dedent('''
 DELAY, JITTER = 0.02, 0.005  # one way on the network: a 40 ms round trip
 
 
-def _network(loss: float, rounds: int, domain: int) -> dict:
+def _network(loss: float, rounds: int, domain: int, acks: str) -> dict:
     import json
 
     from hrlctf.nodes.testbed import IFACE
@@ -148,9 +149,10 @@ def _network(loss: float, rounds: int, domain: int) -> dict:
             bed.impair("robot", "base", loss)
         bed.delay("robot", "base", DELAY, JITTER, seed=int(loss * 100))
         peers = ",".join(bed.address.values())
-        echo = subprocess.Popen([sys.executable, "-c", ECHO, str(domain), IFACE, peers], preexec_fn=bed.enter("robot"))
+        echo = subprocess.Popen([sys.executable, "-c", ECHO, str(domain), IFACE, peers, acks],
+                                preexec_fn=bed.enter("robot"))
         try:
-            out = subprocess.run([sys.executable, "-c", SENDER, str(domain), IFACE, peers, str(rounds)],
+            out = subprocess.run([sys.executable, "-c", SENDER, str(domain), IFACE, peers, str(rounds), acks],
                                  preexec_fn=bed.enter("base"), capture_output=True, text=True, timeout=600,
                                  check=True)
             echo.wait(timeout=30)
@@ -158,7 +160,7 @@ def _network(loss: float, rounds: int, domain: int) -> dict:
             if echo.poll() is None:
                 echo.kill()
     r = np.array(json.loads(out.stdout.strip().splitlines()[-1])) * 1e3
-    return {"loss": loss, "delay_s": DELAY, "jitter_s": JITTER, "rounds": int(r.size),
+    return {"loss": loss, "acks": acks, "delay_s": DELAY, "jitter_s": JITTER, "rounds": int(r.size),
             "p50_ms": float(np.percentile(r, 50)), "p95_ms": float(np.percentile(r, 95)),
             "p99_ms": float(np.percentile(r, 99)), "max_ms": float(r.max())}
 
@@ -214,15 +216,17 @@ def main() -> None:
         print(f"network and hitl: skipped ({why})")
         report["skipped"] = why
     else:
-        for loss in LOSSES:
-            r = _network(loss, args.rounds, args.domain)
-            report["network"].append(r)
-            print(f"network namespaces, 40 ms RTT, {loss:.0%} loss: waypoint -> ack p50 {r['p50_ms']:.2f} ms, p95 "
-                  f"{r['p95_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, max {r['max_ms']:.1f} ms ({r['rounds']} rounds)",
-                  flush=True)
-        net = report["network"]
-        print(f"  ratios: p50 at 0 % {net[0]['p50_ms']:.1f} ms / (40 + 5) ms = {net[0]['p50_ms'] / 45:.2f}; p99 at "
-              f"10 % {net[-1]['p99_ms'] / 1e3:.3f} s / 0.5 s = {net[-1]['p99_ms'] / 500:.2f}")
+        for acks in ("realtime", "fast"):  # Cyclone's default acknowledgements (a realtime graph's), the lockstep's
+            for loss in LOSSES:
+                r = _network(loss, args.rounds, args.domain, acks)
+                report["network"].append(r)
+                print(f"network namespaces, {acks} acks, 40 ms RTT, {loss:.0%} loss: waypoint -> ack p50 "
+                      f"{r['p50_ms']:.2f} ms, p95 {r['p95_ms']:.2f} ms, p99 {r['p99_ms']:.2f} ms, max "
+                      f"{r['max_ms']:.1f} ms ({r['rounds']} rounds)", flush=True)
+            net = report["network"][-len(LOSSES):]
+            print(f"  ratios ({acks}): p50 at 0 % {net[0]['p50_ms']:.1f} ms / (40 + 5) ms = "
+                  f"{net[0]['p50_ms'] / 45:.2f}; p99 at 10 % {net[-1]['p99_ms'] / 1e3:.3f} s / 0.5 s = "
+                  f"{net[-1]['p99_ms'] / 500:.2f}")
         h = _hitl(args.hitl_decisions, args.domain, args.robot_cpu)
         report["hitl"] = h
         print(f"hitl thesis match at rtf {h['rtf_target']:g}, 1 % loss, 40 ms RTT: rtf {h['rtf']:.3f} "

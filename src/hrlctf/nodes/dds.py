@@ -38,8 +38,9 @@ def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
                    fast_acks: bool = True) -> str:
     """Cyclone DDS's XML configuration: one interface, no multicast, unicast discovery of ``peers``. ``fast_acks``
     (the lockstep clock's, which waits for every sample's acknowledgement each wave): writers ask for
-    acknowledgements every 100 µs and readers answer at once; without it Cyclone's defaults (a heartbeat every
-    100 ms), what a real radio link wants: the fast setting sends thousands of packets a second over it."""
+    acknowledgements every 100 µs and readers answer at once. Without it (a realtime graph, over a radio link)
+    writers ask every 20 ms: the fast setting sends thousands of packets a second, Cyclone's default 100 ms leaves a
+    lost sample unrepaired for longer (docs/performance.md, "Links")."""
     if not _IFACE.match(interface):
         raise BusError(f"transport.interface = {interface!r} is not allowed; expected a network interface name "
                        "such as lo or eth0")
@@ -56,7 +57,8 @@ def cyclone_config(interface: str = "lo", peers: Sequence[str] = ("127.0.0.1",),
         f"<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>{max_participants}"
         f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery>"
         + ('<Internal><HeartbeatInterval min="100us" minsched="100us" max="50ms">100us</HeartbeatInterval>'
-           "<AckDelay>0ms</AckDelay></Internal>" if fast_acks else "")
+           "<AckDelay>0ms</AckDelay></Internal>" if fast_acks else
+           '<Internal><HeartbeatInterval min="5ms" minsched="10ms" max="200ms">20ms</HeartbeatInterval></Internal>')
         + "</Domain></CycloneDDS>"
     )
 
