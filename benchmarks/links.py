@@ -13,7 +13,9 @@ Measured in one run:
   realtime graph runs) and with the lockstep clock's fast ones;
 * ``hitl`` (root): a realtime ``hrlctf hitl`` thesis match at rtf 1, 1 % loss and 40 ms round trip, the controllers
   under a CPU quota (``--robot-cpu``, default 0.25 of one CPU): the real-time factor against its target (+- 5 %),
-  the control ticks that ran late (target < 1 %), and the controllers' timer periods missed.
+  the control ticks that ran late (target < 1 %), and the controllers' timer periods missed;
+* ``restart``: a realtime thesis match whose planner, emulator and controllers are killed with SIGKILL at 3, 9 and
+  15 s: each one's time from taking over (its standby told to) to rejoining the match (target 3 s).
 
 Prints the figures and the ratios to the links issue's targets (p99 <= 0.5 s at 10 % loss; p50 <= RTT + 5 ms),
 writes JSON (default ``benchmarks/results/links.json``). Run: ``python benchmarks/links.py``.
@@ -189,6 +191,44 @@ def _hitl(decisions: int, domain: int, robot_cpu: float) -> dict:
             "late_ticks": n_late, "late_share": None if n_late is None else n_late / ticks, "faults": out.faults}
 
 
+def _restart(domain: int) -> dict:
+    """The restart test's match alone: the planner, the emulator and the controllers killed at 3, 9 and 15 s of
+    wall clock after the clock started; each one's time from its death to rejoining the match."""
+    import signal
+
+    from hrlctf.sim3d.launch import launch
+    from hrlctf.sim3d.launch_config import load_launch
+
+    procs = [{"name": "sim", "nodes": ["world"]}, {"name": "robots", "nodes": ["controllers"], "restart": True},
+             {"name": "emulator", "nodes": ["emulator"], "restart": True},
+             {"name": "planner", "nodes": ["planner"], "restart": True}]
+    cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 8}, "process": procs,
+                            "match": {"seed": 1, "clock": "realtime", "rtf": 1.0}, "transport": {"domain": domain}})
+    plan, start, killed = [(3.0, "planner"), (9.0, "emulator"), (15.0, "robots")], [], {}
+
+    def watch(errs, children):
+        if not start:
+            errs["sim"].flush()
+            m = re.search(r"realtime clock: [\d.]+ s at monotonic ([\d.]+)", open(errs["sim"].name).read())
+            if m:
+                start.append(float(m.group(1)))
+            return
+        while plan and time.monotonic() - start[0] >= plan[0][0]:
+            name = plan.pop(0)[1]
+            killed[name] = time.monotonic()
+            os.kill(children[name].pid, signal.SIGKILL)
+
+    lines: list[str] = []
+    launch(cfg, timeout=60, log=lines.append, watch=watch)
+    out = {}
+    for name in killed:
+        said = [x for x in lines if x.startswith(f"{name}: rejoined ")]
+        restarted = [x for x in lines if x.startswith(f"restarted {name} ")]
+        out[name] = {"rejoined_s": float(said[-1].split()[2]) if said else None, "line": said[-1] if said else None,
+                     "from_standby": bool(restarted) and "from its standby" in restarted[-1]}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--decisions", type=int, default=12)
@@ -199,7 +239,7 @@ def main() -> None:
     ap.add_argument("--domain", type=int, default=93)
     ap.add_argument("--out", default="benchmarks/results/links.json")
     args = ap.parse_args()
-    report: dict = {"machine": machine_info(), "inproc": [], "network": [], "hitl": None}
+    report: dict = {"machine": machine_info(), "inproc": [], "network": [], "hitl": None, "restart": None}
     for loss in LOSSES:
         r = _inproc(loss, args.decisions, args.seeds)
         report["inproc"].append(r)
@@ -234,6 +274,9 @@ def main() -> None:
               f"({h['late_share']:.2%}; target < 1 %), {h['faults']} faults; controllers at {h['robot_cpu']:g} CPU: "
               f"{h['controller_periods_missed']} of {h['controller_periods_run']} timer periods missed, "
               f"{h['throttle']}")
+    r = report["restart"] = _restart(args.domain)
+    print("restart (killed with SIGKILL, back in the match; target 3 s): " + ", ".join(
+        f"{n} {v['rejoined_s']:.2f} s{' (standby)' if v['from_standby'] else ''}" for n, v in r.items()))
     report["finished"] = time.strftime("%Y-%m-%d %H:%M:%S")
     write_report(report, args.out)
 

@@ -1,7 +1,7 @@
-"""Crash and restart: a planner, the emulator and the robots' controllers killed with SIGKILL mid-match (realtime
-clock) are started again by the launcher and rejoin the match: the planner under a new epoch, on the decision the
-emulator has open; the emulator from the referee state it saved, the same game as before the kill; the
-controllers with what they are told again. The match completes."""
+"""Crash and restart: a planner, the emulator and the robots' controllers killed with SIGKILL mid-match
+(realtime clock) are replaced by their standbys and rejoin the match: the planner under a new epoch, on the
+decision the emulator has open; the emulator from the referee state it saved, the same game as before the kill;
+the controllers with what they are told again. The match completes."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_compl
             return
         while plan and time.monotonic() - start[0] >= plan[0][0]:
             at, name = plan.pop(0)
-            killed[name] = at
+            killed.setdefault(name, at)
             os.kill(children[name].pid, signal.SIGKILL)
 
     lines: list[str] = []
@@ -67,7 +67,9 @@ def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_compl
     for name in ("planner", "emulator", "robots"):
         assert any(x.startswith(f"process '{name}' failed (signal 9)") and "restarting (1 of 5)" in x
                    for x in lines), lines
-        assert any(x.startswith(f"restarted {name} ") for x in lines)
+        assert any(x.startswith(f"restarted {name} ({name if name != 'robots' else 'controllers'}) from its standby")
+                   for x in lines), lines
+        assert any(x.startswith(f"{name}: rejoined ") for x in lines), lines  # and it said where its time went
     msgs = _messages(record, ["/ctf/decision/result", "/blue_g0/waypoint", "/blue_g0/status", "/ctf/faults",
                               "/ctf/state"])
     # the emulator: the game it took up is the one it left (its last snapshot before the kill, its first after), and
@@ -85,11 +87,10 @@ def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_compl
         if topic == "/blue_g0/waypoint":
             epochs.setdefault(m.epoch, t)
     assert len(epochs) == 2 and 0 in epochs, epochs  # the restarted planner took a new epoch
-    new = epochs[max(epochs)]
+    new = min(t for e, t in epochs.items() if e != 0)  # the first restart's first waypoint
     results = [t for topic, t, _ in msgs if topic == "/ctf/decision/result"]
     assert any(t > new for t in results)  # decisions closed after the planner came back
-    holds = [t for topic, t, m in msgs if topic == "/ctf/faults" and m.kind == "link" and m.robot == "blue_g0"]
-    assert holds and holds[0] < new  # without the base the robot held
+    # (a standby takes over within about a second, under link_timeout: the robots need not hold meanwhile)
     statuses = [t for topic, t, m in msgs if topic == "/blue_g0/status"]
     later = statuses[next(i for i, t in enumerate(statuses) if t > 1.0):]
     assert 0.0 not in later  # a restarted controller reports once it has the clock, not stamped 0

@@ -371,7 +371,10 @@ class PlannerNode(Node):
         self.timer(period, PHASES["release"], self.release)
         self.timer(period, PHASES["check"], self.check)
         self.timer(planner.sim.period_steps(planner.sim.heartbeat_rate_hz), PHASES["release"], self.heartbeat)
-        self.start_hooks.append((1, self.decide))
+        self.start_hooks.append((1, self._first_decision))
+        #: whether the first decision (the start hook) has been taken; before it a rejoining planner only follows
+        #: the game (the kept history of states and results reaches a new reader at once, oldest first)
+        self._started = False
         self._nfaults = 0
         self._snap_decision = -1
         self._pending: Any = None
@@ -398,8 +401,8 @@ class PlannerNode(Node):
         if not self._mounted:  # the policies start on the first state they see
             self._mounted = True
             self.planner.mount(self.state, self.seeds)
-            if self.rejoin:  # the decisions before this one were closed by the planner before the restart
-                self.decision = self.closed = self._asked = self._snap_decision
+        if self.rejoin and not self._started:  # the decisions before this one were closed before the restart: the
+            self.decision = self.closed = self._asked = self._snap_decision  # newest snapshot heard says how many
         if self._pending is not None and self._snap_decision > self._pending.decision:
             pending, self._pending = self._pending, None
             self._on_result(pending)
@@ -437,8 +440,15 @@ class PlannerNode(Node):
         if m.decision < self.closed:  # closed already (a restarted planner hears the last result, kept)
             return
         self.closed = m.decision + 1
+        if self.rejoin and not self._started:  # a result of the kept history: followed, not acted on
+            self.decision = self._asked = max(self.decision, self.closed)
+            return
         if self.autonomous and not self.done:
             self.decide()
+
+    def _first_decision(self) -> None:
+        self._started = True
+        self.decide()
 
     def heartbeat(self) -> None:
         """Tell every robot the base is there."""

@@ -94,7 +94,7 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
     if proc.outside:
         raise ConfigError(f"process {name!r} has outside = true in the launch file: a program of your own runs its "
                           f"nodes ({', '.join(proc.nodes)}); set outside = false to run hrlctf's")
-    marks = {"start and imports": _process_age()}
+    marks = {"start" if _TOOK_OVER is not None else "start and imports": _process_age()}
     t = cfg.transport
     # lockstep: no sample may be lost, and every wave waits for acknowledgements (fast ones); realtime: Cyclone's
     # own pace of acknowledgements, which a lossy, delayed radio link (hrlctf hitl) can carry
@@ -109,7 +109,10 @@ def run_process(cfg: LaunchConfig, name: str, timeout: float = 60.0, on_ready: C
 
 
 def _process_age() -> float:
-    """Seconds since this process started (Linux: from /proc; elsewhere since this module was imported)."""
+    """Seconds since this process started (Linux: from /proc; elsewhere since this module was imported), or since a
+    standby was told to take over."""
+    if _TOOK_OVER is not None:
+        return time.monotonic() - _TOOK_OVER
     try:
         start = int(open("/proc/self/stat").read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
         return time.clock_gettime(time.CLOCK_BOOTTIME) - start
@@ -118,6 +121,7 @@ def _process_age() -> float:
 
 
 _IMPORTED = time.monotonic()
+_TOOK_OVER: float | None = None  # when a standby was told to take over (its age counts from then)
 
 
 def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Callable[[], None] | None,
@@ -200,7 +204,8 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
                 marks["joining"] = _process_age()
                 steps = list(marks.items())
                 parts = [f"{k} {b - a:.2f} s" for (k, b), (_, a) in zip(steps, [("", 0.0), *steps], strict=False)]
-                print(f"rejoined {marks['joining']:.2f} s after the process started: {', '.join(parts)}",
+                began = "it was told to take over" if _TOOK_OVER is not None else "the process started"
+                print(f"rejoined {marks['joining']:.2f} s after {began}: {', '.join(parts)}",
                       file=sys.stderr, flush=True)
             member.on_joined = joined
         if on_ready is not None:
@@ -288,7 +293,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
     ``[[process]]`` over DDS. Returns the :class:`Outcome` (raises :class:`LaunchError` naming a failed process).
     ``place(process name, then)`` gives a child's ``preexec_fn`` (e.g. a network namespace of its own; it must run
     ``then``); ``watch(stderr files, child processes)`` (both by process name) is called while the match runs. A
-    process with ``restart = true`` that dies is started again, to rejoin the match."""
+    process with ``restart = true`` that dies is replaced by its standby (or started again), to rejoin the match."""
     if cfg.transport.kind == "inproc":
         from .match import Sim3DMatch
 
@@ -315,6 +320,28 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
 
         signal.signal(signal.SIGTERM, stop_all)
 
+        spares: dict[str, subprocess.Popen] = {}
+
+        def standby(p: ProcessSettings) -> None:  # a process ready to take over when p's dies (its imports done)
+            spares[p.name] = subprocess.Popen(
+                [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout), "standby"],
+                stdin=subprocess.PIPE, stdout=outs[p.name], stderr=errs[p.name], text=True, start_new_session=True,
+                preexec_fn=_preexec(cfg, children, place, p.name))
+
+        def take_over(p: ProcessSettings) -> bool:
+            sp = spares.pop(p.name, None)
+            if sp is None or sp.poll() is not None:
+                return False
+            try:
+                sp.stdin.write("go\n")
+                sp.stdin.flush()
+            except OSError:
+                return False
+            children[p.name] = sp
+            if log is not None:
+                log(f"restarted {p.name} ({', '.join(p.nodes)}) from its standby, pid {sp.pid}")
+            return True
+
         def start(p: ProcessSettings, rejoin: bool = False) -> None:
             children[p.name] = subprocess.Popen(
                 [sys.executable, "-m", "hrlctf.sim3d.launch", str(path), p.name, str(timeout),
@@ -336,6 +363,9 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                 start(p)
             coord = cfg.process_of("world").name
             restarts = dict.fromkeys(children, 0)
+            for p in cfg.process:
+                if p.restart:
+                    standby(p)
             # a guard against a process that hangs while its heartbeat goes on: the start (compiling, on a cold
             # cache) and the longest game, at 1/4 of real time (lockstep) or at its rtf (realtime)
             longest = cfg.sim.max_sim_time(cfg.game.max_steps)
@@ -350,7 +380,9 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                         if log is not None:
                             log(f"{_failure(n, children[n].returncode, errs[n], 600)}; restarting ({restarts[n]} "
                                 f"of {MAX_RESTARTS})")
-                        start(p, rejoin=True)
+                        if not take_over(p):
+                            start(p, rejoin=True)
+                        standby(p)  # the next one
                 failed = [n for n, c in children.items() if c.poll() not in (None, 0)]
                 if coord in failed:  # the physics and the clock are gone: the match is over, without a winner
                     raise LaunchError(_world_died(cfg, coord, children[coord].returncode, errs[coord], Path(tmp)))
@@ -378,7 +410,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                             log(f"{n}: {x}")
             return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
         finally:
-            for c in children.values():
+            for c in [*children.values(), *spares.values()]:
                 _signal_group(c, signal.SIGKILL)
                 c.wait()
             for f in [*errs.values(), *outs.values()]:
@@ -419,9 +451,28 @@ def _world_died(cfg: LaunchConfig, name: str, code: int, err: Any, tmp: Path) ->
             f"other processes were stopped. {_failure(name, code, err)}")
 
 
+def _warm() -> None:
+    """What a standby prepares: the imports and numba's start-up that a restarted process would pay."""
+    from ..game.paths import label_maps
+    from ..nodes import distributed  # noqa: F401
+    from ..nodes.dds import import_cyclonedds
+    from . import bodies, controllers, emulator_node, graph, planner, world  # noqa: F401
+
+    import_cyclonedds()
+    label_maps(np.ones((1, 1, 1), np.uint8), np.empty((1, 1, 1), np.int32), np.empty(1, np.int32),
+               np.empty(1, np.int32))
+
+
 def _main(argv: list[str]) -> int:  # pragma: no cover - run as a child process by launch()
+    global _TOOK_OVER
+    mode = argv[3] if len(argv) > 3 else ""
+    if mode == "standby":  # wait, prepared, until the launcher says to take over (or goes: end of input)
+        _warm()
+        if sys.stdin.readline().strip() != "go":
+            return 0
+        _TOOK_OVER, mode = time.monotonic(), "rejoin"
     cfg = read_saved_launch(argv[0])
-    out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0, rejoin=argv[3:4] == ["rejoin"],
+    out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0, rejoin=mode == "rejoin",
                       state_dir=Path(argv[0]).parent)
     if out is not None:
         d = to_dict(out)

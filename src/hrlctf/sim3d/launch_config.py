@@ -135,8 +135,9 @@ class ProcessSettings:
     stands in for these nodes (the thesis's node swap): the launcher does not start the process and the clock
     does not wait for it; the program only needs the nodes' topics (docs/nodes.md). Realtime clock only: the
     lockstep clock's protocol is hrlctf's own. ``restart``: the launcher starts the process again when it dies
-    (at most :data:`MAX_RESTARTS` times); it rejoins the running match (realtime clock; not the world's process:
-    it runs the clock; an emulator resumes from the referee state it saved)."""
+    (at most :data:`MAX_RESTARTS` times; a standby process, its imports done, takes over); it rejoins the running
+    match (realtime clock; not the world's process: it runs the clock; an emulator resumes from the referee state
+    it saved)."""
 
     name: str
     nodes: tuple[str, ...]
