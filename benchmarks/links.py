@@ -194,8 +194,7 @@ def _hitl(decisions: int, domain: int, robot_cpu: float) -> dict:
 def _restart(domain: int) -> dict:
     """The restart test's match alone: the planner, the emulator and the controllers killed at 3, 9 and 15 s of
     wall clock after the clock started; each one's time from its death to rejoining the match."""
-    import signal
-
+    from hrlctf.sim3d.hitl import KillPlan
     from hrlctf.sim3d.launch import launch
     from hrlctf.sim3d.launch_config import load_launch
 
@@ -204,24 +203,11 @@ def _restart(domain: int) -> dict:
              {"name": "planner", "nodes": ["planner"], "restart": True}]
     cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 8}, "process": procs,
                             "match": {"seed": 1, "clock": "realtime", "rtf": 1.0}, "transport": {"domain": domain}})
-    plan, start, killed = [(3.0, "planner"), (9.0, "emulator"), (15.0, "robots")], [], {}
-
-    def watch(errs, children):
-        if not start:
-            errs["sim"].flush()
-            m = re.search(r"realtime clock: [\d.]+ s at monotonic ([\d.]+)", open(errs["sim"].name).read())
-            if m:
-                start.append(float(m.group(1)))
-            return
-        while plan and time.monotonic() - start[0] >= plan[0][0]:
-            name = plan.pop(0)[1]
-            killed[name] = time.monotonic()
-            os.kill(children[name].pid, signal.SIGKILL)
-
+    kills = KillPlan([(3.0, "planner"), (9.0, "emulator"), (15.0, "robots")])
     lines: list[str] = []
-    launch(cfg, timeout=60, log=lines.append, watch=watch)
+    launch(cfg, timeout=60, log=lines.append, watch=kills)
     out = {}
-    for name in killed:
+    for name in kills.killed:
         said = [x for x in lines if x.startswith(f"{name}: rejoined ")]
         restarted = [x for x in lines if x.startswith(f"restarted {name} ")]
         out[name] = {"rejoined_s": float(said[-1].split()[2]) if said else None, "line": said[-1] if said else None,

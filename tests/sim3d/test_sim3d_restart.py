@@ -7,9 +7,7 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -19,6 +17,7 @@ pytest.importorskip("mujoco", reason="the sim3d extra is not installed (pip inst
 pytest.importorskip("cyclonedds", reason="the nodes extra is not installed (pip install -e '.[nodes]')")
 
 from hrlctf.game.config import ConfigError  # noqa: E402
+from hrlctf.sim3d.hitl import KillPlan  # noqa: E402
 from hrlctf.sim3d.launch import LaunchError, launch  # noqa: E402
 from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
 
@@ -44,24 +43,10 @@ def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_compl
     cfg = load_launch(data={"game": {"preset": "thesis", "max_steps": 8}, "process": PROCS,
                             "match": {"seed": 1, "clock": "realtime", "rtf": 1.0}, "transport": {"domain": DOMAIN},
                             "record": {"path": str(record)}})
-    plan = [(3.0, "planner"), (9.0, "emulator"), (15.0, "robots")]  # wall seconds after the clock started
-    start: list[float] = []
-    killed: dict[str, float] = {}
-
-    def watch(errs, children):
-        if not start:
-            errs["sim"].flush()
-            m = re.search(r"realtime clock: [\d.]+ s at monotonic ([\d.]+)", open(errs["sim"].name).read())
-            if m:
-                start.append(float(m.group(1)))
-            return
-        while plan and time.monotonic() - start[0] >= plan[0][0]:
-            at, name = plan.pop(0)
-            killed.setdefault(name, at)
-            os.kill(children[name].pid, signal.SIGKILL)
-
+    kills = KillPlan([(3.0, "planner"), (9.0, "emulator"), (15.0, "robots")])  # wall seconds after the clock started
     lines: list[str] = []
-    out = launch(cfg, timeout=60, log=lines.append, watch=watch)
+    out = launch(cfg, timeout=60, log=lines.append, watch=kills)
+    killed = {n: t - kills.start for n, t in kills.killed.items()}
     assert out.decisions == 8 or out.reason != "time limit", (out, lines)  # the match completes
     assert set(killed) == {"planner", "emulator", "robots"}
     for name in ("planner", "emulator", "robots"):
@@ -114,13 +99,11 @@ def test_a_world_that_dies_ends_the_match_saying_so_and_stops_the_rest(tmp_path)
         {"name": "robots", "nodes": ["controllers"]}], "match": {"seed": 0, "clock": "realtime", "rtf": 2.0},
         "transport": {"domain": DOMAIN - 1}})
     pids: dict[str, int] = {}
+    kills = KillPlan([(4.0, "sim")])
 
     def watch(errs, children):
         pids.update({n: c.pid for n, c in children.items()})
-        errs["sim"].flush()
-        m = re.search(r"realtime clock: [\d.]+ s at monotonic ([\d.]+)", open(errs["sim"].name).read())
-        if m and time.monotonic() - float(m.group(1)) > 4.0 and children["sim"].poll() is None:
-            os.kill(children["sim"].pid, signal.SIGKILL)
+        kills(errs, children)
 
     with pytest.raises(LaunchError) as e:
         launch(cfg, timeout=60, watch=watch)

@@ -19,7 +19,9 @@ docs/nodes.md).
 from __future__ import annotations
 
 import dataclasses
+import os
 import re
+import signal
 import time
 from collections.abc import Callable
 from typing import Any
@@ -31,9 +33,42 @@ from .launch import LaunchError, launch
 from .launch_config import ROBOT_NODE, LaunchConfig
 from .messages import Outcome
 
-__all__ = ["hosts_of", "hitl"]
+__all__ = ["KillPlan", "clock_start", "hosts_of", "hitl"]
 
 _START = re.compile(r"realtime clock: ([\d.]+) s at monotonic ([\d.]+)")
+
+
+def clock_start(errs: dict[str, Any], world: str, rtf: float = 1.0) -> float | None:
+    """The monotonic time of simulated second 0 of a realtime match, from the line its world's process ``world``
+    prints to its stderr file (``errs``, as :func:`~hrlctf.sim3d.launch.launch` gives them) when the clock starts;
+    None before that."""
+    f = errs.get(world)
+    if f is None:
+        return None
+    f.flush()
+    with open(f.name) as r:
+        m = _START.search(r.read())
+    return None if m is None else float(m.group(2)) - float(m.group(1)) / rtf
+
+
+class KillPlan:
+    """A ``watch`` for :func:`~hrlctf.sim3d.launch.launch` that kills processes with SIGKILL at wall-clock seconds
+    after the realtime clock started (``plan``: ``[(seconds, process), ...]``), to try restarts. :attr:`killed`:
+    process -> the monotonic time of its first kill."""
+
+    def __init__(self, plan: list[tuple[float, str]], world: str = "sim"):
+        self.plan, self.world = sorted(plan), world
+        self.start: float | None = None
+        self.killed: dict[str, float] = {}
+
+    def __call__(self, errs: dict[str, Any], children: dict[str, Any]) -> None:
+        if self.start is None:
+            self.start = clock_start(errs, self.world)
+            return
+        while self.plan and time.monotonic() - self.start >= self.plan[0][0]:
+            name = self.plan.pop(0)[1]
+            self.killed.setdefault(name, time.monotonic())
+            os.kill(children[name].pid, signal.SIGKILL)
 
 
 def hosts_of(cfg: LaunchConfig) -> dict[str, str]:
@@ -150,15 +185,9 @@ class _Cuts:
 
     def watch(self, errs: dict[str, Any], children: dict[str, Any]) -> None:
         if self.start is None:
-            f = errs.get(self.world)
-            if f is None:
+            self.start = clock_start(errs, self.world, self.rtf)
+            if self.start is None:
                 return
-            f.flush()
-            with open(f.name) as r:
-                m = _START.search(r.read())
-            if m is None:
-                return
-            self.start = float(m.group(2)) - float(m.group(1)) / self.rtf
         now = time.monotonic()
         while self.todo and self.start + self.todo[0][0] / self.rtf <= now:
             t, what = self.todo.pop(0)
