@@ -371,7 +371,7 @@ class PlannerNode(Node):
         self.timer(period, PHASES["release"], self.release)
         self.timer(period, PHASES["check"], self.check)
         self.timer(planner.sim.period_steps(planner.sim.heartbeat_rate_hz), PHASES["release"], self.heartbeat)
-        self.start_hooks.append((1, self._first_decision))
+        self.start_hooks.append((1, self.first_decision))
         #: whether the first decision (the start hook) has been taken; before it a rejoining planner only follows
         #: the game (the kept history of states and results reaches a new reader at once, oldest first)
         self._started = False
@@ -446,9 +446,10 @@ class PlannerNode(Node):
         if self.autonomous and not self.done:
             self.decide()
 
-    def _first_decision(self) -> None:
+    def first_decision(self, actions: np.ndarray | None = None) -> None:
+        """The start hook: the match's first decision (:meth:`decide`); after it a rejoined planner acts on results."""
         self._started = True
-        self.decide()
+        self.decide(actions)
 
     def heartbeat(self) -> None:
         """Tell every robot the base is there."""

@@ -175,8 +175,8 @@ class Sim3DMatch:
                 for o, hook in hooks:
                     if o != order:
                         continue
-                    if hook == self.planner_node.decide:  # the first decision, with the caller's actions
-                        self.planner_node.decide(actions)
+                    if hook == self.planner_node.first_decision:  # the first decision, with the caller's actions
+                        self.planner_node.first_decision(actions)
                     else:
                         hook()
                 self.bus.spin()
