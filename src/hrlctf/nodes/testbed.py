@@ -152,9 +152,8 @@ class Testbed:
         if not (0.0 <= loss <= 1.0 and whole_percent(loss)):
             raise TestbedError(f"loss = {loss!r} is not allowed; expected a share in 0..1 in whole per cent "
                                "(0.01 is 1 %)")
-        ns, ip = self.namespace(host), self.address[peer] if peer in self.address else None
-        if ip is None or peer == host:
-            raise TestbedError(f"no other host {peer!r}; hosts: {', '.join(self.hosts)}")
+        self._peer(host, peer)
+        ns = self.namespace(host)
         pct = int(round(loss * 100))
         for chain in ("in", "out"):
             _run("nft", "flush", "chain", "inet", "hrl", chain, ns=ns)
