@@ -389,10 +389,12 @@ class Coordinator(_Member):
             remote = followers_sent or bool(self.bus.sent_topics & self._remote_readers)
             sent, followers_sent = self._run_wave(tick, None, remote)
 
-    def run_realtime(self, stop: Callable[[], bool], rtf: float, max_ticks: int) -> int:
+    def run_realtime(self, stop: Callable[[], bool], rtf: float, max_ticks: int,
+                     report: Callable[[], None] | None = None, report_period: int = 0) -> int:
         """Pace the physics at ``rtf`` x wall-clock time, running this process's timers on their ticks (the others
         run theirs from ``/clock``), until ``stop()``; returns the control ticks that ran late (more than one
-        period behind the wall clock)."""
+        period behind the wall clock). ``report()`` is called whenever the clock passes a multiple of
+        ``report_period`` ticks (when given)."""
         self._send(self._pub, "realtime")
         self.bus.end_waves()
         clock, bus, timers = self.clock, self.bus, self.timers
@@ -414,6 +416,8 @@ class Coordinator(_Member):
             for t in timers:
                 if n % t.period == 0:
                     t.callback()
+            if report is not None and (n - k) // report_period != n // report_period:
+                report()
             bus.spin()
         return late
 

@@ -10,6 +10,7 @@ reader and ``mcap_ros2`` read it. Needs ``mcap`` and ``cyclonedds`` (``pip insta
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,8 @@ from .topics import Topic
 __all__ = ["McapRecorder", "ros2msg_schema"]
 
 _SEPARATOR = "=" * 80
+#: the least history depth of the recorder's readers
+READER_DEPTH = 100
 
 
 def ros2msg_schema(name: str) -> str:
@@ -91,9 +94,12 @@ class McapRecorder:
         bus.tap(self.write)
 
     def subscribe(self, bus: Bus, topics: list[Topic]) -> None:
-        """Record ``topics`` of ``bus`` (e.g. a DDS bus of the lockstep graph)."""
+        """Record ``topics`` of ``bus`` (e.g. a DDS bus of the lockstep graph). Its readers keep at least
+        :data:`READER_DEPTH` samples, so a recorder that reads a little late loses none of a latched topic's
+        (depth 1) quick successive samples: a snapshot published just before the next one is recorded too."""
         for t in topics:
-            bus.subscribe(t.name, t.type, t.qos, lambda m, name=t.name: self.write(name, m))
+            qos = t.qos if t.qos.depth >= READER_DEPTH else replace(t.qos, depth=READER_DEPTH)
+            bus.subscribe(t.name, t.type, qos, lambda m, name=t.name: self.write(name, m))
 
     def close(self) -> None:
         """Finish the file and move it to its path."""

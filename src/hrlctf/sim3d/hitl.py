@@ -7,7 +7,7 @@ of controllers, e.g. one per robot with ``controller:<robot>``), ``sim`` the wor
 attitude loops, which on a real UAV run on its flight controller). Only the links between base and robots are
 impaired (each robot host's own): ``hitl.loss`` of the packets each way, each packet held ``hitl.delay ±
 hitl.jitter`` seconds each way, ``hitl.rate_kbit`` of bandwidth each way, and nothing at all during each of
-``hitl.cuts`` (simulated seconds; the cuts are timed from the moment the world's realtime clock starts). With
+``hitl.cuts`` (at simulated seconds, as the world's clock reaches them: :class:`WorldClock`). With
 ``hitl.robot_cpu`` each process of controllers runs under a CPU quota (:class:`~hrlctf.nodes.cpu_quota.CpuQuota`,
 a Pi-like computer); every follower reports its realtime timer periods run and missed.
 Cyclone DDS in every process binds the namespace's one interface and finds the others by unicast, without
@@ -29,26 +29,51 @@ from typing import Any
 from ..game.config import ConfigError
 from ..nodes.cpu_quota import CpuQuota, CpuQuotaError
 from ..nodes.testbed import IFACE, Testbed, TestbedError, missing
-from .launch import LaunchError, launch
+from .launch import CLOCK_LINE, CLOCK_REPORT_S, LaunchError, launch
 from .launch_config import ROBOT_NODE, LaunchConfig
 from .messages import Outcome
 
-__all__ = ["KillPlan", "clock_start", "hosts_of", "hitl"]
+__all__ = ["KillPlan", "WorldClock", "hosts_of", "hitl"]
 
-_START = re.compile(r"realtime clock: ([\d.]+) s at monotonic ([\d.]+)")
+_CLOCK = re.compile(CLOCK_LINE + r"([\d.]+) s at monotonic ([\d.]+)\n")
 
 
-def clock_start(errs: dict[str, Any], world: str, rtf: float = 1.0) -> float | None:
-    """The monotonic time of simulated second 0 of a realtime match, from the line its world's process ``world``
-    prints to its stderr file (``errs``, as :func:`~hrlctf.sim3d.launch.launch` gives them) when the clock starts;
-    None before that."""
-    f = errs.get(world)
-    if f is None:
-        return None
-    f.flush()
-    with open(f.name) as r:
-        m = _START.search(r.read())
-    return None if m is None else float(m.group(2)) - float(m.group(1)) / rtf
+class WorldClock:
+    """Where a realtime match's simulated clock is, from the lines its world's process ``world`` prints to its
+    stderr file (``realtime clock: <s> s at monotonic <s>``, every :data:`~hrlctf.sim3d.launch.CLOCK_REPORT_S`
+    simulated seconds). A world that cannot keep its real-time factor falls behind the wall clock; this follows
+    the world, so a tool acting at simulated times (:class:`_Cuts`) acts when the world gets there."""
+
+    def __init__(self, world: str, rtf: float = 1.0):
+        self.world, self.rtf = world, rtf
+        self.start: float | None = None  #: the monotonic time of simulated second 0 (None before it)
+        self.last: tuple[float, float] | None = None  #: the newest report: (simulated s, monotonic s)
+        self._offset = 0
+
+    def read(self, errs: dict[str, Any]) -> None:
+        """Take the reports written since the last call (``errs``: stderr files by process name, as
+        :func:`~hrlctf.sim3d.launch.launch` gives them)."""
+        f = errs.get(self.world)
+        if f is None:
+            return
+        f.flush()
+        with open(f.name) as r:
+            r.seek(self._offset)
+            text = r.read()
+        end = text.rfind("\n") + 1  # a line being written is read next time
+        self._offset += len(text[:end].encode())
+        for m in _CLOCK.finditer(text[:end]):
+            self.last = float(m.group(1)), float(m.group(2))
+            if self.start is None:
+                self.start = self.last[1] - self.last[0] / self.rtf
+
+    def now(self) -> float | None:
+        """The simulated time now: the newest report, plus the wall time since it at ``rtf`` (at most one report
+        period: a world that stopped reporting is not assumed to have gone on); None before the clock started."""
+        if self.last is None:
+            return None
+        sim, mono = self.last
+        return sim + min((time.monotonic() - mono) * self.rtf, CLOCK_REPORT_S)
 
 
 class KillPlan:
@@ -57,13 +82,17 @@ class KillPlan:
     process -> the monotonic time of its first kill."""
 
     def __init__(self, plan: list[tuple[float, str]], world: str = "sim"):
-        self.plan, self.world = sorted(plan), world
-        self.start: float | None = None
+        self.plan, self.clock = sorted(plan), WorldClock(world)
         self.killed: dict[str, float] = {}
+
+    @property
+    def start(self) -> float | None:
+        """The monotonic time the realtime clock started (None before)."""
+        return self.clock.start
 
     def __call__(self, errs: dict[str, Any], children: dict[str, Any]) -> None:
         if self.start is None:
-            self.start = clock_start(errs, self.world)
+            self.clock.read(errs)
             return
         while self.plan and time.monotonic() - self.start >= self.plan[0][0]:
             name = self.plan.pop(0)[1]
@@ -144,6 +173,11 @@ def hitl(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None] |
                 return bed.enter(home[name], quotas[name].enter(then) if name in quotas else then)
 
             out = launch(run, timeout, log, place=place, watch=cuts.watch if cuts is not None else None)
+            kept = out.real_time_factor  # (the start, about half a second, weighs on a short match: not judged)
+            if log is not None and out.sim_time >= 10.0 and kept < 0.9 * cfg.match.rtf:
+                log(f"the world kept a real-time factor of {kept:.2f} of the {cfg.match.rtf:g} asked: this machine "
+                    "is too slow or too loaded for this match in real time (the cuts followed the world's clock; "
+                    "the links' delays and the timeouts of DDS are in wall time)")
             if log is not None:
                 for name, q in quotas.items():
                     st = q.stats()
@@ -174,24 +208,21 @@ class _DelayerReport:
 
 
 class _Cuts:
-    """Cuts the base-robots link at its simulated times, once the world's clock has started."""
+    """Cuts the base-robots link at its simulated times, as the world's clock (:class:`WorldClock`) reaches them."""
 
     def __init__(self, bed: Testbed, robots: list[str], cuts: tuple[tuple[float, ...], ...], rtf: float, world: str,
                  log: Callable[[str], None] | None):
-        self.bed, self.robots, self.rtf, self.world, self.log = bed, robots, rtf, world, log
+        self.bed, self.robots, self.log = bed, robots, log
         self.todo = [(s, "cut") for s, _ in cuts] + [(s + d, "restore") for s, d in cuts]
         self.todo.sort()
-        self.start: float | None = None  # monotonic time of simulated second 0
+        self.clock = WorldClock(world, rtf)
 
     def watch(self, errs: dict[str, Any], children: dict[str, Any]) -> None:
-        if self.start is None:
-            self.start = clock_start(errs, self.world, self.rtf)
-            if self.start is None:
-                return
-        now = time.monotonic()
-        while self.todo and self.start + self.todo[0][0] / self.rtf <= now:
+        self.clock.read(errs)
+        while self.todo and (now := self.clock.now()) is not None and self.todo[0][0] <= now:
             t, what = self.todo.pop(0)
             for r in self.robots:
                 (self.bed.cut if what == "cut" else self.bed.restore)(r, "base")
             if self.log is not None:
-                self.log(f"{what} the link between base and robots at {t:g} s simulated")
+                self.log(f"{what} the link between base and robots at {t:g} s simulated (the world's clock at "
+                         f"{self.clock.now():.2f} s)")

@@ -121,6 +121,10 @@ def _process_age() -> float:
 
 
 _IMPORTED = time.monotonic()
+#: a realtime world prints where its clock is (``realtime clock: <s> s at monotonic <s>``) every this many
+#: simulated seconds, for tools that act at simulated times (:class:`~hrlctf.sim3d.hitl.WorldClock`)
+CLOCK_REPORT_S = 0.1
+CLOCK_LINE = "realtime clock: "
 _TOOK_OVER: float | None = None  # when a standby was told to take over (its age counts from then)
 
 
@@ -236,9 +240,13 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
     phases = sorted({(tm.phase, tm.period) for tm in co.timers} | {(ph, p) for (p, ph) in co.remote_timers})
     max_ticks = int(sim.max_sim_time(game.max_steps) * 1e9) // clock.dt_ns
     late = 0
-    if cfg.match.clock == "realtime":  # when simulated time starts, for a tool that acts at simulated times (hitl)
-        print(f"realtime clock: {clock.time:.6f} s at monotonic {time.monotonic():.6f}", file=sys.stderr, flush=True)
-        late = co.run_realtime(lambda: bool(outcome), cfg.match.rtf, max_ticks)
+    if cfg.match.clock == "realtime":  # where simulated time is, for a tool that acts at simulated times (hitl)
+        def report() -> None:
+            print(f"{CLOCK_LINE}{clock.time:.6f} s at monotonic {time.monotonic():.6f}", file=sys.stderr, flush=True)
+
+        report()
+        late = co.run_realtime(lambda: bool(outcome), cfg.match.rtf, max_ticks, report,
+                               max(1, round(CLOCK_REPORT_S * 1e9 / clock.dt_ns)))
     while not outcome:
         n = clock.ticks
         if n > max_ticks:
@@ -435,7 +443,7 @@ def _exit(code: int) -> str:
 def _failure(name: str, code: int, err: Any, keep: int = 1500) -> str:
     err.flush()
     err.seek(0)
-    tail = err.read()[-keep:].strip()
+    tail = "\n".join(x for x in err.read().splitlines() if not x.startswith(CLOCK_LINE))[-keep:].strip()
     err.seek(0, os.SEEK_END)
     return f"process {name!r} failed ({_exit(code)}): {tail or 'no output on stderr'}"
 
