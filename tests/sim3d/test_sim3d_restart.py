@@ -9,7 +9,6 @@ import os
 import re
 import sys
 
-import numpy as np
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -20,6 +19,7 @@ from hrlctf.game.config import ConfigError  # noqa: E402
 from hrlctf.sim3d.hitl import KillPlan  # noqa: E402
 from hrlctf.sim3d.launch import LaunchError, launch  # noqa: E402
 from hrlctf.sim3d.launch_config import load_launch  # noqa: E402
+from hrlctf.sim3d.wire import snapshot_digest  # noqa: E402
 
 DOMAIN = 117  # this file's own, and 116 for the world test (test_dds 100-101, distributed 110-111, hitl 118,
 # launch 120-199): tests of one file may run at once in two workers
@@ -54,17 +54,21 @@ def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_compl
                    for x in lines), lines
         assert any(x.startswith(f"restarted {name} ({name if name != 'robots' else 'controllers'}) from its standby")
                    for x in lines), lines
-        assert any(x.startswith(f"{name}: rejoined ") for x in lines), lines  # and it said where its time went
+        back = [float(m.group(1)) for x in lines if (m := re.match(rf"{name}: rejoined ([\d.]+) s after", x))]
+        # back within 5 s of taking over: the 3 s holds on an idle machine (benchmarks/links.py: 0.8-2.0 s);
+        # beside another test's match it took up to 3.2 s
+        assert back and back[0] <= 5.0, [x for x in lines if "rejoined" in x]
     msgs = _messages(record, ["/ctf/decision/result", "/blue_g0/waypoint", "/blue_g0/status", "/ctf/faults",
                               "/ctf/state"])
-    # the emulator: the game it took up is the one it left (its last snapshot before the kill, its first after), and
-    # every decision closed once, in order (a result sent again on restart is the same decision's)
-    kill = killed["emulator"] * cfg.match.rtf
-    snaps = [(t, m) for topic, t, m in msgs if topic == "/ctf/state"]
-    before = [m for t, m in snaps if t < kill][-1]
-    after = next(m for t, m in snaps if t > kill)
-    for f in ("decision", "pos", "alive", "t", "done", "rng", "winner", "reason"):
-        assert np.array_equal(np.asarray(getattr(before, f)), np.asarray(getattr(after, f))), f
+    # the emulator: the game it took up is the one it left (its last snapshot before the kill: the restarted one
+    # says which state it resumed; its own first snapshot may be overtaken by the next before the recorder, in
+    # another process, has found the new writer), and every decision closed once, in order (a result sent again
+    # on restart is the same decision's)
+    kill = kills.killed_sim["emulator"]  # (the world's clock: under load it lags the wall clock by seconds)
+    before = [m for topic, t, m in msgs if topic == "/ctf/state" and t < kill][-1]
+    resumed = [x for x in lines if x.startswith("emulator: resumed the referee state")]
+    assert resumed == [f"emulator: resumed the referee state of decision {before.decision} (state "
+                       f"{snapshot_digest(before)})"], (resumed, kill, before)
     decided = [m.decision for topic, _, m in msgs if topic == "/ctf/decision/result"]
     assert sorted(set(decided)) == list(range(out.decisions)) and decided == sorted(decided), decided
     epochs = {}
@@ -81,7 +85,7 @@ def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_compl
     assert 0.0 not in later  # a restarted controller reports once it has the clock, not stamped 0
     gap = max(b - a for a, b in zip(statuses, statuses[1:], strict=False))
     print(f"planner back (first waypoint of the new epoch) at {new:.1f} s; longest status gap {gap:.1f} s",
-          file=sys.stderr)
+          *[x for x in lines if "rejoined" in x], sep="\n", file=sys.stderr)
 
 
 @pytest.mark.parametrize(("procs", "clock", "words"), [

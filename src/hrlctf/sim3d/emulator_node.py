@@ -81,6 +81,8 @@ class EmulatorNode(Node):
             if self.save_to is None or not self.save_to.exists():
                 raise FileNotFoundError(f"{name}: no saved referee state to resume from ({self.save_to})")
             self.load(self.save_to)
+            #: the digest (:func:`~hrlctf.sim3d.wire.snapshot_digest`) of the state it resumed from
+            self.resumed = wire.snapshot_digest(wire.snapshot(emulator.state, self.decision, 0.0))
             self.start_hooks.append((0, self._announce))
         else:
             self._announce()
@@ -193,12 +195,12 @@ class EmulatorNode(Node):
         was_done = em.done
         out = em.update(fixes)
         self._send(out)
-        if out:
+        if em.done and not was_done:  # the game ended during the decision: close it now (it saves)
             self._snapshot()
-        if em.done and not was_done:  # the game ended during the decision: close it now
             self.close()
         elif out:
-            self._save()
+            self._save()  # saved before the snapshot is seen: a restart resumes from what others saw
+            self._snapshot()
 
     def _send(self, out: list) -> None:
         for m in out:

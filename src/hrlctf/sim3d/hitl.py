@@ -79,11 +79,13 @@ class WorldClock:
 class KillPlan:
     """A ``watch`` for :func:`~hrlctf.sim3d.launch.launch` that kills processes with SIGKILL at wall-clock seconds
     after the realtime clock started (``plan``: ``[(seconds, process), ...]``), to try restarts. :attr:`killed`:
-    process -> the monotonic time of its first kill."""
+    process -> the monotonic time of its first kill; :attr:`killed_sim`: the world's simulated time then (a loaded
+    machine's world may lag the wall clock by seconds)."""
 
     def __init__(self, plan: list[tuple[float, str]], world: str = "sim"):
         self.plan, self.clock = sorted(plan), WorldClock(world)
         self.killed: dict[str, float] = {}
+        self.killed_sim: dict[str, float] = {}
 
     @property
     def start(self) -> float | None:
@@ -91,12 +93,14 @@ class KillPlan:
         return self.clock.start
 
     def __call__(self, errs: dict[str, Any], children: dict[str, Any]) -> None:
+        self.clock.read(errs)
         if self.start is None:
-            self.clock.read(errs)
             return
         while self.plan and time.monotonic() - self.start >= self.plan[0][0]:
             name = self.plan.pop(0)[1]
-            self.killed.setdefault(name, time.monotonic())
+            if name not in self.killed:
+                self.killed[name] = time.monotonic()
+                self.killed_sim[name] = self.clock.now() or 0.0
             os.kill(children[name].pid, signal.SIGKILL)
 
 

@@ -153,8 +153,12 @@ def _run_nodes(cfg: LaunchConfig, proc: ProcessSettings, bus: Any, on_ready: Cal
         state = engine.new_state(1, seeds=seed)
         grid = FieldGrid(sim, *state.shape)
         save = Path(state_dir) / f"{name}.emulator.npz" if state_dir is not None else None
-        nodes.append(EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim),
-                                  save_to=save, resume=rejoin and save is not None))
+        node = EmulatorNode(bus, clock, CTFEmulator(engine, state, grid, robot_names(state.layout), sim),
+                            save_to=save, resume=rejoin and save is not None)
+        nodes.append(node)
+        if node.save_to is not None and rejoin:
+            print(f"resumed the referee state of decision {node.decision} (state {node.resumed})", file=sys.stderr,
+                  flush=True)
     world = None
     if {"world", "controllers", "planner"} & set(proc.nodes) or any(n.startswith(ROBOT_NODE) for n in proc.nodes):
         fm = _latched(bus, GAME["/ctf/map"], timeout, name)
@@ -414,7 +418,7 @@ def launch(cfg: LaunchConfig, timeout: float = 120.0, log: Callable[[str], None]
                     f.flush()
                     f.seek(0)
                     for x in f.read().splitlines():
-                        if x.startswith(("timer periods:", "rejoined ")):
+                        if x.startswith(("timer periods:", "rejoined ", "resumed ")):
                             log(f"{n}: {x}")
             return Outcome(**{**data, "kills": tuple(data["kills"]), "ground_left": tuple(data["ground_left"])})
         finally:
@@ -474,12 +478,12 @@ def _warm() -> None:
 def _main(argv: list[str]) -> int:  # pragma: no cover - run as a child process by launch()
     global _TOOK_OVER
     mode = argv[3] if len(argv) > 3 else ""
+    cfg = read_saved_launch(argv[0])
     if mode == "standby":  # wait, prepared, until the launcher says to take over (or goes: end of input)
         _warm()
         if sys.stdin.readline().strip() != "go":
             return 0
         _TOOK_OVER, mode = time.monotonic(), "rejoin"
-    cfg = read_saved_launch(argv[0])
     out = run_process(cfg, argv[1], float(argv[2]) if len(argv) > 2 else 60.0, rejoin=mode == "rejoin",
                       state_dir=Path(argv[0]).parent)
     if out is not None:

@@ -8,6 +8,7 @@ integer divided by 1e9, so every node, in any process, gets the same float for t
 
 from __future__ import annotations
 
+import hashlib
 from typing import Any
 
 import numpy as np
@@ -163,6 +164,16 @@ def snapshot(state: GameState, decision: int, t: float) -> Any:
     return _GameSnapshot(header=header(t), decision=decision, t=int(state.t[0]), pos=state.pos[0].reshape(-1).copy(),
                          alive=state.alive[0].copy(), done=bool(state.done[0]), winner=int(state.winner[0]),
                          reason=int(state.reason[0]), rng=int(state.rng[0]), episode=int(state.episode[0]))
+
+
+#: the fields of a ``GameSnapshot`` that hold the referee's state (all but its stamp)
+SNAPSHOT_STATE = ("decision", "t", "pos", "alive", "done", "winner", "reason", "rng", "episode")
+
+
+def snapshot_digest(m: Any) -> str:
+    """A short digest of a ``GameSnapshot``'s state (:data:`SNAPSHOT_STATE`): snapshots of one state have one
+    digest, whatever their stamps and whether built here or read back from a recording."""
+    return hashlib.sha256(repr([np.asarray(getattr(m, f)).tolist() for f in SNAPSHOT_STATE]).encode()).hexdigest()[:16]
 
 
 def mirror_state(fm: Any) -> GameState:
