@@ -54,10 +54,8 @@ def test_a_killed_planner_emulator_and_controllers_come_back_and_the_match_compl
                    for x in lines), lines
         assert any(x.startswith(f"restarted {name} ({name if name != 'robots' else 'controllers'}) from its standby")
                    for x in lines), lines
-        back = [float(m.group(1)) for x in lines if (m := re.match(rf"{name}: rejoined ([\d.]+) s after", x))]
-        # back within 5 s of taking over: the 3 s holds on an idle machine (benchmarks/links.py: 0.8-2.0 s);
-        # beside another test's match it took up to 3.2 s
-        assert back and back[0] <= 5.0, [x for x in lines if "rejoined" in x]
+        # it rejoined and said where its time went (how long it takes is benchmarks/links.py's: target 3 s)
+        assert any(re.match(rf"{name}: rejoined [\d.]+ s after", x) for x in lines), lines
     msgs = _messages(record, ["/ctf/decision/result", "/blue_g0/waypoint", "/blue_g0/status", "/ctf/faults",
                               "/ctf/state"])
     # the emulator: the game it took up is the one it left (its last snapshot before the kill: the restarted one

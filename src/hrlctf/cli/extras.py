@@ -21,10 +21,12 @@ EXTRA_MODULES: dict[str, tuple[str, ...]] = {
     "cluster": ("ray",),
     "video": ("imageio_ffmpeg",),
     "nodes": ("cyclonedds",),
+    "mavlink": ("pymavlink",),
 }
 
 #: What each extra is for, in the messages.
-_PURPOSE = {"rl": "PyTorch", "sim3d": "MuJoCo", "cluster": "Ray", "video": "ffmpeg", "nodes": "Cyclone DDS"}
+_PURPOSE = {"rl": "PyTorch", "sim3d": "MuJoCo", "cluster": "Ray", "video": "ffmpeg", "nodes": "Cyclone DDS",
+            "mavlink": "pymavlink"}
 
 
 def _ray_too(args: argparse.Namespace) -> tuple[str, ...]:
@@ -43,6 +45,7 @@ COMMAND_EXTRAS: dict[str, Sequence[str] | Callable[[argparse.Namespace], Sequenc
     "node": ("nodes",),
     "topics": ("nodes",),
     "echo": ("nodes",),
+    "vehicle": ("sim3d", "mavlink"),
 }
 # MuJoCo (the sim3d extra) is checked by the 3D commands themselves, first thing (hrlctf.cli.sim3d: one line naming
 # the extra, exit 1), since they also report a MuJoCo that fails to load and a missing GL backend.

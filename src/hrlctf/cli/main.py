@@ -8,7 +8,7 @@ import sys
 
 from .. import __version__
 from ..game.config import ConfigError
-from . import evaluation, game, nodes, sim3d, training
+from . import evaluation, game, nodes, sim3d, training, vehicle
 from .configs import config_parent
 from .extras import missing_extra
 
@@ -42,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     nodes.add_node(sub)
     nodes.add_topics(sub)
     nodes.add_echo(sub)
+    vehicle.add_vehicle(sub)
     return parser
 
 

@@ -264,6 +264,10 @@ class QuadController(_Base):
         mix = np.array([[1, 1, 1, 1], [a, a, -a, -a], [-a, a, a, -a], [km, -km, km, -km]], np.float64)
         self._unmix = np.linalg.inv(mix)
         self.f_des = np.zeros((n, 3))
+        #: which UAVs may spin their rotors: all, unless something arms them (a MAVLink vehicle disarms its UAV
+        #: and arms it on command); a disarmed UAV gets no thrust, whatever its waypoint
+        self.armed = np.ones(n, np.bool_)
+        self.max_speed = np.full(n, self.sim.uav_max_speed)  #: horizontal m/s of each UAV (DO_CHANGE_SPEED)
         self.yaw_des = np.zeros(n)  # facing east: the downward camera then has north up
         self.k_pos, self.k_vel = 1.4, 3.0
         self.k_alt, self.k_vz = 2.0, 4.0
@@ -290,11 +294,11 @@ class QuadController(_Base):
         p = self._estimate(w.gps_xy()[self.units], vel, dt)
         self.estimate = p.copy()
         self.odometry += np.linalg.norm(vel, axis=1) * max(dt, 0.0)
-        has = ~np.isnan(self.target[:, 0]) & self.enabled
+        has = ~np.isnan(self.target[:, 0]) & self.enabled & self.armed
         e = np.where(has[:, None], self._goal() - p, 0.0)
         exy = e[:, :2]
         dxy = np.linalg.norm(exy, axis=1)
-        vmax = self.sim.uav_max_speed
+        vmax = self.max_speed
         scale = np.minimum(1.0, vmax / np.maximum(self.k_pos * dxy, 1e-9))
         v_sp = self.k_pos * exy * scale[:, None]
         a_xy = self.k_vel * (v_sp - vel[:, :2])
