@@ -32,18 +32,8 @@ from hrlctf.sim3d.mavlink_vehicle import MavlinkVehicle  # noqa: E402
 from hrlctf.sim3d.vehicle import ACCEPTED, DENIED, FAILED, MODES, UNSUPPORTED, Copter  # noqa: E402
 from hrlctf.sim3d.world import build_world  # noqa: E402
 
-MAP = """
-symmetry: rotate
-.........
-..#......
-..#...##.
-.........
-B...#...R
-.........
-.##...#..
-......#..
-.........
-"""
+from .test_sim3d import MAP_9  # noqa: E402  (the 9 x 9 test field)
+
 KEY = key_from_passphrase("capture the flag")
 
 
@@ -51,7 +41,7 @@ class Rig:
     """A world with one UAV a side; blue's is a MAVLink vehicle, and ``gcs`` a ground station aimed at it."""
 
     def __init__(self, gcs_key: bytes | None = KEY, vehicle_key: bytes | None = KEY):
-        bank = parse_map(MAP, "mavlink-test")
+        bank = parse_map(MAP_9, "mavlink-test")
         cfg = GameConfig(map=MapConfig(height=9, width=9, bank_size=1), blue=TeamConfig(n_ground=0, n_air=1),
                          red=TeamConfig(n_ground=0, n_air=1))
         self.w = build_world(cfg, SimConfig(cell_size=2.0), bank.obstacles[0], bank.territory[0], bank.flags[0],
