@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -48,13 +47,8 @@ def add_vehicle(sub: Subparsers) -> None:
 def cmd_vehicle(args: argparse.Namespace) -> int:
     """Run the vehicle (see :func:`add_vehicle`)."""
     from ..game.config import preset
-    from ..game.engine import Engine
     from ..nodes.mavlink_link import MavlinkLink, load_key, make_key_file
-    from ..sim3d.config import SimConfig
-    from ..sim3d.controllers import QuadController
-    from ..sim3d.mavlink_vehicle import MavlinkVehicle
-    from ..sim3d.vehicle import Copter
-    from ..sim3d.world import World
+    from ..sim3d.mavlink_vehicle import run_realtime, vehicle_on_field
 
     game = preset(args.game)
     if game.blue.n_air == 0:
@@ -64,36 +58,21 @@ def cmd_vehicle(args: argparse.Namespace) -> int:
         print(f"made the signing key file {args.key} (mode 0600); its one line is the passphrase a ground station "
               "needs (MAVProxy: signing setup <passphrase>)", file=sys.stderr)
     key = None if args.unsigned else load_key(args.key)
-    state = Engine(game, parallel=False).new_state(1, seeds=args.seed)
-    sim = SimConfig()
-    world = World(game, sim, state.obstacles[0], state.territory[0], state.flags[0], state.pos[0], seed=args.seed)
-    quad = QuadController(world)
-    name = next(n for n in quad.names if n.startswith("blue_"))
     link = MavlinkLink((args.bind, args.port), key=key, system=args.system)
-    vehicle = MavlinkVehicle(Copter(quad, name), link, system=args.system)
-    host, port = link.address
-    print(f"MAVLink vehicle {name} (system {args.system}, ArduCopter-like) on udp {host}:{port}, "
-          f"{'signed' if key else 'UNSIGNED: anyone who reaches the port commands it'}; the {args.game} field at "
-          f"rtf {args.rtf:g}. Connect: mavproxy.py --master=udpout:{host}:{port}", file=sys.stderr, flush=True)
-    pp, pa = sim.period_steps(sim.uav_position_rate_hz), sim.period_steps(sim.uav_rate_hz)
-    end = None if args.seconds is None else args.seconds
-    t0, n = time.monotonic(), 0
     try:
-        while end is None or world.time < end:
-            if n % pp == 0:
-                due = t0 + world.time / args.rtf
-                if (left := due - time.monotonic()) > 0:
-                    time.sleep(left)
-                quad.update_position()
-                vehicle.update()
-            if n % pa == 0:
-                quad.update_attitude()
-            world.step(1)
-            n += 1
-    except KeyboardInterrupt:
-        pass
+        vehicle = vehicle_on_field(game, args.seed, link, args.system)
+        host, port = link.address
+        print(f"MAVLink vehicle {vehicle.copter.name} (system {args.system}, ArduCopter-like) on udp {host}:{port}, "
+              f"{'signed' if key else 'UNSIGNED: anyone who reaches the port commands it'}; the {args.game} field "
+              f"at rtf {args.rtf:g}. Connect: mavproxy.py --master=udpout:{host}:{port}", file=sys.stderr,
+              flush=True)
+        try:
+            run_realtime(vehicle, args.rtf, args.seconds)
+        except KeyboardInterrupt:
+            pass
     finally:
         link.close()
+    world = vehicle.copter.w
     c = link.counts
     print(f"{world.time:.1f} s simulated; frames accepted {c['accepted']}, unsigned {c['unsigned']}, bad signature "
           f"{c['bad_signature']}, replayed {c['replayed']}, bad {c['bad_frame']}; commands answered "

@@ -20,14 +20,18 @@ Everything runs on the simulation's clock: call :meth:`MavlinkVehicle.update` at
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from ..game.config import GameConfig
 from ..nodes.mavlink_link import MavlinkLink
+from .controllers import QuadController
 from .vehicle import ACCEPTED, DENIED, FAILED, FORCE_DISARM, MODES, UNSUPPORTED, Copter, Result
 
-__all__ = ["MavlinkVehicle", "RATES"]
+__all__ = ["MavlinkVehicle", "RATES", "run_realtime", "vehicle_on_field"]
 
 #: default telemetry rates (Hz) by message name
 RATES = {"HEARTBEAT": 1.0, "GLOBAL_POSITION_INT": 10.0, "ATTITUDE": 10.0, "VFR_HUD": 10.0, "GPS_RAW_INT": 5.0,
@@ -54,11 +58,16 @@ class MavlinkVehicle:
 
     # ------------------------------------------------------------------ the loop
     def update(self) -> None:
-        """Take what came on the link, move the copter's mode machine on, send what telemetry is due."""
-        for msg, _ in self.link.receive():
-            self._handle(msg)
+        """Take what came on the link, move the copter's mode machine on, send what telemetry is due (after a
+        position loop)."""
+        self.poll()
         self.copter.update()
         self._telemetry()
+
+    def poll(self) -> None:
+        """Take and answer what came on the link (between position loops too, for quicker answers)."""
+        for msg, _ in self.link.receive():
+            self._handle(msg)
 
     def _for_us(self, msg: Any) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -290,6 +299,50 @@ class MavlinkVehicle:
         frame, mask, lat, lon, alt = self._target_echo
         self.link.send(self.enc.position_target_global_int_encode(
             int(self.copter.w.time * 1000), frame, mask, lat, lon, alt, 0, 0, 0, 0, 0, 0, 0, 0))
+
+
+def vehicle_on_field(game: GameConfig, seed: int, link: MavlinkLink, system: int = 1) -> MavlinkVehicle:
+    """Blue's first UAV of ``game``'s map ``seed`` (a world of its own, the other robots standing) as a vehicle on
+    ``link``; a ``ValueError`` when blue has no UAV."""
+    from ..game.engine import Engine
+    from .config import SimConfig
+    from .world import World
+
+    if game.blue.n_air == 0:
+        raise ValueError("this game has no blue UAV; pick one with blue.n_air >= 1 (e.g. the scouts preset)")
+    state = Engine(game, parallel=False).new_state(1, seeds=seed)
+    world = World(game, SimConfig(), state.obstacles[0], state.territory[0], state.flags[0], state.pos[0], seed=seed)
+    quad = QuadController(world)
+    name = next(n for n in quad.names if n.startswith("blue_"))
+    return MavlinkVehicle(Copter(quad, name), link, system=system)
+
+
+def run_realtime(vehicle: MavlinkVehicle, rtf: float = 1.0, seconds: float | None = None,
+                 stop: Callable[[], bool] | None = None) -> None:
+    """Fly ``vehicle``'s world at ``rtf`` x wall-clock time (its UAV's loops at their rates; the vehicle updated at
+    the position loop's and its link read at the attitude loop's, paced to the wall clock there) for ``seconds``
+    simulated seconds, or until ``stop()`` (checked at each attitude loop)."""
+    quad = vehicle.copter.c
+    world, sim = quad.world, quad.sim
+    pp, pa = sim.period_steps(sim.uav_position_rate_hz), sim.period_steps(sim.uav_rate_hz)
+    t0, start, n = time.monotonic(), world.time, 0
+    while seconds is None or world.time - start < seconds:
+        if n % pa == 0:
+            if stop is not None and stop():
+                return
+            if (left := t0 + (world.time - start) / rtf - time.monotonic()) > 0:
+                time.sleep(left)
+            if n % pp == 0:
+                quad.update_position()
+                vehicle.update()
+            else:
+                vehicle.poll()
+            quad.update_attitude()
+        elif n % pp == 0:  # (rates that do not nest)
+            quad.update_position()
+            vehicle.update()
+        world.step(1)
+        n += 1
 
 
 def _euler(q: np.ndarray) -> tuple[float, float, float]:
