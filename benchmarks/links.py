@@ -155,8 +155,10 @@ def _network(loss: float, rounds: int, domain: int, acks: str) -> dict:
                                 preexec_fn=bed.enter("robot"))
         try:
             out = subprocess.run([sys.executable, "-c", SENDER, str(domain), IFACE, peers, str(rounds), acks],
-                                 preexec_fn=bed.enter("base"), capture_output=True, text=True, timeout=600,
-                                 check=True)
+                                 preexec_fn=bed.enter("base"), capture_output=True, text=True, timeout=600)
+            if out.returncode != 0:
+                raise SystemExit(f"the sender failed ({out.returncode}) at {loss:.0%} loss, {acks} acks: "
+                                 f"{out.stderr.strip()[-1500:]}")
             echo.wait(timeout=30)
         finally:
             if echo.poll() is None:
