@@ -25,6 +25,7 @@ from hrlctf.nodes.mavlink_link import (  # noqa: E402
     key_from_passphrase,
     load_key,
     make_key_file,
+    signing_timestamp,
 )
 from hrlctf.sim3d.config import SimConfig  # noqa: E402
 from hrlctf.sim3d.controllers import QuadController  # noqa: E402
@@ -205,6 +206,13 @@ def test_a_signed_vehicle_executes_only_rightly_signed_fresh_commands(gcs):
                 r.gcs.sock.sendto(f, r.vlink.address)
                 r.run(0.02)
             assert len(r.v.commands) == 100 and r.vlink.counts["replayed"] == 100, r.vlink.counts
+            # a frame recorded two minutes ago, on a stream the vehicle has not heard: too old to start one
+            old = MavlinkLink(key=KEY, system=254, component=1, link_id=9, peer=r.vlink.address)
+            old._out.signing.timestamp = signing_timestamp(time.time() - 120)
+            r.gcs.sock.sendto(msg.pack(old._out), r.vlink.address)
+            old.close()
+            r.run(0.05)
+            assert len(r.v.commands) == 100 and r.vlink.counts["replayed"] == 101, r.vlink.counts
             return
         executed = sum(c == m.MAV_CMD_DO_CHANGE_SPEED for c, _ in r.v.commands)
         want = {"unsigned": ("unsigned", 0), "wrong key": ("bad_signature", 0), "right key": ("accepted", 100)}[gcs]
@@ -375,3 +383,36 @@ def test_the_vehicle_command_flies_in_real_time_for_a_ground_station(tmp_path):
         proc.terminate()
         err = proc.communicate(timeout=30)[1]
     assert f"MAVLink vehicle blue_a0 (system 1, ArduCopter-like) on udp 127.0.0.1:{port}, signed" in err, err
+
+
+def test_parameters_message_rates_and_requests(rig):
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    e = rig.gcs.encoder()
+    rig.run(0.5)
+    rig.got.clear()
+    rig.send(e.param_request_list_encode(1, 1))
+    assert rig.run(0.5, lambda: sum(x.get_type() == "PARAM_VALUE" for x in rig.got) == 3)
+    values = {x.param_id: x.param_value for x in rig.got if x.get_type() == "PARAM_VALUE"}
+    assert values == {"SYSID_THISMAV": 1.0, "WPNAV_SPEED": 300.0, "RTL_ALT": 300.0}
+    rig.got.clear()
+    rig.send(e.param_set_encode(1, 1, b"WPNAV_SPEED", 250.0, m.MAV_PARAM_TYPE_REAL32))
+    rig.send(e.param_set_encode(1, 1, b"RTL_ALT", 1.0, m.MAV_PARAM_TYPE_REAL32))  # 1 cm: refused, value kept
+    assert rig.run(0.5, lambda: sum(x.get_type() == "PARAM_VALUE" for x in rig.got) == 2)
+    echo = {x.param_id: x.param_value for x in rig.got if x.get_type() == "PARAM_VALUE"}
+    assert echo == {"WPNAV_SPEED": 250.0, "RTL_ALT": 300.0} and rig.q.max_speed[0] == 2.5
+    assert any("Param RTL_ALT = 1.0 refused" in t for t in rig.v.statustexts)
+    # GLOBAL_POSITION_INT at 2 Hz, ATTITUDE stopped, then one AUTOPILOT_VERSION on request
+    gpi, att = m.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, m.MAVLINK_MSG_ID_ATTITUDE
+    assert rig.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 500_000) == ACCEPTED
+    assert rig.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, att, -1) == ACCEPTED
+    assert rig.command(m.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 1_000) == DENIED  # faster than 100 Hz
+    rig.run(0.5)
+    rig.got.clear()
+    rig.run(2.0)
+    kinds = [x.get_type() for x in rig.got]
+    assert 3 <= kinds.count("GLOBAL_POSITION_INT") <= 5 and "ATTITUDE" not in kinds, kinds
+    assert rig.command(m.MAV_CMD_REQUEST_MESSAGE, m.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == ACCEPTED
+    version = [x for x in rig.got if x.get_type() == "AUTOPILOT_VERSION"]
+    assert len(version) == 1 and version[0].capabilities & m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert rig.command(m.MAV_CMD_REQUEST_MESSAGE, 99_999) == DENIED

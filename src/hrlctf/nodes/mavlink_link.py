@@ -4,8 +4,9 @@ The MAVLink 2 signing scheme (https://mavlink.io/en/guide/message_signing.html):
 48-bit timestamp (10 µs units since 2015-01-01) and the first 6 bytes of SHA-256(key + frame without those 6
 bytes). The key is SHA-256 of a passphrase, as MAVProxy's ``signing setup <passphrase>`` makes it, read from a
 key file that only its owner may read (mode 0600). A signed link accepts a frame only when its signature is right
-and its timestamp is newer than the last accepted one of its stream (link id, system, component): unsigned, badly
-signed and replayed frames are dropped and counted (:attr:`MavlinkLink.counts`). pymavlink's own check remembers a
+and its timestamp is newer than the last accepted one of its stream (link id, system, component; a new stream's
+first frame at most a minute old): unsigned, badly signed and replayed frames are dropped and counted
+(:attr:`MavlinkLink.counts`). pymavlink's own check remembers a
 stream's first timestamp only, so it would take a replay of any later frame; this link checks the frames itself
 and uses pymavlink to encode and decode them. The key is never logged or shown.
 
@@ -29,6 +30,9 @@ __all__ = ["MavlinkLink", "MavlinkError", "key_from_passphrase", "load_key", "ma
 #: seconds from the Unix epoch to MAVLink signing's epoch, 2015-01-01 00:00 UTC
 SIGNING_EPOCH = 1_420_070_400
 _SIGNED = 0x01  # MAVLink 2 incompatibility flag: the frame is signed
+#: s: a new stream's first frame may be at most this old (as pymavlink and ArduPilot allow), so frames recorded
+#: before this link started cannot be replayed to it
+NEW_STREAM_AGE = 60.0
 
 
 class MavlinkError(ValueError):
@@ -37,7 +41,6 @@ class MavlinkError(ValueError):
 
 def mavlink() -> Any:
     """pymavlink's MAVLink 2 ``ardupilotmega`` dialect module (a one-line hint when the extra is missing)."""
-    os.environ.setdefault("MAVLINK20", "1")
     try:
         from pymavlink.dialects.v20 import ardupilotmega
     except ImportError:
@@ -127,9 +130,7 @@ class MavlinkLink:
         while True:
             try:
                 data, addr = self.sock.recvfrom(65_535)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:
+            except OSError:  # nothing more waiting (BlockingIOError), or the socket failed
                 return out
             for m in self._decode(data):
                 if self._accept(m):
@@ -167,8 +168,9 @@ class MavlinkLink:
             self.counts["bad_signature"] += 1
             return False
         stream = (link, m.get_srcSystem(), m.get_srcComponent())
-        if stamp <= self._streams.get(stream, -1):
-            self.counts["replayed"] += 1
+        last = self._streams.get(stream)
+        if stamp <= (signing_timestamp() - NEW_STREAM_AGE * 100_000 if last is None else last):
+            self.counts["replayed"] += 1  # not newer than the stream's last, or a new stream's first over a minute old
             return False
         self._streams[stream] = stamp
         return True

@@ -156,12 +156,12 @@ class MavlinkVehicle:
     def _goto(self, lat_e7: float, lon_e7: float, alt: float, frame: int) -> Result:
         if frame not in _GLOBAL_FRAMES:
             return Result(DENIED, f"Goto: frame {frame} is not supported; expected one of {_GLOBAL_FRAMES} "
-                          "(global, altitude relative to the ground)")
+                          "(global, altitude relative to the ground)", "frame")
         lat, lon = lat_e7 / 1e7, lon_e7 / 1e7
         if not (math.isfinite(lat) and -90.0 <= lat <= 90.0 and math.isfinite(lon) and -180.0 <= lon <= 180.0):
-            return Result(DENIED, f"Goto: latitude {lat} / longitude {lon} is not a point on Earth")
+            return Result(DENIED, f"Goto: latitude {lat} / longitude {lon} is not a point on Earth", "latitude")
         if not math.isfinite(alt):
-            return Result(DENIED, f"Goto: altitude {alt} is not a number")
+            return Result(DENIED, f"Goto: altitude {alt} is not a number", "altitude")
         x, y = self.copter.w.geodesy.to_xy(lat, lon)
         return self.copter.goto(float(x), float(y), float(alt))
 
@@ -175,9 +175,9 @@ class MavlinkVehicle:
             r = self._goto(msg.x, msg.y, msg.z, msg.frame)
             if r.code != ACCEPTED:
                 self._say(r.why)
-            code = (m.MAV_MISSION_ACCEPTED if r.code == ACCEPTED else m.MAV_MISSION_INVALID_PARAM5_X
-                    if "latitude" in r.why else m.MAV_MISSION_INVALID_PARAM7 if "altitude" in r.why
-                    else m.MAV_MISSION_UNSUPPORTED_FRAME if "frame" in r.why else m.MAV_MISSION_DENIED)
+            fault = {"latitude": m.MAV_MISSION_INVALID_PARAM5_X, "altitude": m.MAV_MISSION_INVALID_PARAM7,
+                     "frame": m.MAV_MISSION_UNSUPPORTED_FRAME}
+            code = m.MAV_MISSION_ACCEPTED if r.code == ACCEPTED else fault.get(r.field, m.MAV_MISSION_DENIED)
         self.link.send(self.enc.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), code,
                                                    msg.mission_type))
 
@@ -233,11 +233,15 @@ class MavlinkVehicle:
 
     def _param_set(self, name: str, value: float) -> None:
         c = self.copter
-        if name == "WPNAV_SPEED" and math.isfinite(value) and c.set_speed(value / 100).code == ACCEPTED:
-            pass
-        elif name == "RTL_ALT" and math.isfinite(value) and 50 <= value <= 6000:
-            c.rtl_alt = value / 100
+        if not math.isfinite(value):
+            taken = False
+        elif name == "WPNAV_SPEED":
+            taken = c.set_speed(value / 100).code == ACCEPTED
+        elif name == "RTL_ALT" and 50 <= value <= 6000:
+            c.rtl_alt, taken = value / 100, True
         else:
+            taken = False
+        if not taken:
             self._say(f"Param {name} = {value} refused (WPNAV_SPEED 10..2000 cm/s, RTL_ALT 50..6000 cm)")
         if name in self._params():  # the value it has now, as ArduPilot answers a PARAM_SET
             self._param_value(name, list(self._params()).index(name))

@@ -32,10 +32,12 @@ FORCE_DISARM = 21196  #: param2 of COMPONENT_ARM_DISARM that disarms in the air 
 
 @dataclass
 class Result:
-    """What a command did: a MAV_RESULT and, when refused, why (sent as STATUSTEXT)."""
+    """What a command did: a MAV_RESULT and, when refused, why (sent as STATUSTEXT) and which value was at fault
+    (``"frame"``, ``"latitude"``, ``"altitude"``; '' for none in particular)."""
 
     code: int
     why: str = ""
+    field: str = ""
 
 
 class Copter:
