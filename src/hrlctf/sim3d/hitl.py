@@ -57,12 +57,12 @@ class WorldClock:
         if f is None:
             return
         f.flush()
-        with open(f.name) as r:
+        with open(f.name, "rb") as r:
             r.seek(self._offset)
-            text = r.read()
-        end = text.rfind("\n") + 1  # a line being written is read next time
-        self._offset += len(text[:end].encode())
-        for m in _CLOCK.finditer(text[:end]):
+            data = r.read()
+        end = data.rfind(b"\n") + 1  # a line being written is read next time
+        self._offset += end
+        for m in _CLOCK.finditer(data[:end].decode(errors="replace")):
             self.last = float(m.group(1)), float(m.group(2))
             if self.start is None:
                 self.start = self.last[1] - self.last[0] / self.rtf
